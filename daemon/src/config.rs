@@ -71,15 +71,27 @@ pub enum PlantKind {
     Linear,
 }
 
+/// What the simulated controller's state estimate is made from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EstimateKind {
+    /// Encoders and gyro as on the robot (one-tick speed difference, integrated pitch).
+    Sensors,
+    /// The true state (a model simulation with full state measurement).
+    Ideal,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimSection {
     pub plant: PlantKind,
+    pub estimate: EstimateKind,
     pub seed: u64,
     pub reaction_torque: bool,
     pub disturbance_nm: f64,
     pub theta0_deg: f64,
-    pub noise_deg: f64,
+    pub measurement_noise_deg: f64,
+    pub process_noise_deg: f64,
     pub gyro_noise_dps: f64,
     pub gyro_bias_dps: f64,
     pub encoder_ticks_per_rad: f64,
@@ -369,7 +381,18 @@ impl Config {
         )?;
         range("driver.accel_tau_s", self.driver.accel_tau_s, 0.01, 1000.0)?;
         range("sim.theta0_deg", self.sim.theta0_deg, -45.0, 45.0)?;
-        range("sim.noise_deg", self.sim.noise_deg, 0.0, 45.0)?;
+        range(
+            "sim.measurement_noise_deg",
+            self.sim.measurement_noise_deg,
+            0.0,
+            45.0,
+        )?;
+        range(
+            "sim.process_noise_deg",
+            self.sim.process_noise_deg,
+            0.0,
+            45.0,
+        )?;
         range("sim.disturbance_nm", self.sim.disturbance_nm, 0.0, 1.0)?;
         range("sim.gyro_noise_dps", self.sim.gyro_noise_dps, 0.0, 100.0)?;
         range("sim.gyro_bias_dps", self.sim.gyro_bias_dps, -100.0, 100.0)?;
@@ -512,6 +535,13 @@ mod tests {
             ),
             ("[safety\n", "TOML parse error"),
             ("[reference]\nmode = \"zigzag\"\n", "zigzag"),
+            ("[sim]\nestimate = \"kalman\"\n", "kalman"),
+            (
+                "[sim]\nmeasurement_noise_deg = -1\n",
+                "sim.measurement_noise_deg",
+            ),
+            ("[sim]\nprocess_noise_deg = nan\n", "sim.process_noise_deg"),
+            ("[sim]\nnoise_deg = 0.5\n", "noise_deg"),
         ] {
             let e = Config::from_partial_toml(text, "t")
                 .unwrap_err()

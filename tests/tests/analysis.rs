@@ -275,7 +275,7 @@ fn an_excited_experiment_recovers_the_model_gain() {
             "ts=0.6",
             "--scenario",
             "hold",
-            "--noise-deg",
+            "--process-noise-deg",
             "0.05",
             "--excite-v",
             "0.5",
@@ -318,6 +318,67 @@ fn an_excited_experiment_recovers_the_model_gain() {
             "T = {t}: MRE {mre}"
         );
     }
+}
+
+#[test]
+fn measurement_noise_on_the_state_biases_but_does_not_break_dd() {
+    // σ_n = 0.05° of white noise on the full-state measurement the controller reads (no
+    // process noise): the data are what the controller saw, noisy regressors in closed
+    // loop, with the motor-model prefilter at the measured φ̇.
+    let w = World::new("ddmeas");
+    let out = w.path("meas.csv");
+    let v = experiment(
+        &w,
+        &[
+            "--controller",
+            "bessel",
+            "--param",
+            "ts=0.6",
+            "--scenario",
+            "hold",
+            "--estimate",
+            "ideal",
+            "--noise-deg",
+            "0.05",
+            "--process-noise-deg",
+            "0",
+            "--excite-v",
+            "0.5",
+            "--seed",
+            "4",
+            "--duration",
+            "12",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(v["fell"], false, "{v}");
+    let mut by_t = Vec::new();
+    for t in [100, 300, 1000] {
+        let window = format!("1:{}", 1.0 + (t as f64 + 0.5) * 0.01);
+        let (ok, r) = w.poise_json(&[
+            "tune",
+            "dd",
+            "--data",
+            out.to_str().unwrap(),
+            "--method",
+            "sysid",
+            "--poles",
+            "itae:1",
+            "--window",
+            &window,
+            "--prefilter",
+            "motor",
+        ]);
+        assert!(ok, "{r}");
+        assert_eq!(r["transitions"], t, "{r}");
+        let mre = r["mre"].as_f64().unwrap();
+        eprintln!("measurement noise, T = {t}: MRE = {mre:.4}, K = {}", r["k"]);
+        by_t.push(mre);
+    }
+    // Measured (seed 4): 0.0087, 0.0195, 0.0220. Data that show only the running
+    // controller give back the Bessel-0.6 gain, 0.23 off the ITAE-1 one in MRE.
+    assert!(by_t.iter().all(|m| *m < 0.1), "{by_t:?}");
 }
 
 #[test]
@@ -386,7 +447,7 @@ fn a_bessel_sweep_trades_voltage_for_wheel_deviation() {
     let (ok, v) = w.poise_json(&[
         "sweep",
         "--vary",
-        "ts=0.5:0.9:3",
+        "ts=0.5:0.9:5",
         "--repeats",
         "2",
         "--csv",
@@ -394,11 +455,11 @@ fn a_bessel_sweep_trades_voltage_for_wheel_deviation() {
         "--controller",
         "bessel",
         "--noise-deg",
-        "0.05",
+        "0.5",
     ]);
     assert!(ok, "{v}");
     let rows = v["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 3);
+    assert_eq!(rows.len(), 5);
     let col = |k: &str| {
         rows.iter()
             .map(|r| r[k].as_f64().unwrap())
@@ -406,14 +467,16 @@ fn a_bessel_sweep_trades_voltage_for_wheel_deviation() {
     };
     let (u, s) = (col("u_mean_abs_v"), col("phi_std_deg"));
     assert!(rows.iter().all(|r| r["fell"] == 0 && r["runs"] == 2), "{v}");
+    // Measured (seeds 1–4): ū 1.51, 0.93, 0.78, 0.70, 0.66 V; σ_φ 24, 32, 41, 52, 67°.
     assert!(
-        u[0] > u[1] && u[1] > u[2],
+        u.windows(2).all(|p| p[0] > p[1] + 0.02),
         "lower t_s costs more voltage: {u:?}"
     );
     assert!(
-        s[0] < s[1] && s[1] < s[2],
+        s.windows(2).all(|p| p[0] + 2.0 < p[1]),
         "and gives less wheel deviation: {s:?}"
     );
+    assert_eq!(v["optimum"], 0.6, "{v}");
     // The CSV reads back through `poise report`, with a plot.
     let plot = w.path("sweep.svg");
     let (ok, back) = w.poise_json(&[

@@ -12,7 +12,7 @@ use crate::recording::{Format, Recording};
 use crate::report::{metrics_json, print_metrics, recording_metrics};
 use clap::Args;
 use poise_control::Window;
-use poise_daemon::config::{Config, ParamValue, PlantKind};
+use poise_daemon::config::{Config, EstimateKind, ParamValue, PlantKind};
 use poise_ipc::{
     ControlRequest, GainSet, GainSource, ReferenceCommand, ReferenceMode, StateSample,
 };
@@ -35,12 +35,22 @@ pub struct ExperimentArgs {
     /// Length of the run [s] (default 40, the thesis-tracking scenario).
     #[arg(long, default_value_t = 40.0)]
     pub duration: f64,
-    /// Plant: `linear` (x⁺ = A_d x + B_d u + n, where --noise-deg applies) or `nonlinear`.
+    /// Plant: `linear` (x⁺ = A_d x + B_d u + w) or `nonlinear`.
     #[arg(long, default_value = "linear")]
     pub plant: String,
-    /// σ of the linear plant's Gaussian state noise [deg] (default: the config's 0.05).
+    /// The controller's state estimate: `sensors` (encoders and gyro, as on the robot) or
+    /// `ideal` (the true state, as a model simulation with full state measurement).
+    /// Default: sensors.
+    #[arg(long)]
+    pub estimate: Option<String>,
+    /// σ of white Gaussian measurement noise on the state the controller reads [deg on
+    /// angles, deg/s on rates] (default: the config's 0). The noise of the sweeps.
     #[arg(long)]
     pub noise_deg: Option<f64>,
+    /// σ of the linear plant's process noise w, added to every state each tick [deg,
+    /// deg/s] (default: the config's 0.05).
+    #[arg(long)]
+    pub process_noise_deg: Option<f64>,
     /// σ of a Gaussian excitation added to u while armed [V].
     #[arg(long)]
     pub excite_v: Option<f64>,
@@ -103,13 +113,22 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
         "nonlinear" => PlantKind::Nonlinear,
         other => return Err(format!("--plant {other}: expected linear or nonlinear")),
     };
+    cfg.sim.estimate = match a.estimate.as_deref().unwrap_or("sensors") {
+        "sensors" => EstimateKind::Sensors,
+        "ideal" => EstimateKind::Ideal,
+        other => return Err(format!("--estimate {other}: expected sensors or ideal")),
+    };
     if let Some(s) = a.noise_deg {
+        cfg.sim.measurement_noise_deg = s;
+    }
+    if let Some(s) = a.process_noise_deg {
         if cfg.sim.plant != PlantKind::Linear {
             return Err(
-                "--noise-deg is the linear plant's state noise: use it with --plant linear".into(),
+                "--process-noise-deg is the linear plant's process noise: use it with --plant linear"
+                    .into(),
             );
         }
-        cfg.sim.noise_deg = s;
+        cfg.sim.process_noise_deg = s;
     }
     if let Some(e) = a.excite_v {
         cfg.sim.excitation_v = e;
@@ -135,7 +154,8 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
     cfg.reference.value_rad = 0.0;
     cfg.safety.arm_at_start = true;
     cfg.validate().map_err(|e| {
-        e.replace("sim.noise_deg", "--noise-deg")
+        e.replace("sim.measurement_noise_deg", "--noise-deg")
+            .replace("sim.process_noise_deg", "--process-noise-deg")
             .replace("sim.excitation_v", "--excite-v")
     })?;
     if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 3600.0) {
@@ -274,6 +294,8 @@ pub fn write_recording(
 fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, String> {
     for (given, flag) in [
         (a.noise_deg.is_some(), "--noise-deg"),
+        (a.process_noise_deg.is_some(), "--process-noise-deg"),
+        (a.estimate.is_some(), "--estimate"),
         (a.excite_v.is_some(), "--excite-v"),
         (a.seed.is_some(), "--seed"),
     ] {

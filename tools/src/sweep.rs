@@ -1,6 +1,6 @@
 //! `poise sweep`: one lockstep experiment per value of a parameter (a plugin parameter such
 //! as the Bessel/ITAE settling time `ts` or the LQR `cost_factor`, or the noise level
-//! `noise_deg`), on all cores, with a progress bar on stderr; the results go to a CSV that
+//! `noise_deg`, `process_noise_deg`), on all cores, with a progress bar on stderr; the results go to a CSV that
 //! `poise report` reads back (table, metric curves).
 
 use crate::experiment::{ExperimentArgs, run_lockstep};
@@ -20,7 +20,7 @@ const HEADER: &str =
 
 #[derive(Args, Debug)]
 pub struct SweepArgs {
-    /// NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10 (a plugin parameter, or noise_deg, excite_v).
+    /// NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10 (a plugin parameter, or noise_deg, process_noise_deg, excite_v).
     #[arg(long)]
     pub vary: String,
     /// Runs per value, with seeds seed, seed+1, …
@@ -88,6 +88,7 @@ fn with_value(base: &ExperimentArgs, name: &str, value: f64, seed: u64) -> Exper
     a.seed = Some(seed);
     match name {
         "noise_deg" => a.noise_deg = Some(value),
+        "process_noise_deg" => a.process_noise_deg = Some(value),
         "excite_v" => a.excite_v = Some(value),
         param => {
             a.params
@@ -416,7 +417,8 @@ fn unit_of(param: &str) -> &'static str {
     match param {
         "ts" => "settling time [s]",
         "cost_factor" => "LQR cost factor R",
-        "noise_deg" => "state noise σ [deg]",
+        "noise_deg" => "measurement noise σ [deg]",
+        "process_noise_deg" => "process noise σ [deg]",
         "excite_v" => "excitation σ [V]",
         _ => "plugin parameter",
     }

@@ -15,7 +15,7 @@ mod sensors;
 
 pub use linear::LinearPlant;
 pub use nonlinear::{NonlinearPlant, NonlinearPlantConfig};
-pub use robot::{Plant, PlantKind, SimConfig, SimulatedRobot};
+pub use robot::{Estimate, Plant, PlantKind, SimConfig, SimulatedRobot};
 pub use sensors::{SensorConfig, SensorReading, Sensors};
 
 use crate::error::{ControlError, Result};
@@ -24,10 +24,12 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use rand_distr::Normal;
 
-/// ChaCha stream of the plant's noise; the sensors use [`SENSOR_STREAM`], so a plant and
-/// its sensors built from the same seed draw independent sequences.
+/// ChaCha stream of the plant's noise; the sensors use [`SENSOR_STREAM`] and the
+/// measurement noise on x̂ [`MEASUREMENT_STREAM`], so parts built from the same seed draw
+/// independent sequences.
 const PLANT_STREAM: u64 = 0;
 const SENSOR_STREAM: u64 = 1;
+const MEASUREMENT_STREAM: u64 = 2;
 
 fn seeded_rng(seed: u64, stream: u64) -> ChaCha8Rng {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

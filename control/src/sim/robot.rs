@@ -1,12 +1,14 @@
 //! A whole simulated Balboa: plant + motor + sensors, one call per tick.
 
 use super::{
-    LinearPlant, MotorModel, NonlinearPlant, NonlinearPlantConfig, SensorConfig, SensorReading,
-    Sensors, require,
+    LinearPlant, MEASUREMENT_STREAM, MotorModel, NonlinearPlant, NonlinearPlantConfig,
+    SensorConfig, SensorReading, Sensors, gaussian, require, seeded_rng,
 };
 use crate::c2d::c2d;
 use crate::error::Result;
 use crate::model::BalboaParams;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 
 /// Which plant model a [`SimulatedRobot`] runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -17,6 +19,18 @@ pub enum PlantKind {
     /// The ZOH discretization of `BalboaParams::model()` ([`LinearPlant`]) behind the same
     /// motor model: no floor, a fall diverges.
     Linear,
+}
+
+/// What the controller's state estimate x̂ is made from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Estimate {
+    /// The robot's sensors and firmware estimate ([`Sensors`]): quantized encoders with
+    /// φ̂̇ a one-tick difference, gyro with θ̂ integrated.
+    #[default]
+    Sensors,
+    /// The true state, as a simulation of the model with full state measurement has it
+    /// (measurement noise, if any, still added). The sensors still run, for the raw fields.
+    Ideal,
 }
 
 /// A simulated robot's configuration.
@@ -42,9 +56,15 @@ pub struct SimConfig {
     pub stiction_speed_radps: f64,
     /// Nonlinear plant: σ of the disturbance torque on the body, held per tick [N m].
     pub disturbance_sigma_nm: f64,
-    /// Linear plant: σ of the additive state noise per tick [deg], as σ·π/180 on angles
-    /// [rad] and rates [rad/s] alike.
+    /// Linear plant: σ of the additive process noise per tick [deg], as σ·π/180 on angles
+    /// [rad] and rates [rad/s] alike. It enters the dynamics: it moves the plant.
     pub linear_noise_sigma_deg: f64,
+    /// Either plant: σ of white Gaussian noise on the estimate x̂ the controller reads
+    /// [deg], as σ·π/180 on angles [rad] and rates [rad/s] alike. It does not move the
+    /// plant, only what the controller believes; the true state stays clean.
+    pub measurement_noise_deg: f64,
+    /// What x̂ is made from.
+    pub estimate: Estimate,
     /// Encoder resolution [counts/rad].
     pub counts_per_rad: f64,
     /// Gyro white-noise σ [deg/s].
@@ -69,6 +89,8 @@ impl Default for SimConfig {
             stiction_speed_radps: plant.stiction_speed_radps,
             disturbance_sigma_nm: plant.disturbance_sigma_nm,
             linear_noise_sigma_deg: 0.0,
+            measurement_noise_deg: 0.0,
+            estimate: Estimate::Sensors,
             counts_per_rad: sensors.counts_per_rad,
             gyro_sigma_degps: sensors.gyro_sigma_degps,
             gyro_bias_degps: sensors.gyro_bias_degps,
@@ -129,6 +151,10 @@ pub struct SimulatedRobot {
     plant: Plant,
     motor: MotorModel,
     sensors: Sensors,
+    estimate: Estimate,
+    /// Measurement noise on x̂, and its own random stream.
+    noise: Normal<f64>,
+    rng: ChaCha8Rng,
     reading: SensorReading,
     tick: u64,
 }
@@ -159,14 +185,44 @@ impl SimulatedRobot {
             }
         };
         let sensors = Sensors::new(&cfg.sensors(), cfg.seed, &x0)?;
-        let reading = sensors.last_reading();
-        Ok(Self {
+        require(
+            cfg.measurement_noise_deg >= 0.0,
+            "measurement_noise_deg",
+            cfg.measurement_noise_deg,
+            ">= 0",
+        )?;
+        let mut robot = Self {
             plant,
             motor,
             sensors,
-            reading,
+            estimate: cfg.estimate,
+            noise: gaussian(
+                cfg.measurement_noise_deg.to_radians(),
+                "measurement noise sigma [rad]",
+            )?,
+            rng: seeded_rng(cfg.seed, MEASUREMENT_STREAM),
+            reading: SensorReading {
+                counts: [0; 2],
+                gyro_radps: 0.0,
+                x_hat: [0.0; 4],
+            },
             tick: 0,
-        })
+        };
+        robot.reading = robot.noisy(robot.sensors.last_reading(), x0);
+        Ok(robot)
+    }
+
+    /// The sensors' reading (x̂ the true `x` if the estimate is ideal) with measurement
+    /// noise on x̂. The sensors keep their own clean copy, so the noise does not accumulate
+    /// in the integrated θ̂.
+    fn noisy(&mut self, mut r: SensorReading, x: [f64; 4]) -> SensorReading {
+        if self.estimate == Estimate::Ideal {
+            r.x_hat = x;
+        }
+        for v in &mut r.x_hat {
+            *v += self.noise.sample(&mut self.rng);
+        }
+        r
     }
 
     /// One tick with motor voltage `u_v` [V] held; returns the reading at the tick's end.
@@ -178,7 +234,8 @@ impl SimulatedRobot {
                 p.step(v)
             }
         };
-        self.reading = self.sensors.read(&x);
+        let clean = self.sensors.read(&x);
+        self.reading = self.noisy(clean, x);
         self.tick += 1;
         self.reading
     }
@@ -209,7 +266,8 @@ impl SimulatedRobot {
             Plant::Nonlinear(p) => p.set_state(x),
             Plant::Linear(p) => p.set_state(x),
         }
-        self.reading = self.sensors.reset(&self.plant.state());
+        let clean = self.sensors.reset(&self.plant.state());
+        self.reading = self.noisy(clean, self.plant.state());
         self.reading
     }
 }
@@ -451,5 +509,54 @@ mod tests {
         assert_eq!(r.x_hat[1], 0.02);
         assert_eq!(r.counts, [0, 0]);
         assert_eq!(robot.true_state(), [0.0, 0.02, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn measurement_noise_is_on_the_estimate_only() {
+        // The same seed and the same open-loop input with and without measurement noise:
+        // the plants move identically, the estimates differ by white noise of σ = 0.5°.
+        let base = SimConfig {
+            plant: PlantKind::Nonlinear,
+            seed: 11,
+            theta0_deg: 1.0,
+            ..Default::default()
+        };
+        let noisy_cfg = SimConfig {
+            measurement_noise_deg: 0.5,
+            ..base
+        };
+        let (mut clean, mut noisy) = (
+            SimulatedRobot::new(&base).unwrap(),
+            SimulatedRobot::new(&noisy_cfg).unwrap(),
+        );
+        let n = 20_000;
+        let mut sums = [0.0f64; 4];
+        let mut sq = [0.0f64; 4];
+        for k in 0..n {
+            let u = 0.5 * (k as f64 * 0.05).sin();
+            let (a, b) = (clean.step(u), noisy.step(u));
+            assert_eq!(clean.true_state(), noisy.true_state(), "tick {k}");
+            for i in 0..4 {
+                let d = b.x_hat[i] - a.x_hat[i];
+                sums[i] += d;
+                sq[i] += d * d;
+            }
+            assert_eq!(a.counts, b.counts);
+            assert_eq!(a.gyro_radps, b.gyro_radps);
+        }
+        for i in 0..4 {
+            let mean = sums[i] / n as f64;
+            let std = (sq[i] / n as f64 - mean * mean).sqrt().to_degrees();
+            // 20 000 draws: the sample σ is within 2 % of 0.5 and the mean near 0.
+            assert!((std - 0.5).abs() < 0.01, "state {i}: σ = {std}°");
+            assert!(mean.to_degrees().abs() < 0.02, "state {i}: mean {mean}");
+        }
+        assert!(
+            SimulatedRobot::new(&SimConfig {
+                measurement_noise_deg: -1.0,
+                ..base
+            })
+            .is_err()
+        );
     }
 }

@@ -4,7 +4,7 @@
 //! like a real robot between two ticks.
 
 use super::{Driver, Reading};
-use crate::config::{Config, PlantKind};
+use crate::config::{Config, EstimateKind, PlantKind};
 use poise_control::sim::{self, SimConfig, SimulatedRobot};
 
 pub struct SimDriver {
@@ -24,7 +24,12 @@ impl SimDriver {
             disturbance_sigma_nm: s.disturbance_nm,
             dt_s: 1.0 / cfg.loop_.rate_hz,
             theta0_deg: s.theta0_deg,
-            linear_noise_sigma_deg: s.noise_deg,
+            linear_noise_sigma_deg: s.process_noise_deg,
+            measurement_noise_deg: s.measurement_noise_deg,
+            estimate: match s.estimate {
+                EstimateKind::Sensors => sim::Estimate::Sensors,
+                EstimateKind::Ideal => sim::Estimate::Ideal,
+            },
             counts_per_rad: s.encoder_ticks_per_rad,
             gyro_sigma_degps: s.gyro_noise_dps,
             gyro_bias_degps: s.gyro_bias_dps,
