@@ -386,8 +386,24 @@ pub fn figure(t: &Table) -> Panels {
         points,
         markers: true,
     };
+    // Say which values are missing from the curves and why.
+    let all_fell: Vec<String> = m
+        .iter()
+        .filter(|p| p.fell == p.runs)
+        .map(|p| format!("{}", p.value))
+        .collect();
+    let title = if all_fell.is_empty() {
+        format!("sweep over {}", t.param)
+    } else {
+        format!(
+            "sweep over {} (every run fell at {} = {})",
+            t.param,
+            t.param,
+            all_fell.join(", ")
+        )
+    };
     Panels {
-        title: format!("sweep over {}", t.param),
+        title,
         x_label: format!("{} ({})", t.param, unit_of(&t.param)),
         panels: vec![
             (
@@ -491,6 +507,18 @@ mod tests {
         assert_eq!((mm[2].fell, mm[2].runs), (1, 1));
         // 0.3: 3/1 + 1/1 = 4; 0.6: 1/1 + 2/1 = 3; 1.2 fell.
         assert_eq!(optimum(&back).unwrap().value, 0.6);
+        // The value where every run fell is named in the title and left off the curves.
+        let f = figure(&back);
+        assert!(
+            f.title.ends_with("(every run fell at ts = 1.2)"),
+            "{}",
+            f.title
+        );
+        assert!(f.panels.iter().all(|(_, lines)| {
+            lines
+                .iter()
+                .all(|l| l.points.iter().all(|(x, _)| *x != 1.2))
+        }));
         std::fs::write(&p, "param,value\n").unwrap();
         assert!(read_csv(&p).err().unwrap().contains("not a sweep CSV"));
     }
