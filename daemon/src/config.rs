@@ -171,7 +171,7 @@ pub struct SafetyConfig {
     pub fall_deg: f64,
     pub u_max_v: f64,
     pub gain_bound: f64,
-    pub pole_margin: f64,
+    pub min_decay_per_s: f64,
     pub bumpless_v: f64,
 }
 
@@ -416,7 +416,12 @@ impl Config {
         range("safety.fall_deg", self.safety.fall_deg, 0.1, 90.0)?;
         positive("safety.u_max_v", self.safety.u_max_v)?;
         positive("safety.gain_bound", self.safety.gain_bound)?;
-        range("safety.pole_margin", self.safety.pole_margin, 0.0, 0.5)?;
+        range(
+            "safety.min_decay_per_s",
+            self.safety.min_decay_per_s,
+            0.0,
+            50.0,
+        )?;
         positive("safety.bumpless_v", self.safety.bumpless_v)?;
         positive("trial.theta_max_deg", self.trial.theta_max_deg)?;
         positive("trial.u_max_v", self.trial.u_max_v)?;

@@ -101,7 +101,7 @@ fn applies_at_run_time(key: &str) -> bool {
         "safety.fall_deg",
         "safety.u_max_v",
         "safety.gain_bound",
-        "safety.pole_margin",
+        "safety.min_decay_per_s",
         "safety.bumpless_v",
         "driver.stale_ticks",
     ];

@@ -54,6 +54,8 @@ pub struct Service {
     pub history: Vec<GainRecord>,
     controller: String,
     armed: bool,
+    /// The newest refused arm request: its tick and the supervisor's reason.
+    last_arm_refusal: Option<(u64, String)>,
     applied: HashMap<u64, Applied>,
     /// Gain sets sent but not yet acknowledged, by request id.
     pending: HashMap<u64, GainRecord>,
@@ -92,6 +94,7 @@ impl Service {
             history: Vec::new(),
             controller: controller.to_string(),
             armed: false,
+            last_arm_refusal: None,
             applied: HashMap::new(),
             pending: HashMap::new(),
             last_stats: None,
@@ -185,11 +188,10 @@ impl Service {
                         self.armed = false;
                         tracing::warn!("disarmed at tick {tick}: {}", cause.as_str());
                     }
-                    Transition::ArmRefused { tick, theta_deg } => {
-                        tracing::warn!(
-                            "arm refused at tick {tick}: |theta| = {:.1} deg is not near upright",
-                            theta_deg.abs()
-                        );
+                    Transition::ArmRefused { tick, why } => {
+                        let text = why.describe(self.cfg.safety.arm_max_deg);
+                        tracing::warn!("arm refused at tick {tick}: {text}");
+                        self.last_arm_refusal = Some((tick, text));
                     }
                 },
                 Event::TrialEnded {
@@ -470,17 +472,13 @@ impl Service {
                 let result = sent.and_then(|request| self.wait_applied(request));
                 match result {
                     Ok(a) if arm && !self.armed => {
-                        let theta = f64::from_bits(self.mailbox.latest[1].load(Ordering::Acquire))
-                            .to_degrees();
-                        self.reply_err(
-                            kind_raw,
-                            &format!(
-                                "arm refused at tick {}: |theta| = {:.1} deg, must be below {} deg",
-                                a.tick,
-                                theta.abs(),
-                                self.cfg.safety.arm_max_deg
-                            ),
-                        )
+                        // The supervisor's reason, from the event of the tick that applied
+                        // the request (drained before wait_applied returns).
+                        let why = match self.last_arm_refusal.take() {
+                            Some((tick, text)) if tick == a.tick => text,
+                            _ => "the supervisor did not arm".into(),
+                        };
+                        self.reply_err(kind_raw, &format!("arm refused at tick {}: {why}", a.tick))
                     }
                     Ok(a) => {
                         let mut r = self.reply_ok(kind_raw);

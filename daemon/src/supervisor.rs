@@ -24,12 +24,39 @@ impl DisarmCause {
     }
 }
 
+/// Why an arm request was refused: the first condition that failed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ArmRefusal {
+    /// No fresh sensor frame for this many ticks.
+    StaleSensor { age_ticks: u32 },
+    /// The state estimate has a NaN or infinity in it.
+    NonFiniteState,
+    /// The body is not near upright.
+    NotUpright { theta_deg: f64 },
+}
+
+impl ArmRefusal {
+    /// The reason in words, for the log and the reply; `arm_max_deg` is the limit.
+    pub fn describe(&self, arm_max_deg: f64) -> String {
+        match *self {
+            ArmRefusal::StaleSensor { age_ticks } => {
+                format!("the sensor is stale (no fresh frame for {age_ticks} ticks)")
+            }
+            ArmRefusal::NonFiniteState => "the state estimate is not finite".into(),
+            ArmRefusal::NotUpright { theta_deg } => format!(
+                "|theta| = {:.1} deg, must be below {arm_max_deg} deg",
+                theta_deg.abs()
+            ),
+        }
+    }
+}
+
 /// A change of the supervisor's state, reported off the real-time thread.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Transition {
     Armed { tick: u64 },
     Disarmed { tick: u64, cause: DisarmCause },
-    ArmRefused { tick: u64, theta_deg: f64 },
+    ArmRefused { tick: u64, why: ArmRefusal },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -149,15 +176,28 @@ impl Supervisor {
                 transition = Some(Transition::Disarmed { tick, cause });
             }
         } else if self.arm_requested {
-            if !stale && state_ok && !self.fallen && theta.abs() < self.limits.arm_max_rad {
-                self.armed = true;
-                transition = Some(Transition::Armed { tick });
-            } else {
-                transition = Some(Transition::ArmRefused {
-                    tick,
+            // A fall latches only until |θ| < arm_max, the arming condition itself, so
+            // `fallen` needs no reason of its own here.
+            let refusal = if stale {
+                Some(ArmRefusal::StaleSensor {
+                    age_ticks: sensor_age_ticks,
+                })
+            } else if !state_ok {
+                Some(ArmRefusal::NonFiniteState)
+            } else if self.fallen || theta.abs() >= self.limits.arm_max_rad {
+                Some(ArmRefusal::NotUpright {
                     theta_deg: theta.to_degrees(),
-                });
-            }
+                })
+            } else {
+                None
+            };
+            transition = Some(match refusal {
+                None => {
+                    self.armed = true;
+                    Transition::Armed { tick }
+                }
+                Some(why) => Transition::ArmRefused { tick, why },
+            });
         }
         self.arm_requested = false;
         self.disarm_requested = false;
@@ -215,10 +255,15 @@ mod tests {
         s.request_arm();
         let v = s.check(3, &x(6.0), 0, OK);
         assert!(!v.armed);
-        assert!(matches!(
+        assert_eq!(
             v.transition,
-            Some(Transition::ArmRefused { tick: 3, .. })
-        ));
+            Some(Transition::ArmRefused {
+                tick: 3,
+                why: ArmRefusal::NotUpright {
+                    theta_deg: 6.000000000000001
+                }
+            })
+        );
         s.request_arm();
         let v = s.check(4, &x(4.0), 0, OK);
         assert!(v.armed);
@@ -248,6 +293,41 @@ mod tests {
             assert_eq!(v.u_v, 0.0);
             assert_eq!(v.transition, Some(Transition::Disarmed { tick: 1, cause }));
         }
+    }
+
+    #[test]
+    fn an_arm_refusal_names_the_first_failed_condition() {
+        let mut s = sup();
+        s.request_arm();
+        // Upright but stale: the staleness is the reason, not θ.
+        let v = s.check(7, &x(0.5), 6, OK);
+        assert!(!v.armed);
+        let Some(Transition::ArmRefused { tick: 7, why }) = v.transition else {
+            panic!("{:?}", v.transition)
+        };
+        assert_eq!(why, ArmRefusal::StaleSensor { age_ticks: 6 });
+        assert_eq!(
+            why.describe(5.0),
+            "the sensor is stale (no fresh frame for 6 ticks)"
+        );
+        s.request_arm();
+        let v = s.check(8, &[f64::NAN, 0.0, 0.0, 0.0], 0, OK);
+        assert!(matches!(
+            v.transition,
+            Some(Transition::ArmRefused {
+                why: ArmRefusal::NonFiniteState,
+                ..
+            })
+        ));
+        s.request_arm();
+        let v = s.check(9, &x(-7.2), 0, OK);
+        let Some(Transition::ArmRefused { why, .. }) = v.transition else {
+            panic!("{:?}", v.transition)
+        };
+        assert_eq!(why.describe(5.0), "|theta| = 7.2 deg, must be below 5 deg");
+        // A request is answered once: refused, it is not kept for later.
+        assert_eq!(s.check(10, &x(0.0), 0, OK).transition, None);
+        assert!(!s.armed());
     }
 
     #[test]

@@ -54,11 +54,17 @@ pub fn check_gains(
             .fold((Complex64::new(0.0, 0.0), 0.0), |a, b| {
                 if b.1 > a.1 { b } else { a }
             });
-    let limit = 1.0 - safety.pole_margin;
+    // A decay rate, not a per-tick margin, so the same setting means the same at any rate.
+    let limit = (-safety.min_decay_per_s * models.d.dt_s).exp();
     if !force && spectral_radius > limit {
         return Err(format!(
-            "closed loop on the model is not stable enough: pole {:.4}{:+.4}i has |z| = {:.4} > {:.4} (1 - safety.pole_margin); use force to override",
-            worst.re, worst.im, spectral_radius, limit
+            "closed loop on the model is not stable enough: pole {:.4}{:+.4}i has |z| = {:.4} > {:.4} (decays at {:.3}/s, safety.min_decay_per_s = {}); use force to override",
+            worst.re,
+            worst.im,
+            spectral_radius,
+            limit,
+            -spectral_radius.ln() / models.d.dt_s,
+            safety.min_decay_per_s
         ));
     }
     Ok(GainCheck {
@@ -117,5 +123,30 @@ mod tests {
         assert!(check_gains(&[-0.25, -5000.0, -0.091, -0.46], &m, &s, true).is_ok());
         assert!(check_gains(&[f64::NAN, 0.0, 0.0, 0.0], &m, &s, true).is_err());
         assert!(check_gains(&[0.0; 3], &m, &s, true).is_err());
+    }
+
+    #[test]
+    fn the_decay_rule_means_the_same_at_every_loop_rate() {
+        // Continuous designs with the slowest pole at −0.05/s and at −0.2/s: the first is
+        // refused and the second accepted against 0.1/s at 100 Hz and at 10 kHz alike
+        // (a per-tick margin refused the default LQR gain at 10 kHz).
+        let model = crate::model::Models::from_config(&Config::default());
+        let gain = |slowest: f64| {
+            let poles: Vec<Complex64> = [slowest, -3.0, -4.0, -5.0]
+                .iter()
+                .map(|&p| Complex64::new(p, 0.0))
+                .collect();
+            let k = poise_control::place_continuous(&model.c, &poles).unwrap();
+            [k[0], k[1], k[2], k[3]]
+        };
+        for rate in [100.0, 10_000.0] {
+            let mut cfg = Config::default();
+            cfg.loop_.rate_hz = rate;
+            let (m, s) = (Models::from_config(&cfg), cfg.safety);
+            let e = check_gains(&gain(-0.05), &m, &s, false).unwrap_err();
+            assert!(e.contains("decays at 0.05"), "{rate} Hz: {e}");
+            assert!(check_gains(&gain(-0.2), &m, &s, false).is_ok(), "{rate} Hz");
+            assert!(check_gains(&GOOD, &m, &s, false).is_ok(), "{rate} Hz");
+        }
     }
 }

@@ -239,7 +239,10 @@ fn every_bad_request_is_refused_with_its_reason_and_changes_nothing() {
     // The destabilizing set names the pole and its modulus beyond 1 − margin.
     let (_, v) = gains_set(&w, &args_of(&UNSTABLE), &[]);
     let e = v["error"].as_str().unwrap();
-    assert!(e.contains("> 0.9990 (1 - safety.pole_margin)"), "{e}");
+    assert!(
+        e.contains("> 0.9990 (decays at") && e.contains("safety.min_decay_per_s = 0.1)"),
+        "{e}"
+    );
 
     for (name, why) in [
         (

@@ -292,6 +292,14 @@ fn a_stall_disarms_within_stale_ticks_and_a_reopened_pty_reconnects_disarmed() {
         status(&w)["serial"]["connected"] == false
     });
     assert!(d.is_running());
+    // Upright but no frames: arming is refused, and the reply says why.
+    let (ok, v) = w.poise_json(&["arm"]);
+    assert!(!ok, "armed with no sensor: {v}");
+    let e = v["error"].as_str().unwrap();
+    assert!(
+        e.contains("arm refused") && e.contains("the sensor is stale"),
+        "{e}"
+    );
     let frames_before = status(&w)["serial"]["frames_ok"].as_u64().unwrap();
     bot.send("reopen");
     wait_for("reconnect", &d, Duration::from_secs(10), || {

@@ -90,9 +90,7 @@ fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, String> {
     std::fs::write(
         &cfg,
         format!(
-            "instance = \"{instance}\"\n[loop]\nrate_hz = {rate_hz}\nstatus_line = false\n[safety]\npole_margin = {}\n[ipc]\nprefix = \"{prefix}\"\nroot = \"{}\"\n",
-            // The margin is per tick: keep the default's 0.1/s decay at every rate.
-            0.1 / rate_hz,
+            "instance = \"{instance}\"\n[loop]\nrate_hz = {rate_hz}\nstatus_line = false\n[ipc]\nprefix = \"{prefix}\"\nroot = \"{}\"\n",
             root.display()
         ),
     )
