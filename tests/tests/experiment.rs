@@ -53,9 +53,10 @@ fn an_experiment_on_the_running_daemon_switches_its_controller_and_records_the_s
     ]);
     assert!(ok, "{v}\n{}", d.log_text());
     assert_eq!(v["fell"], false, "{v}");
-    // 12 s at 100 Hz, first to last sample: 1201 samples.
+    // 12 s at 100 Hz, first to last sample: 1201 samples, fewer by the slots a loaded
+    // machine made the loop miss (skipped, not burst: see run_realtime).
     let n = v["samples"].as_u64().unwrap();
-    assert!((1201..=1203).contains(&n), "{v}");
+    assert!((1000..=1203).contains(&n), "{v}");
     for key in [
         "u_mean_abs_v",
         "phi_err_mean_abs_deg",

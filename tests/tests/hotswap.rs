@@ -60,6 +60,7 @@ fn assert_balanced(s: &[StateSample], max_deg: f64) {
         );
     }
     let th = max_abs_theta_deg(s, 0);
+    eprintln!("max |theta| {th:.2} deg over {} ticks", s.len());
     assert!(th < max_deg, "|theta| reached {th:.2} deg");
 }
 
@@ -422,8 +423,12 @@ fn controller_switches_lqr_bessel_itae_dd_are_bumpless_while_balancing() {
         assert_eq!(st["gain_id"].as_u64(), Some(last_id));
         replies.push((name.to_string(), v, st.clone(), k_before));
         k_before = k_of(&st["k"]);
-        // Balance on it a while before the next switch.
-        std::thread::sleep(Duration::from_secs(2));
+        // Balance on it 200 ticks before the next switch: counted in ticks, not wall
+        // time, so a loaded machine that skips slots does not shorten the settling.
+        let applied = replies.last().unwrap().1["applied_tick"].as_u64().unwrap();
+        while status(&w)["tick"].as_u64().unwrap() < applied + 200 {
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
     let last_tick = replies.last().unwrap().1["applied_tick"].as_u64().unwrap();
     let s = rec.stop_after_tick(last_tick + 200);

@@ -292,13 +292,22 @@ fn a_stall_disarms_within_stale_ticks_and_a_reopened_pty_reconnects_disarmed() {
         status(&w)["serial"]["connected"] == false
     });
     assert!(d.is_running());
-    // Upright but no frames: arming is refused, and the reply says why.
+    // No frames for stale_ticks: arming is refused, and the reply says why (the last
+    // frame's θ is not the reason: the daemon cannot know it any more).
+    wait_for(
+        "stale after the hang-up",
+        &d,
+        Duration::from_secs(5),
+        || status(&w)["serial"]["stale"] == true,
+    );
     let (ok, v) = w.poise_json(&["arm"]);
     assert!(!ok, "armed with no sensor: {v}");
     let e = v["error"].as_str().unwrap();
     assert!(
         e.contains("arm refused") && e.contains("the sensor is stale"),
-        "{e}"
+        "{e}\n{}\n{}",
+        status(&w),
+        d.log_text()
     );
     let frames_before = status(&w)["serial"]["frames_ok"].as_u64().unwrap();
     bot.send("reopen");
