@@ -376,9 +376,11 @@ fn measurement_noise_on_the_state_biases_but_does_not_break_dd() {
         eprintln!("measurement noise, T = {t}: MRE = {mre:.4}, K = {}", r["k"]);
         by_t.push(mre);
     }
-    // Measured (seed 4): 0.0087, 0.0195, 0.0220. Data that show only the running
-    // controller give back the Bessel-0.6 gain, 0.23 off the ITAE-1 one in MRE.
-    assert!(by_t.iter().all(|m| *m < 0.1), "{by_t:?}");
+    // Measured (seed 4): 0.0087, 0.0195, 0.0220; over seeds 1–10 the largest were 0.26,
+    // 0.20 and 0.081 at T = 100, 300, 1 000. Data that show only the running controller
+    // give back the Bessel-0.6 gain, 0.23 off the ITAE-1 one: the T = 1 000 bound fails
+    // on those.
+    assert!(by_t[0] < 0.3 && by_t[1] < 0.3 && by_t[2] < 0.1, "{by_t:?}");
 }
 
 #[test]
