@@ -6,7 +6,7 @@
 use poise_tests::{World, parse_json, the_shared_data};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -192,52 +192,51 @@ fn apply_of_a_gain_the_model_calls_unstable_is_refused() {
     }
 }
 
-fn experiment(w: &World, args: &[&str]) -> Value {
-    let mut all = vec!["experiment", "--lockstep"];
-    all.extend_from_slice(args);
+/// A lockstep experiment holding r = 0 on the Bessel t_s = 0.6 design, recorded to `out`,
+/// with `extra` options; it must not fall. Returns its JSON (metrics, K).
+fn bessel_hold(w: &World, out: &Path, extra: &[&str]) -> Value {
+    let mut all = vec![
+        "experiment",
+        "--lockstep",
+        "--controller",
+        "bessel",
+        "--param",
+        "ts=0.6",
+        "--scenario",
+        "hold",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    all.extend_from_slice(extra);
     let (ok, v) = w.poise_json(&all);
-    assert!(ok, "experiment {args:?}: {v}");
+    assert!(ok, "experiment {extra:?}: {v}");
+    assert_eq!(v["fell"], false, "{v}");
     v
+}
+
+/// `poise --json tune dd` for ITAE t_s = 1 on `data` over `window`, with `extra` options.
+fn tune_dd(w: &World, data: &Path, window: &str, extra: &[&str]) -> Output {
+    w.poise()
+        .args(["--json", "tune", "dd", "--data"])
+        .arg(data)
+        .args(["--poles", "itae:1", "--window", window])
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+/// The window of the first `t` transitions from 1 s on.
+fn first_transitions(t: usize) -> String {
+    format!("1:{}", 1.0 + (t as f64 + 0.5) * 0.01)
 }
 
 #[test]
 fn unexcited_data_warn_return_the_running_gain_and_refuse_apply() {
     let w = World::new("ddplain");
     let out = w.path("plain.csv");
-    let v = experiment(
-        &w,
-        &[
-            "--controller",
-            "bessel",
-            "--param",
-            "ts=0.6",
-            "--scenario",
-            "hold",
-            "--duration",
-            "20",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(v["fell"], false, "{v}");
+    let v = bessel_hold(&w, &out, &["--duration", "20"]);
     let k_running = floats(&v["k"]);
-    let run = |extra: &[&str]| {
-        w.poise()
-            .args([
-                "--json",
-                "tune",
-                "dd",
-                "--data",
-                out.to_str().unwrap(),
-                "--method",
-                "place",
-            ])
-            .args(["--poles", "itae:1", "--window", "2:20"])
-            .args(extra)
-            .output()
-            .unwrap()
-    };
-    let o = run(&[]);
+    let o = tune_dd(&w, &out, "2:20", &["--method", "place"]);
     assert!(o.status.success());
     let r = parse_json(&o);
     assert_eq!(r["excitation"]["running_controller_only"], true, "{r}");
@@ -253,7 +252,7 @@ fn unexcited_data_warn_return_the_running_gain_and_refuse_apply() {
             r["k"]
         );
     }
-    let o = run(&["--apply"]);
+    let o = tune_dd(&w, &out, "2:20", &["--method", "place", "--apply"]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -266,15 +265,10 @@ fn unexcited_data_warn_return_the_running_gain_and_refuse_apply() {
 fn an_excited_experiment_recovers_the_model_gain() {
     let w = World::new("ddexcite");
     let out = w.path("excited.csv");
-    let v = experiment(
+    bessel_hold(
         &w,
+        &out,
         &[
-            "--controller",
-            "bessel",
-            "--param",
-            "ts=0.6",
-            "--scenario",
-            "hold",
             "--process-noise-deg",
             "0.05",
             "--excite-v",
@@ -283,31 +277,20 @@ fn an_excited_experiment_recovers_the_model_gain() {
             "3",
             "--duration",
             "12",
-            "--out",
-            out.to_str().unwrap(),
         ],
     );
-    assert_eq!(v["fell"], false, "{v}");
     // The plant truth (recorded as x_true) with the motor-model prefilter: the sensor
     // model's estimate (φ̇ differenced from a 161 count/rad encoder) does not obey the
     // model, see the notes.
     for t in [100, 300, 1000] {
-        let window = format!("1:{}", 1.0 + (t as f64 + 0.5) * 0.01);
-        let (ok, r) = w.poise_json(&[
-            "tune",
-            "dd",
-            "--data",
-            out.to_str().unwrap(),
-            "--method",
-            "place",
-            "--poles",
-            "itae:1",
-            "--window",
-            &window,
-            "--state",
-            "true",
-        ]);
-        assert!(ok, "{r}");
+        let o = tune_dd(
+            &w,
+            &out,
+            &first_transitions(t),
+            &["--method", "place", "--state", "true"],
+        );
+        assert!(o.status.success());
+        let r = parse_json(&o);
         assert_eq!(r["transitions"], t, "{r}");
         assert_eq!(r["excitation"]["running_controller_only"], false, "{r}");
         assert_eq!(r["stable_on_model"], true, "{r}");
@@ -327,15 +310,10 @@ fn measurement_noise_on_the_state_biases_but_does_not_break_dd() {
     // loop, with the motor-model prefilter at the measured φ̇.
     let w = World::new("ddmeas");
     let out = w.path("meas.csv");
-    let v = experiment(
+    bessel_hold(
         &w,
+        &out,
         &[
-            "--controller",
-            "bessel",
-            "--param",
-            "ts=0.6",
-            "--scenario",
-            "hold",
             "--estimate",
             "ideal",
             "--noise-deg",
@@ -348,29 +326,18 @@ fn measurement_noise_on_the_state_biases_but_does_not_break_dd() {
             "4",
             "--duration",
             "12",
-            "--out",
-            out.to_str().unwrap(),
         ],
     );
-    assert_eq!(v["fell"], false, "{v}");
     let mut by_t = Vec::new();
     for t in [100, 300, 1000] {
-        let window = format!("1:{}", 1.0 + (t as f64 + 0.5) * 0.01);
-        let (ok, r) = w.poise_json(&[
-            "tune",
-            "dd",
-            "--data",
-            out.to_str().unwrap(),
-            "--method",
-            "sysid",
-            "--poles",
-            "itae:1",
-            "--window",
-            &window,
-            "--prefilter",
-            "motor",
-        ]);
-        assert!(ok, "{r}");
+        let o = tune_dd(
+            &w,
+            &out,
+            &first_transitions(t),
+            &["--method", "sysid", "--prefilter", "motor"],
+        );
+        assert!(o.status.success());
+        let r = parse_json(&o);
         assert_eq!(r["transitions"], t, "{r}");
         let mre = r["mre"].as_f64().unwrap();
         eprintln!("measurement noise, T = {t}: MRE = {mre:.4}, K = {}", r["k"]);
