@@ -62,6 +62,8 @@ pub struct DriverConfig {
     pub gyro_bias_dps: f64,
     /// Serial estimate: time constant of the accelerometer correction of θ [s].
     pub accel_tau_s: f64,
+    /// Serial estimate: the accelerometer's pitch at the balance point [deg], taken off θ.
+    pub pitch_zero_deg: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -91,6 +93,7 @@ pub struct SimSection {
     pub disturbance_nm: f64,
     pub theta0_deg: f64,
     pub measurement_noise_deg: f64,
+    pub pitch_offset_deg: f64,
     pub process_noise_deg: f64,
     pub gyro_noise_dps: f64,
     pub gyro_bias_dps: f64,
@@ -380,6 +383,12 @@ impl Config {
             100.0,
         )?;
         range("driver.accel_tau_s", self.driver.accel_tau_s, 0.01, 1000.0)?;
+        range(
+            "driver.pitch_zero_deg",
+            self.driver.pitch_zero_deg,
+            -45.0,
+            45.0,
+        )?;
         range("sim.theta0_deg", self.sim.theta0_deg, -45.0, 45.0)?;
         range(
             "sim.measurement_noise_deg",
@@ -391,6 +400,12 @@ impl Config {
             "sim.process_noise_deg",
             self.sim.process_noise_deg,
             0.0,
+            45.0,
+        )?;
+        range(
+            "sim.pitch_offset_deg",
+            self.sim.pitch_offset_deg,
+            -45.0,
             45.0,
         )?;
         range("sim.disturbance_nm", self.sim.disturbance_nm, 0.0, 1.0)?;

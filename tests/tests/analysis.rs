@@ -351,6 +351,43 @@ fn measurement_noise_on_the_state_biases_but_does_not_break_dd() {
 }
 
 #[test]
+fn the_simulated_tracking_run_with_the_robots_pitch_offset_matches_the_real_one() {
+    // The real run balances with θ̂ ≈ 8.45° (its mean) and φ − r ≈ −2.32 rad ≈ −K₂/K₁·θ̄:
+    // a zero error of the measured pitch. With that one number the simulated run lands
+    // near all four of the robot's figures (0.82 V, 133°, 37°, 9.2°); without it |ε_φ| is
+    // 15° and σ_θ 1.8°.
+    let w = World::new("simreal");
+    let (ok, v) = w.poise_json(&[
+        "experiment",
+        "--lockstep",
+        "--controller",
+        "bessel",
+        "--param",
+        "ts=0.6",
+        "--noise-deg",
+        "0.5",
+        "--pitch-offset-deg",
+        "8.45",
+        "--seed",
+        "1",
+    ]);
+    assert!(ok, "{v}");
+    assert_eq!(v["fell"], false, "{v}");
+    let near = |key: &str, real: f64, rtol: f64| {
+        let x = v[key].as_f64().unwrap();
+        assert!(
+            (x - real).abs() <= rtol * real,
+            "{key} = {x}, the robot's {real}"
+        );
+    };
+    // Measured (seed 1): 0.943 V, 131.4°, 41.2°, 8.51°.
+    near("u_mean_abs_v", 0.8154, 0.2);
+    near("phi_err_mean_abs_deg", 132.91, 0.1);
+    near("phi_std_deg", 37.154, 0.2);
+    near("theta_rms_deg", 9.2441, 0.15);
+}
+
+#[test]
 fn report_of_the_real_tracking_run_gives_the_reference_figures_and_plots() {
     let w = World::new("report");
     let log = the_shared_data("bessel_0.6_tracking.txt");

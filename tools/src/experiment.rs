@@ -47,6 +47,10 @@ pub struct ExperimentArgs {
     /// angles, deg/s on rates] (default: the config's 0). The noise of the sweeps.
     #[arg(long)]
     pub noise_deg: Option<f64>,
+    /// Zero error of the measured pitch [deg] (default: the config's 0); the reference
+    /// run's robot shows 8.5°.
+    #[arg(long)]
+    pub pitch_offset_deg: Option<f64>,
     /// σ of the linear plant's process noise w, added to every state each tick [deg,
     /// deg/s] (default: the config's 0.05).
     #[arg(long)]
@@ -121,6 +125,9 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
     if let Some(s) = a.noise_deg {
         cfg.sim.measurement_noise_deg = s;
     }
+    if let Some(s) = a.pitch_offset_deg {
+        cfg.sim.pitch_offset_deg = s;
+    }
     if let Some(s) = a.process_noise_deg {
         if cfg.sim.plant != PlantKind::Linear {
             return Err(
@@ -153,9 +160,13 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
     };
     cfg.reference.value_rad = 0.0;
     cfg.safety.arm_at_start = true;
+    // The supervisor judges "near upright" on θ̂, which the offset moves: arm within the
+    // usual band around the offset, as a robot held at its balance point reads.
+    cfg.safety.arm_max_deg += cfg.sim.pitch_offset_deg.abs();
     cfg.validate().map_err(|e| {
         e.replace("sim.measurement_noise_deg", "--noise-deg")
             .replace("sim.process_noise_deg", "--process-noise-deg")
+            .replace("sim.pitch_offset_deg", "--pitch-offset-deg")
             .replace("sim.excitation_v", "--excite-v")
     })?;
     if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 3600.0) {
@@ -296,6 +307,7 @@ fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, String> {
         (a.noise_deg.is_some(), "--noise-deg"),
         (a.process_noise_deg.is_some(), "--process-noise-deg"),
         (a.estimate.is_some(), "--estimate"),
+        (a.pitch_offset_deg.is_some(), "--pitch-offset-deg"),
         (a.excite_v.is_some(), "--excite-v"),
         (a.seed.is_some(), "--seed"),
     ] {

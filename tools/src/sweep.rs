@@ -89,6 +89,7 @@ fn with_value(base: &ExperimentArgs, name: &str, value: f64, seed: u64) -> Exper
     match name {
         "noise_deg" => a.noise_deg = Some(value),
         "process_noise_deg" => a.process_noise_deg = Some(value),
+        "pitch_offset_deg" => a.pitch_offset_deg = Some(value),
         "excite_v" => a.excite_v = Some(value),
         param => {
             a.params
@@ -435,6 +436,7 @@ fn unit_of(param: &str) -> &'static str {
         "cost_factor" => "LQR cost factor R",
         "noise_deg" => "measurement noise σ [deg]",
         "process_noise_deg" => "process noise σ [deg]",
+        "pitch_offset_deg" => "pitch offset [deg]",
         "excite_v" => "excitation σ [V]",
         _ => "plugin parameter",
     }

@@ -65,6 +65,10 @@ pub struct SimConfig {
     pub measurement_noise_deg: f64,
     /// What x̂ is made from.
     pub estimate: Estimate,
+    /// Zero error of the measured pitch [deg]: θ̂ = θ + offset, as an IMU not mounted at
+    /// the balance point gives. The robot then balances with θ̂ at the offset and the
+    /// wheels off by −K₂/K₁ times it (the reference run shows 8.5°).
+    pub pitch_offset_deg: f64,
     /// Encoder resolution [counts/rad].
     pub counts_per_rad: f64,
     /// Gyro white-noise σ [deg/s].
@@ -91,6 +95,7 @@ impl Default for SimConfig {
             linear_noise_sigma_deg: 0.0,
             measurement_noise_deg: 0.0,
             estimate: Estimate::Sensors,
+            pitch_offset_deg: 0.0,
             counts_per_rad: sensors.counts_per_rad,
             gyro_sigma_degps: sensors.gyro_sigma_degps,
             gyro_bias_degps: sensors.gyro_bias_degps,
@@ -152,6 +157,7 @@ pub struct SimulatedRobot {
     motor: MotorModel,
     sensors: Sensors,
     estimate: Estimate,
+    pitch_offset_rad: f64,
     /// Measurement noise on x̂, and its own random stream.
     noise: Normal<f64>,
     rng: ChaCha8Rng,
@@ -186,6 +192,12 @@ impl SimulatedRobot {
         };
         let sensors = Sensors::new(&cfg.sensors(), cfg.seed, &x0)?;
         require(
+            cfg.pitch_offset_deg.abs() <= 45.0,
+            "pitch_offset_deg",
+            cfg.pitch_offset_deg,
+            "within ±45",
+        )?;
+        require(
             cfg.measurement_noise_deg >= 0.0,
             "measurement_noise_deg",
             cfg.measurement_noise_deg,
@@ -196,6 +208,7 @@ impl SimulatedRobot {
             motor,
             sensors,
             estimate: cfg.estimate,
+            pitch_offset_rad: cfg.pitch_offset_deg.to_radians(),
             noise: gaussian(
                 cfg.measurement_noise_deg.to_radians(),
                 "measurement noise sigma [rad]",
@@ -212,13 +225,14 @@ impl SimulatedRobot {
         Ok(robot)
     }
 
-    /// The sensors' reading (x̂ the true `x` if the estimate is ideal) with measurement
-    /// noise on x̂. The sensors keep their own clean copy, so the noise does not accumulate
-    /// in the integrated θ̂.
+    /// The sensors' reading (x̂ the true `x` if the estimate is ideal) with the pitch
+    /// offset and measurement noise on x̂. The sensors keep their own clean copy, so
+    /// neither accumulates in the integrated θ̂.
     fn noisy(&mut self, mut r: SensorReading, x: [f64; 4]) -> SensorReading {
         if self.estimate == Estimate::Ideal {
             r.x_hat = x;
         }
+        r.x_hat[1] += self.pitch_offset_rad;
         for v in &mut r.x_hat {
             *v += self.noise.sample(&mut self.rng);
         }
@@ -555,6 +569,48 @@ mod tests {
             SimulatedRobot::new(&SimConfig {
                 measurement_noise_deg: -1.0,
                 ..base
+            })
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn a_pitch_offset_shifts_the_wheels_by_k2_over_k1_times_it() {
+        // At rest the plant needs θ = 0 and u = 0, so −K·(φ, θ + b, 0, 0) = 0 puts the
+        // wheels at φ = −K₂/K₁·b while the estimate reads θ̂ = b.
+        let b_deg = 5.0;
+        let mut cfg = SimConfig {
+            plant: PlantKind::Linear,
+            pitch_offset_deg: b_deg,
+            gyro_sigma_degps: 0.0,
+            ..Default::default()
+        };
+        cfg.params.motor_c_v = 0.0;
+        let k = bessel_k();
+        let mut robot = SimulatedRobot::new(&cfg).unwrap();
+        assert!((robot.reading().x_hat[1] - b_deg.to_radians()).abs() < 1e-15);
+        // Means over the last 20 s: the encoder's counts keep a small limit cycle going.
+        let (mut phi, mut theta, mut theta_hat) = (0.0, 0.0, 0.0);
+        for i in 0..3000 {
+            let u = control(&k, &robot.reading().x_hat, &cfg.params);
+            robot.step(u);
+            if i >= 1000 {
+                phi += robot.true_state()[0] / 2000.0;
+                theta += robot.true_state()[1] / 2000.0;
+                theta_hat += robot.reading().x_hat[1].to_degrees() / 2000.0;
+            }
+        }
+        let want = -k[1] / k[0] * b_deg.to_radians();
+        assert!(
+            (phi - want).abs() < 0.01 * want.abs(),
+            "φ = {phi} vs {want}"
+        );
+        assert!(theta.abs() < 1e-3, "θ = {theta}");
+        assert!((theta_hat - b_deg).abs() < 0.05, "θ̂ = {theta_hat}°");
+        assert!(
+            SimulatedRobot::new(&SimConfig {
+                pitch_offset_deg: 60.0,
+                ..cfg
             })
             .is_err()
         );

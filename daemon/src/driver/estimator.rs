@@ -14,6 +14,8 @@ pub struct EstimatorConfig {
     pub gyro_bias_radps: f64,
     /// Time constant of the accelerometer correction [s].
     pub accel_tau_s: f64,
+    /// The accelerometer's pitch at the balance point [rad], subtracted from it.
+    pub pitch_zero_rad: f64,
     /// Nominal frame period [s], used when the board time is not usable.
     pub period_s: f64,
 }
@@ -53,7 +55,7 @@ impl Estimator {
     pub fn update(&mut self, s: &Sensor) -> [f64; 4] {
         let c = &self.cfg;
         let omega = s.gyro[1] as f64 * c.gyro_radps_per_lsb - c.gyro_bias_radps;
-        let theta_acc = (s.accel[0] as f64).atan2(s.accel[2] as f64);
+        let theta_acc = (s.accel[0] as f64).atan2(s.accel[2] as f64) - c.pitch_zero_rad;
         let Some(last) = self.last else {
             self.counts = [s.encoder[0] as i64, s.encoder[1] as i64];
             let phi = self.phi();
@@ -106,6 +108,7 @@ mod tests {
             gyro_radps_per_lsb: 0.035f64.to_radians(),
             gyro_bias_radps: 0.0,
             accel_tau_s: 2.0,
+            pitch_zero_rad: 0.0,
             period_s: 0.01,
         }
     }
@@ -159,5 +162,24 @@ mod tests {
         e.reset();
         let x = e.update(&frame(5, 0, 0, -0.02));
         assert!((x[1] + 0.02).abs() < 1e-3, "{x:?}");
+    }
+
+    #[test]
+    fn the_pitch_zero_is_taken_off_the_accelerometer() {
+        // An IMU that reads 8.45° at the balance point: with the zero set, the estimate
+        // there is 0, at once and after the filter has run a while.
+        let zero = 8.45f64.to_radians();
+        let mut e = Estimator::new(EstimatorConfig {
+            pitch_zero_rad: zero,
+            ..cfg()
+        });
+        let x = e.update(&frame(0, 0, 0, zero));
+        assert!(x[1].abs() < 1e-3, "{x:?}");
+        let mut x = x;
+        for k in 1..1000 {
+            x = e.update(&frame(k, 0, 0, zero + 0.01));
+        }
+        // Tilted 0.01 rad past the balance point: θ̂ converges to 0.01.
+        assert!((x[1] - 0.01).abs() < 1e-3, "{x:?}");
     }
 }

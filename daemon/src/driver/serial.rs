@@ -243,6 +243,7 @@ impl SerialDriver {
             gyro_radps_per_lsb: d.gyro_dps_per_lsb.to_radians(),
             gyro_bias_radps: d.gyro_bias_dps.to_radians(),
             accel_tau_s: d.accel_tau_s,
+            pitch_zero_rad: d.pitch_zero_deg.to_radians(),
             period_s: 1.0 / cfg.loop_.rate_hz,
         };
         let shared = Arc::new(Shared {

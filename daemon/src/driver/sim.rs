@@ -26,6 +26,7 @@ impl SimDriver {
             theta0_deg: s.theta0_deg,
             linear_noise_sigma_deg: s.process_noise_deg,
             measurement_noise_deg: s.measurement_noise_deg,
+            pitch_offset_deg: s.pitch_offset_deg,
             estimate: match s.estimate {
                 EstimateKind::Sensors => sim::Estimate::Sensors,
                 EstimateKind::Ideal => sim::Estimate::Ideal,
