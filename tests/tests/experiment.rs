@@ -107,7 +107,15 @@ fn an_experiment_on_the_running_daemon_switches_its_controller_and_records_the_s
     assert!(c["phi"].last().unwrap() > &1.0, "{:?}", c["phi"].last());
 
     // The simulation of a running daemon is its config's: those options need --lockstep.
-    for flag in ["--noise-deg", "--excite-v", "--seed"] {
+    for flag in [
+        "--noise-deg",
+        "--excite-v",
+        "--seed",
+        "--plant",
+        "--estimate",
+        "--pitch-offset-deg",
+        "--process-noise-deg",
+    ] {
         let o = w
             .poise()
             .args(["experiment", "--controller", "lqr", flag, "1"])

@@ -20,7 +20,7 @@ pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), String>
         params: vec!["ts=0.6".into()],
         scenario: "thesis-tracking".into(),
         duration: seconds,
-        plant: "linear".into(),
+        plant: Some("linear".into()),
         estimate: None,
         noise_deg: Some(0.5),
         process_noise_deg: None,

@@ -35,9 +35,9 @@ pub struct ExperimentArgs {
     /// Length of the run [s] (default 40, the thesis-tracking scenario).
     #[arg(long, default_value_t = 40.0)]
     pub duration: f64,
-    /// Plant: `linear` (x⁺ = A_d x + B_d u + w) or `nonlinear`.
-    #[arg(long, default_value = "linear")]
-    pub plant: String,
+    /// Plant: `linear` (x⁺ = A_d x + B_d u + w) or `nonlinear`. Default: linear.
+    #[arg(long)]
+    pub plant: Option<String>,
     /// The controller's state estimate: `sensors` (encoders and gyro, as on the robot) or
     /// `ideal` (the true state, as a model simulation with full state measurement).
     /// Default: sensors.
@@ -112,7 +112,7 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
     cfg.ipc.prefix = format!("pe{pid}x{n}_");
     cfg.ipc.root = scratch.join("iox2").display().to_string();
     cfg.loop_.status_line = false;
-    cfg.sim.plant = match a.plant.as_str() {
+    cfg.sim.plant = match a.plant.as_deref().unwrap_or("linear") {
         "linear" => PlantKind::Linear,
         "nonlinear" => PlantKind::Nonlinear,
         other => return Err(format!("--plant {other}: expected linear or nonlinear")),
@@ -307,6 +307,7 @@ fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, String> {
         (a.noise_deg.is_some(), "--noise-deg"),
         (a.process_noise_deg.is_some(), "--process-noise-deg"),
         (a.estimate.is_some(), "--estimate"),
+        (a.plant.is_some(), "--plant"),
         (a.pitch_offset_deg.is_some(), "--pitch-offset-deg"),
         (a.excite_v.is_some(), "--excite-v"),
         (a.seed.is_some(), "--seed"),
@@ -409,7 +410,11 @@ pub fn run(t: &Target, json_out: bool, a: ExperimentArgs) -> Result<(), String> 
         "{} {} on the {} plant, {} s{}: K = [{}]",
         a.controller,
         a.params.join(" "),
-        a.plant,
+        if a.lockstep {
+            a.plant.as_deref().unwrap_or("linear")
+        } else {
+            "daemon's"
+        },
         a.duration,
         if a.lockstep { ", lockstep" } else { "" },
         o.k.iter()
