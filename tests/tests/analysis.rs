@@ -265,20 +265,32 @@ fn unexcited_data_warn_return_the_running_gain_and_refuse_apply() {
 fn an_excited_experiment_recovers_the_model_gain() {
     let w = World::new("ddexcite");
     let out = w.path("excited.csv");
-    bessel_hold(
-        &w,
-        &out,
-        &[
-            "--process-noise-deg",
-            "0.05",
-            "--excite-v",
-            "0.5",
-            "--seed",
-            "3",
-            "--duration",
-            "12",
-        ],
-    );
+    let excited = [
+        "--process-noise-deg",
+        "0.05",
+        "--excite-v",
+        "0.5",
+        "--seed",
+        "3",
+        "--duration",
+        "12",
+    ];
+    bessel_hold(&w, &out, &excited);
+    // The same run recorded as MCAP gives the same design to the last bit.
+    let mcap = w.path("excited.mcap");
+    bessel_hold(&w, &mcap, &excited);
+    let design = |data: &Path| {
+        let o = tune_dd(&w, data, "1:11", &["--method", "sysid", "--state", "true"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r = parse_json(&o);
+        (
+            floats(&r["k"]),
+            r["mre"].as_f64().unwrap(),
+            r["excitation"].clone(),
+        )
+    };
+    let (from_csv, from_mcap) = (design(&out), design(&mcap));
+    assert_eq!(from_csv, from_mcap);
     // The plant truth (recorded as x_true) with the motor-model prefilter: the sensor
     // model's estimate (φ̇ differenced from a 161 count/rad encoder) does not obey the
     // model, see the notes.
