@@ -160,15 +160,16 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
     };
     cfg.reference.value_rad = 0.0;
     cfg.safety.arm_at_start = true;
-    // The supervisor judges "near upright" on θ̂, which the offset moves: arm within the
-    // usual band around the offset, as a robot held at its balance point reads.
-    cfg.safety.arm_max_deg += cfg.sim.pitch_offset_deg.abs();
     cfg.validate().map_err(|e| {
         e.replace("sim.measurement_noise_deg", "--noise-deg")
             .replace("sim.process_noise_deg", "--process-noise-deg")
             .replace("sim.pitch_offset_deg", "--pitch-offset-deg")
             .replace("sim.excitation_v", "--excite-v")
     })?;
+    // The supervisor judges "near upright" on θ̂, which the offset moves: arm within the
+    // usual band around the offset, as a robot held at its balance point reads. (After
+    // validation, so a bad offset is named as such.)
+    cfg.safety.arm_max_deg += cfg.sim.pitch_offset_deg.abs();
     if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 3600.0) {
         return Err(format!("--duration {}: must be in (0, 3600] s", a.duration));
     }

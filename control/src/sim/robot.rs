@@ -221,14 +221,14 @@ impl SimulatedRobot {
             },
             tick: 0,
         };
-        robot.reading = robot.noisy(robot.sensors.last_reading(), x0);
+        robot.reading = robot.measured(robot.sensors.last_reading(), x0);
         Ok(robot)
     }
 
     /// The sensors' reading (x̂ the true `x` if the estimate is ideal) with the pitch
     /// offset and measurement noise on x̂. The sensors keep their own clean copy, so
     /// neither accumulates in the integrated θ̂.
-    fn noisy(&mut self, mut r: SensorReading, x: [f64; 4]) -> SensorReading {
+    fn measured(&mut self, mut r: SensorReading, x: [f64; 4]) -> SensorReading {
         if self.estimate == Estimate::Ideal {
             r.x_hat = x;
         }
@@ -249,7 +249,7 @@ impl SimulatedRobot {
             }
         };
         let clean = self.sensors.read(&x);
-        self.reading = self.noisy(clean, x);
+        self.reading = self.measured(clean, x);
         self.tick += 1;
         self.reading
     }
@@ -281,7 +281,7 @@ impl SimulatedRobot {
             Plant::Linear(p) => p.set_state(x),
         }
         let clean = self.sensors.reset(&self.plant.state());
-        self.reading = self.noisy(clean, self.plant.state());
+        self.reading = self.measured(clean, self.plant.state());
         self.reading
     }
 }
