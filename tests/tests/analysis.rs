@@ -225,9 +225,20 @@ fn tune_dd(w: &World, data: &Path, window: &str, extra: &[&str]) -> Output {
         .unwrap()
 }
 
-/// The window of the first `t` transitions from 1 s on.
-fn first_transitions(t: usize) -> String {
-    format!("1:{}", 1.0 + (t as f64 + 0.5) * 0.01)
+/// `tune dd` over the first T = 100, 300, 1 000 transitions from 1 s on: the JSON of each.
+fn over_transitions(w: &World, data: &Path, extra: &[&str]) -> Vec<Value> {
+    [100, 300, 1000]
+        .iter()
+        .map(|&t| {
+            let window = format!("1:{}", 1.0 + (t as f64 + 0.5) * 0.01);
+            let o = tune_dd(w, data, &window, extra);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            let r = parse_json(&o);
+            assert_eq!(r["transitions"], t, "{r}");
+            eprintln!("T = {t}: MRE = {}, K = {}", r["mre"], r["k"]);
+            r
+        })
+        .collect()
 }
 
 #[test]
@@ -294,24 +305,11 @@ fn an_excited_experiment_recovers_the_model_gain() {
     // The plant truth (recorded as x_true) with the motor-model prefilter: the sensor
     // model's estimate (φ̇ differenced from a 161 count/rad encoder) does not obey the
     // model, see the notes.
-    for t in [100, 300, 1000] {
-        let o = tune_dd(
-            &w,
-            &out,
-            &first_transitions(t),
-            &["--method", "place", "--state", "true"],
-        );
-        assert!(o.status.success());
-        let r = parse_json(&o);
-        assert_eq!(r["transitions"], t, "{r}");
+    let runs = over_transitions(&w, &out, &["--method", "place", "--state", "true"]);
+    for (r, bound) in runs.iter().zip([0.12, 0.12, 0.05]) {
         assert_eq!(r["excitation"]["running_controller_only"], false, "{r}");
         assert_eq!(r["stable_on_model"], true, "{r}");
-        let mre = r["mre"].as_f64().unwrap();
-        eprintln!("T = {t}: MRE = {mre:.4}, K = {}", r["k"]);
-        assert!(
-            mre < if t == 1000 { 0.05 } else { 0.12 },
-            "T = {t}: MRE {mre}"
-        );
+        assert!(r["mre"].as_f64().unwrap() < bound, "{r}");
     }
 }
 
@@ -340,21 +338,10 @@ fn measurement_noise_on_the_state_biases_but_does_not_break_dd() {
             "12",
         ],
     );
-    let mut by_t = Vec::new();
-    for t in [100, 300, 1000] {
-        let o = tune_dd(
-            &w,
-            &out,
-            &first_transitions(t),
-            &["--method", "sysid", "--prefilter", "motor"],
-        );
-        assert!(o.status.success());
-        let r = parse_json(&o);
-        assert_eq!(r["transitions"], t, "{r}");
-        let mre = r["mre"].as_f64().unwrap();
-        eprintln!("measurement noise, T = {t}: MRE = {mre:.4}, K = {}", r["k"]);
-        by_t.push(mre);
-    }
+    let by_t: Vec<f64> = over_transitions(&w, &out, &["--method", "sysid", "--prefilter", "motor"])
+        .iter()
+        .map(|r| r["mre"].as_f64().unwrap())
+        .collect();
     // Measured (seed 4): 0.0087, 0.0195, 0.0220; over seeds 1–10 the largest were 0.26,
     // 0.20 and 0.081 at T = 100, 300, 1 000. Data that show only the running controller
     // give back the Bessel-0.6 gain, 0.23 off the ITAE-1 one: the T = 1 000 bound fails
