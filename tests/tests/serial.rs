@@ -55,6 +55,19 @@ impl Fakebot {
         writeln!(self.stdin, "{cmd}").expect("fakebot stdin");
         self.stdin.flush().unwrap();
     }
+
+    /// `quit`, then wait for the exit: the truth file is flushed and whole only then.
+    fn quit(&mut self) {
+        self.send("quit");
+        let t0 = Instant::now();
+        while self.child.try_wait().expect("fakebot wait").is_none() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "fakebot did not quit"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
 }
 
 impl Drop for Fakebot {
@@ -138,7 +151,7 @@ fn balance_run(plugin: &str, params: &str, paced: bool, seed: u64) -> String {
     std::thread::sleep(Duration::from_secs(60));
     let st = status(&w);
     let st_ok = d.stop();
-    bot.send("quit");
+    bot.quit();
     assert!(
         st_ok.success(),
         "{plugin}: poised failed:\n{}",
