@@ -39,6 +39,10 @@ impl ArmRefusal {
     /// The reason in words, for the log and the reply; `arm_max_deg` is the limit.
     pub fn describe(&self, arm_max_deg: f64) -> String {
         match *self {
+            // A driver that never had a frame reports the largest age.
+            ArmRefusal::StaleSensor {
+                age_ticks: u32::MAX,
+            } => "the sensor is stale (no frame yet)".into(),
             ArmRefusal::StaleSensor { age_ticks } => {
                 format!("the sensor is stale (no fresh frame for {age_ticks} ticks)")
             }
@@ -310,6 +314,10 @@ mod tests {
             why.describe(5.0),
             "the sensor is stale (no fresh frame for 6 ticks)"
         );
+        let never = ArmRefusal::StaleSensor {
+            age_ticks: u32::MAX,
+        };
+        assert_eq!(never.describe(5.0), "the sensor is stale (no frame yet)");
         s.request_arm();
         let v = s.check(8, &[f64::NAN, 0.0, 0.0, 0.0], 0, OK);
         assert!(matches!(
