@@ -198,6 +198,16 @@ mod tests {
     }
 
     #[test]
+    fn the_firmware_columns_come_first_as_the_log_reader_names_them() {
+        // One list for the firmware's columns: what `poise_control::log` reads is what
+        // our CSV starts with, so its readers (and MATLAB scripts) take both.
+        assert_eq!(
+            COLUMNS[..poise_control::log::FIELDS.len()],
+            poise_control::log::FIELDS
+        );
+    }
+
+    #[test]
     fn rows_read_back_bit_for_bit() {
         let mut buf = Vec::new();
         writeln!(buf, "{}", header()).unwrap();
