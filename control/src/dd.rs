@@ -481,7 +481,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_distr::StandardNormal;
 
-    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/balboa/");
+    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/balboa/");
 
     fn c(re: f64, im: f64) -> Complex64 {
         Complex64::new(re, im)

@@ -1,6 +1,6 @@
 //! Reader for the reference firmware's log format: one line per 10 ms tick, no header, LF,
 //! 8 comma-separated fields `millis, phi, theta, phi_dot, theta_dot, ua, ref, tag`
-//! (see `shared/data/balboa/README.md`). The logs end with the robot falling over; the
+//! (see `data/balboa/README.md`). The logs end with the robot falling over; the
 //! reader keeps every line, choosing the window is the caller's business.
 
 use std::fmt;
@@ -182,7 +182,7 @@ pub fn parse_log(reader: impl BufRead, name: &str) -> Result<FirmwareLog, LogErr
 mod tests {
     use super::*;
 
-    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/balboa/");
+    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/balboa/");
 
     fn parse(s: &str) -> Result<FirmwareLog, LogError> {
         parse_log(s.as_bytes(), "t.txt")

@@ -131,7 +131,7 @@ mod tests {
     use crate::log::read_log;
     use std::path::Path;
 
-    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/balboa/");
+    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/balboa/");
 
     /// Round to 2 significant digits, as the reference work reports.
     fn sig2(v: f64) -> f64 {

@@ -52,9 +52,10 @@ pub fn bin_dir() -> &'static Path {
     })
 }
 
-pub fn the_shared_data(file: &str) -> PathBuf {
+/// A real-robot log of the reference study, kept in the project (`data/balboa/`).
+pub fn balboa_log(file: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data/balboa")
+        .join("../data/balboa")
         .join(file)
 }
 

@@ -3,7 +3,7 @@
 //! running-controller case on an unexcited lockstep run, recovery of the model gain from an
 //! excited one, `poise report` on the real tracking log (figures and plots), and a sweep.
 
-use poise_tests::{World, parse_json, the_shared_data};
+use poise_tests::{World, parse_json, balboa_log};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -43,7 +43,7 @@ fn tune_dd_on_the_real_log_agrees_with_numpy_to_1e_6() {
         return;
     }
     let w = World::new("ddcheck");
-    let log = the_shared_data("itae_1.0_excited.txt");
+    let log = balboa_log("itae_1.0_excited.txt");
     for prefilter in ["coulomb", "none", "motor"] {
         let py = Command::new("python3")
             .arg(repo().join("tools/scripts/dd_check.py"))
@@ -134,7 +134,7 @@ fn tune_dd_on_the_real_log_agrees_with_numpy_to_1e_6() {
 #[test]
 fn apply_of_a_gain_the_model_calls_unstable_is_refused() {
     let w = World::new("ddrefuse");
-    let log = the_shared_data("itae_1.0_excited.txt");
+    let log = balboa_log("itae_1.0_excited.txt");
     for extra in [&["--apply"][..], &["--apply", "--force"], &["--trial", "3"]] {
         let out = w
             .poise()
@@ -389,7 +389,7 @@ fn the_simulated_tracking_run_with_the_robots_pitch_offset_matches_the_real_one(
 #[test]
 fn report_of_the_real_tracking_run_gives_the_reference_figures_and_plots() {
     let w = World::new("report");
-    let log = the_shared_data("bessel_0.6_tracking.txt");
+    let log = balboa_log("bessel_0.6_tracking.txt");
     let (ok, m) = w.poise_json(&["report", log.to_str().unwrap(), "--window", "0:40"]);
     assert!(ok, "{m}");
     assert_eq!(m["samples"], 3985);

@@ -337,7 +337,7 @@ fn every_bad_request_is_refused_with_its_reason_and_changes_nothing() {
     d.stop();
 }
 
-/// A firmware-format log (see shared/data/balboa/README.md) of an excited lockstep run:
+/// A firmware-format log (see data/balboa/README.md) of an excited lockstep run:
 /// the data the DD plugin designs from. It logs the simulated plant's true state: from the
 /// daemon's estimate, whose φ̇ is a differenced 161 ticks/rad encoder (steps of 1.6 rad/s),
 /// every DD design of this run is unstable on the model and refused.

@@ -123,7 +123,7 @@ mod tests {
 
     fn data(file: &str) -> std::path::PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../shared/data/balboa")
+            .join("../data/balboa")
             .join(file)
     }
 
