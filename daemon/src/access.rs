@@ -11,7 +11,7 @@
 //! This keeps lab members who may watch from changing gains; it is not a boundary against a
 //! local user who writes forged request headers into the (world-writable) shared memory.
 
-use crate::config::{ControlAccess, ControlSection};
+use poise_engine::config::{ControlAccess, ControlSection};
 use poise_ipc::{ControlKind, ControlRequest};
 use std::ffi::CString;
 

@@ -7,10 +7,10 @@
 //! asks for something that does not work.
 
 use crate::access::Access;
-use crate::config::{Config, DriverKind};
-use crate::controllers::{self, parse_pairs};
-use crate::model::Models;
-use crate::validate::check_gains;
+use poise_engine::config::{Config, DriverKind};
+use poise_engine::controllers::{self, parse_pairs};
+use poise_engine::model::Models;
+use poise_engine::validate::check_gains;
 
 /// Check `cfg` (already parsed and range-checked); the lines describe what it would run.
 pub fn check(cfg: &Config) -> Result<Vec<String>, String> {
@@ -20,7 +20,7 @@ pub fn check(cfg: &Config) -> Result<Vec<String>, String> {
     )];
     match cfg.driver.kind {
         DriverKind::Sim => {
-            crate::driver::sim::SimDriver::new(cfg).map_err(|e| format!("driver: {e}"))?;
+            poise_engine::driver::sim::SimDriver::new(cfg).map_err(|e| format!("driver: {e}"))?;
             notes.push(format!(
                 "driver sim ({:?} plant, seed {})",
                 cfg.sim.plant, cfg.sim.seed

@@ -3,15 +3,15 @@
 //! control server, the gains and stats publishers and the status line.
 
 use crate::access::Access;
-use crate::config::{Config, DriverKind};
-use crate::controllers::{self, NoController, parse_pairs};
-use crate::driver::Driver;
-use crate::engine::{ControllerSlot, Engine, EngineParts, GainSlot, Mailbox, SampleSink};
-use crate::model::Models;
 use crate::service::{Service, limits_of};
 use crate::systemd::Systemd;
-use crate::validate::check_gains;
 use crossbeam_queue::ArrayQueue;
+use poise_engine::config::{Config, DriverKind};
+use poise_engine::controllers::{self, NoController, parse_pairs};
+use poise_engine::driver::Driver;
+use poise_engine::engine::{ControllerSlot, Engine, EngineParts, GainSlot, Mailbox, SampleSink};
+use poise_engine::model::Models;
+use poise_engine::validate::check_gains;
 use poise_ipc::{GainSource, IpcConfig, StateSample};
 use poise_plugin::PoiseGains;
 use std::io::{IsTerminal, Write};
@@ -177,11 +177,20 @@ pub fn ipc_config(cfg: &Config) -> IpcConfig {
 /// The configured driver, and for a serial one the handle on its link (status, pacing).
 fn make_driver(
     cfg: &Config,
-) -> Result<(Box<dyn Driver>, Option<crate::driver::serial::SerialHandle>), String> {
+) -> Result<
+    (
+        Box<dyn Driver>,
+        Option<poise_engine::driver::serial::SerialHandle>,
+    ),
+    String,
+> {
     match cfg.driver.kind {
-        DriverKind::Sim => Ok((Box::new(crate::driver::sim::SimDriver::new(cfg)?), None)),
+        DriverKind::Sim => Ok((
+            Box::new(poise_engine::driver::sim::SimDriver::new(cfg)?),
+            None,
+        )),
         DriverKind::Serial => {
-            let d = crate::driver::serial::SerialDriver::new(cfg)?;
+            let d = poise_engine::driver::serial::SerialDriver::new(cfg)?;
             let h = d.handle();
             Ok((Box::new(d), Some(h)))
         }
@@ -190,7 +199,7 @@ fn make_driver(
 
 /// Give the robot's link a moment before the first tick, so arming at start does not meet
 /// an empty sensor slot (the supervisor would refuse it as stale).
-fn wait_first_frame(serial: &crate::driver::serial::SerialHandle) {
+fn wait_first_frame(serial: &poise_engine::driver::serial::SerialHandle) {
     let t0 = Instant::now();
     while serial.frames_ok() == 0 && t0.elapsed() < Duration::from_secs(5) {
         std::thread::sleep(Duration::from_millis(10));
@@ -433,7 +442,7 @@ fn initial_controller(
 pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, String> {
     let models = Models::from_config(&cfg);
     let ipc = ipc_config(&cfg);
-    for w in crate::rt::setup_process(&cfg.realtime) {
+    for w in poise_engine::rt::setup_process(&cfg.realtime) {
         tracing::warn!("{w}");
     }
     let (controller, k, controller_ok) = initial_controller(&cfg, &models)?;
@@ -566,11 +575,11 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, String> {
     let rt = std::thread::Builder::new()
         .name("poise-rt".into())
         .spawn(move || -> (u64, u64, u64, Option<BenchFigures>) {
-            for w in crate::rt::setup_thread(&rt_cfg) {
+            for w in poise_engine::rt::setup_thread(&rt_cfg) {
                 tracing::warn!("{w}");
             }
             if let Some(link) = paced {
-                crate::run::run_paced(
+                poise_engine::run::run_paced(
                     &mut engine,
                     &rt_mailbox,
                     period_ns,
@@ -579,7 +588,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, String> {
                     &link,
                 );
             } else if lossless {
-                crate::run::run_lockstep(
+                poise_engine::run::run_lockstep(
                     &mut engine,
                     &rt_mailbox,
                     period_ns,
@@ -587,7 +596,13 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, String> {
                     &mut sink,
                 );
             } else {
-                crate::run::run_realtime(&mut engine, &rt_mailbox, period_ns, max_ticks, &mut sink);
+                poise_engine::run::run_realtime(
+                    &mut engine,
+                    &rt_mailbox,
+                    period_ns,
+                    max_ticks,
+                    &mut sink,
+                );
             }
             rt_done.store(true, Ordering::Release);
             sink.publisher.unpark();

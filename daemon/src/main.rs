@@ -2,9 +2,9 @@
 //! simulated Balboa balanced by the LQR plugin — with a live status line.
 
 use clap::Parser;
-use poise_daemon::Config;
 use poise_daemon::daemon::{RunOptions, install_signal_handlers, run};
 use poise_daemon::reload::ConfigSource;
+use poise_engine::Config;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -52,7 +52,7 @@ fn main() -> ExitCode {
     let args = Args::parse();
     poise_daemon::logging::init();
     if args.print_config {
-        print!("{}", poise_daemon::config::DEFAULT_TOML);
+        print!("{}", poise_engine::config::DEFAULT_TOML);
         return ExitCode::SUCCESS;
     }
     if let Some(path) = &args.check_config {
@@ -90,7 +90,7 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    match poise_daemon::run::stall_from_env() {
+    match poise_engine::run::stall_from_env() {
         Ok(Some(k)) => {
             tracing::warn!("POISE_TEST_STALL_AT_TICK: the loop stops at tick {k} (test only)")
         }

@@ -6,9 +6,9 @@
 //! the new gains fail the model check — is logged and changes nothing: the loop runs on.
 
 use crate::access::Access;
-use crate::config::{Config, ConfigError};
 use crate::service::{Service, limits_of};
-use crate::validate::check_gains;
+use poise_engine::config::{Config, ConfigError};
+use poise_engine::validate::check_gains;
 use std::path::PathBuf;
 
 /// Where the configuration comes from, with the command-line overrides laid over it, so a
@@ -272,9 +272,10 @@ mod tests {
         assert!(diff(&a, &b).is_empty());
         b.loop_.rate_hz = 200.0;
         b.controller.gains = Some(vec![1.0, 2.0, 3.0, 4.0]);
-        b.controller
-            .params
-            .insert("cost_factor".into(), crate::config::ParamValue::Float(2.0));
+        b.controller.params.insert(
+            "cost_factor".into(),
+            poise_engine::config::ParamValue::Float(2.0),
+        );
         let keys: Vec<String> = diff(&a, &b).into_iter().map(|c| c.key).collect();
         assert_eq!(
             keys,

@@ -3,13 +3,13 @@
 //! events into replies, published gain sets, statistics and log lines, and drops what the
 //! tick retired.
 
-use crate::config::Config;
-use crate::controllers::{self, parse_pairs};
-use crate::engine::{Command, Event, GainSlot, Mailbox, TrialOutcome, TrialSpec};
-use crate::model::Models;
-use crate::supervisor::{Limits, Transition};
-use crate::validate::{GainCheck, check_gains};
 use poise_control::Reference;
+use poise_engine::config::Config;
+use poise_engine::controllers::{self, parse_pairs};
+use poise_engine::engine::{Command, Event, GainSlot, Mailbox, TrialOutcome, TrialSpec};
+use poise_engine::model::Models;
+use poise_engine::supervisor::{Limits, Transition};
+use poise_engine::validate::{GainCheck, check_gains};
 use poise_ipc::{
     ControlKind, ControlReply, ControlRequest, ControlStatus, GainSet, GainSource, LoopStats,
     ReferenceMode,
@@ -70,7 +70,7 @@ pub struct Service {
     /// Config reloads applied since start.
     pub reloads: u32,
     /// The serial link's counters, reported by `status` (serial driver only).
-    pub serial: Option<crate::driver::serial::SerialHandle>,
+    pub serial: Option<poise_engine::driver::serial::SerialHandle>,
 }
 
 impl Service {
@@ -640,8 +640,8 @@ impl Service {
     /// What the daemon runs with, as `key=value` lines (the text of a status reply).
     pub fn runs_with(&self) -> String {
         let driver = match self.cfg.driver.kind {
-            crate::config::DriverKind::Sim => "sim".to_string(),
-            crate::config::DriverKind::Serial => format!("serial {}", self.cfg.driver.path),
+            poise_engine::config::DriverKind::Sim => "sim".to_string(),
+            poise_engine::config::DriverKind::Serial => format!("serial {}", self.cfg.driver.path),
         };
         format!(
             "instance={}\nconfig={}\nreloads={}\ndriver={driver}\nrate_hz={}\nplugin_dir={}\ncontrol_access={:?}\npid={}\n",

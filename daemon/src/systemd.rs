@@ -5,7 +5,7 @@
 //! a one-line `STATUS=`, `RELOADING=1` around a config reload and `STOPPING=1` at shutdown.
 //! Everything here runs on the service thread; the tick only updates `Mailbox::last_tick`.
 
-use crate::engine::Mailbox;
+use poise_engine::engine::Mailbox;
 use std::os::unix::net::{SocketAddr, UnixDatagram};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -244,7 +244,10 @@ impl Systemd {
 
     /// A reload begins (`Type=notify-reload` wants the monotonic time with it).
     pub fn reloading(&mut self) {
-        let msg = format!("RELOADING=1\nMONOTONIC_USEC={}", crate::rt::now_ns() / 1000);
+        let msg = format!(
+            "RELOADING=1\nMONOTONIC_USEC={}",
+            poise_engine::rt::now_ns() / 1000
+        );
         self.send(&msg);
     }
 

@@ -4,14 +4,14 @@
 //! arriving through the mailbox. Its own test binary, so no other test allocates meanwhile.
 
 use crossbeam_queue::ArrayQueue;
-use poise_daemon::Config;
-use poise_daemon::controllers::InProcess;
 use poise_daemon::daemon::QueueSink;
-use poise_daemon::driver::sim::SimDriver;
-use poise_daemon::engine::{
+use poise_daemon::service::limits_of;
+use poise_engine::Config;
+use poise_engine::controllers::InProcess;
+use poise_engine::driver::sim::SimDriver;
+use poise_engine::engine::{
     Command, ControllerSlot, Engine, EngineParts, Event, GainSlot, Mailbox, TrialSpec, Wake,
 };
-use poise_daemon::service::limits_of;
 use poise_ipc::GainSource;
 use poise_plugin::{Controller, Params, PoiseGains, StateFeedback};
 use std::alloc::{GlobalAlloc, Layout, System};

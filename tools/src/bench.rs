@@ -5,8 +5,8 @@
 //! `poise bench swap` (in `bench_swap.rs`): the latency of a gain swap.
 
 use clap::Subcommand;
-use poise_daemon::Config;
 use poise_daemon::daemon::{RunOptions, run as run_daemon};
+use poise_engine::Config;
 use serde_json::json;
 use std::process::{Command, Stdio};
 

@@ -10,7 +10,7 @@ use crate::bench::{Figures, percentiles};
 use crate::client::Target;
 use poise_control::BalboaParams;
 use poise_control::design::{Method, Spec, design};
-use poise_daemon::rt::now_ns;
+use poise_engine::rt::now_ns;
 use poise_ipc::{ControlRequest, IpcConfig, StateSubscriber};
 use serde_json::json;
 use std::collections::HashMap;

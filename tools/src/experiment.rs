@@ -12,7 +12,7 @@ use crate::recording::{Format, Recording};
 use crate::report::{metrics_json, print_metrics, recording_metrics};
 use clap::Args;
 use poise_control::Window;
-use poise_daemon::config::{Config, EstimateKind, ParamValue, PlantKind};
+use poise_engine::config::{Config, EstimateKind, ParamValue, PlantKind};
 use poise_ipc::{
     ControlRequest, GainSet, GainSource, ReferenceCommand, ReferenceMode, StateSample,
 };
@@ -150,8 +150,8 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
         .collect();
     cfg.controller.gains = None;
     cfg.reference.mode = match a.scenario.as_str() {
-        "thesis-tracking" => poise_daemon::config::ReferenceKind::ThesisTracking,
-        "hold" => poise_daemon::config::ReferenceKind::Hold,
+        "thesis-tracking" => poise_engine::config::ReferenceKind::ThesisTracking,
+        "hold" => poise_engine::config::ReferenceKind::Hold,
         other => {
             return Err(format!(
                 "--scenario {other}: expected thesis-tracking or hold"
@@ -185,9 +185,9 @@ pub fn run_lockstep(a: &ExperimentArgs) -> Result<Outcome, String> {
     let cfg = lockstep_config(a, scratch.path())?;
     // Load the controller first, so a bad name or parameter is an error here rather than
     // a daemon that runs disarmed with no controller.
-    let models = poise_daemon::model::Models::from_config(&cfg);
-    let pairs = poise_daemon::controllers::parse_pairs(&cfg.controller.params_text())?;
-    let loaded = poise_daemon::controllers::load(
+    let models = poise_engine::model::Models::from_config(&cfg);
+    let pairs = poise_engine::controllers::parse_pairs(&cfg.controller.params_text())?;
+    let loaded = poise_engine::controllers::load(
         &cfg.plugin_dir(),
         &cfg.controller.plugin,
         &pairs,

@@ -1,0 +1,21 @@
+//! `poise-engine` is the real-time core of poise as a library: the tick (read the driver,
+//! apply what the mailbox holds at the tick boundary, step the controller under the
+//! supervisor, write the motor command, hand the sample to a sink), the drivers (the
+//! simulated Balboa and the serial link to the real one) with their estimator, the loop
+//! statistics, the configuration types, and the runners that drive the tick — on the real
+//! clock, paced by serial frames, or in lockstep on a virtual clock. It opens no shared
+//! memory and writes no files: `poised` (poise-daemon) puts it in a process, and the `poise`
+//! tools run it in-process for lockstep experiments.
+
+pub mod config;
+pub mod controllers;
+pub mod driver;
+pub mod engine;
+pub mod model;
+pub mod rt;
+pub mod run;
+pub mod stats;
+pub mod supervisor;
+pub mod validate;
+
+pub use config::Config;
