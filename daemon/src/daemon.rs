@@ -3,17 +3,14 @@
 //! control server, the gains and stats publishers and the status line.
 
 use crate::access::Access;
-use crate::service::{Service, limits_of};
+use crate::service::Service;
 use crate::systemd::Systemd;
 use crossbeam_queue::ArrayQueue;
-use poise_engine::config::{Config, DriverKind};
-use poise_engine::controllers::{self, NoController, parse_pairs};
-use poise_engine::driver::Driver;
-use poise_engine::engine::{ControllerSlot, Engine, EngineParts, GainSlot, Mailbox, SampleSink};
-use poise_engine::model::Models;
-use poise_engine::validate::check_gains;
-use poise_ipc::{GainSource, IpcConfig, StateSample};
-use poise_plugin::PoiseGains;
+use poise_engine::build::{BuildOptions, Built, OnLoadFailure};
+use poise_engine::config::Config;
+use poise_engine::engine::{Mailbox, SampleSink};
+pub use poise_engine::stats::Percentiles;
+use poise_ipc::{IpcConfig, StateSample};
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -35,35 +32,6 @@ pub struct RunOptions {
     pub bench: bool,
     /// Where the configuration came from: what SIGHUP reloads.
     pub source: crate::reload::ConfigSource,
-}
-
-/// Loop timing of a `--bench` run [µs].
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct Percentiles {
-    pub p50: f64,
-    pub p99: f64,
-    pub p999: f64,
-    pub max: f64,
-}
-
-impl Percentiles {
-    /// Nearest-rank percentiles of `v` (sorted in place).
-    pub fn of(v: &mut [f64]) -> Percentiles {
-        v.sort_by(f64::total_cmp);
-        let q = |q: f64| {
-            if v.is_empty() {
-                f64::NAN
-            } else {
-                v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)]
-            }
-        };
-        Percentiles {
-            p50: q(0.5),
-            p99: q(0.99),
-            p999: q(0.999),
-            max: q(1.0),
-        }
-    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -154,47 +122,6 @@ fn status_summary(m: &Mailbox, s: &Service) -> String {
         s.active().gain_id,
         stats
     )
-}
-
-pub fn ipc_config(cfg: &Config) -> IpcConfig {
-    if cfg.ipc.prefix.is_empty() && cfg.ipc.root.is_empty() {
-        IpcConfig::deployed(&cfg.instance)
-    } else {
-        let root = if cfg.ipc.root.is_empty() {
-            std::env::temp_dir().join("poise-iox2")
-        } else {
-            PathBuf::from(&cfg.ipc.root)
-        };
-        let prefix = if cfg.ipc.prefix.is_empty() {
-            "poise_"
-        } else {
-            &cfg.ipc.prefix
-        };
-        IpcConfig::isolated(&cfg.instance, prefix, root)
-    }
-}
-
-/// The configured driver, and for a serial one the handle on its link (status, pacing).
-fn make_driver(
-    cfg: &Config,
-) -> Result<
-    (
-        Box<dyn Driver>,
-        Option<poise_engine::driver::serial::SerialHandle>,
-    ),
-    String,
-> {
-    match cfg.driver.kind {
-        DriverKind::Sim => Ok((
-            Box::new(poise_engine::driver::sim::SimDriver::new(cfg)?),
-            None,
-        )),
-        DriverKind::Serial => {
-            let d = poise_engine::driver::serial::SerialDriver::new(cfg)?;
-            let h = d.handle();
-            Ok((Box::new(d), Some(h)))
-        }
-    }
 }
 
 /// Give the robot's link a moment before the first tick, so arming at start does not meet
@@ -360,17 +287,10 @@ fn publisher_thread(args: PublisherArgs) -> Result<u64, String> {
             if publisher.publish(&s).is_err() {
                 errors += 1;
             }
-            if let Some(f) = &mut file {
-                // SAFETY: StateSample is #[repr(C)], Copy, with explicit padding fields only.
-                let bytes = unsafe {
-                    std::slice::from_raw_parts(
-                        (&s as *const StateSample).cast::<u8>(),
-                        std::mem::size_of::<StateSample>(),
-                    )
-                };
-                if f.write_all(bytes).is_err() {
-                    errors += 1;
-                }
+            if let Some(f) = &mut file
+                && f.write_all(bytemuck::bytes_of(&s)).is_err()
+            {
+                errors += 1;
             }
         }
         if finished && queue.is_empty() {
@@ -384,111 +304,43 @@ fn publisher_thread(args: PublisherArgs) -> Result<u64, String> {
     Ok(errors)
 }
 
-/// The starting controller: the configured plugin, or — when it cannot be loaded — no
-/// controller, disarmed, so the daemon stays up and a working one can be switched in.
-fn initial_controller(
-    cfg: &Config,
-    models: &Models,
-) -> Result<(Box<ControllerSlot>, Vec<f64>, bool), String> {
-    let pairs: Vec<(String, String)> = parse_pairs(&cfg.controller.params_text())?;
-    match controllers::load(
-        &cfg.plugin_dir(),
-        &cfg.controller.plugin,
-        &pairs,
-        cfg.controller.gains.as_deref(),
-        models,
-        1,
-    ) {
-        Ok(l) => {
-            let check =
-                check_gains(&l.k, models, &cfg.safety, cfg.controller.force).map_err(|e| {
-                    format!(
-                        "controller.gains of plugin `{}`: {e}",
-                        cfg.controller.plugin
-                    )
-                })?;
-            tracing::info!(
-                "controller {} with K = {:?} ({}), closed-loop |z|max = {:.4}",
-                l.slot.name,
-                l.k,
-                if l.designed {
-                    "designed by the plugin"
-                } else {
-                    "from the config"
-                },
-                check.spectral_radius
-            );
-            Ok((l.slot, l.k, true))
-        }
-        Err(e) => {
-            tracing::error!(
-                "controller `{}` could not be loaded: {e}; running with no controller, disarmed",
-                cfg.controller.plugin
-            );
-            Ok((
-                Box::new(ControllerSlot {
-                    stepper: Box::new(NoController),
-                    id: 1,
-                    name: "none".into(),
-                }),
-                vec![0.0; 4],
-                false,
-            ))
-        }
-    }
-}
-
 /// Run the daemon until `opts.duration_s` elapses or a signal arrives.
 pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, String> {
-    let models = Models::from_config(&cfg);
-    let ipc = ipc_config(&cfg);
+    let ipc = cfg.ipc.ipc_config(&cfg.instance);
     for w in poise_engine::rt::setup_process(&cfg.realtime) {
         tracing::warn!("{w}");
     }
-    let (controller, k, controller_ok) = initial_controller(&cfg, &models)?;
-    let gains = PoiseGains::new(1, &k)?;
-    let mailbox = Mailbox::new();
+    let Built {
+        mut engine,
+        mailbox,
+        serial,
+        controller,
+        models,
+    } = poise_engine::build::build(
+        &cfg,
+        BuildOptions {
+            virtual_clock: opts.lockstep,
+            on_load_failure: OnLoadFailure::RunWithout,
+        },
+    )
+    .map_err(|e| e.to_string())?;
     let period_ns = cfg.period_ns();
-    let dt_s = period_ns as f64 * 1e-9;
-    let (driver, serial) = make_driver(&cfg)?;
     if let Some(h) = &serial {
         wait_first_frame(h);
     }
-    let mut engine = Engine::new(
+    let mut service = Service::new(
+        cfg.clone(),
         mailbox.clone(),
-        EngineParts {
-            driver,
-            controller,
-            gains: GainSlot {
-                gains,
-                source: GainSource::Config,
-            },
-            limits: limits_of(&cfg),
-            arm_at_start: cfg.safety.arm_at_start && controller_ok,
-            dt_s,
-            excitation: Some((cfg.sim.excitation_v, cfg.sim.seed)),
-            virtual_clock: opts.lockstep,
-        },
+        models,
+        &controller.name,
+        &controller.k,
     );
-    let controller_name = if controller_ok {
-        cfg.controller.plugin.clone()
-    } else {
-        "none".into()
-    };
-    let mut service = Service::new(cfg.clone(), mailbox.clone(), models, &controller_name, &k);
     service.config_source = opts.source.describe();
     let mut access = Access::from_config(&cfg.control)?;
-    let reference = cfg.reference.to_reference();
-    reference
-        .validate()
-        .map_err(|e| format!("reference: {e}"))?;
-    if reference != (poise_control::Reference::Hold { value_rad: 0.0 }) {
-        service.queue_reference(reference)?;
-    }
     service.serial = serial.clone();
     let paced = serial.filter(|_| cfg.driver.paced_by_frames && !opts.lockstep);
 
-    let max_ticks = opts.duration_s.map(|d| (d / dt_s).round() as u64);
+    let max_ticks = opts.duration_s.map(|d| cfg.ticks_in(d));
     let file = match &opts.samples_out {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).map_err(|e| format!("{}: {e}", p.display()))?,
@@ -619,7 +471,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, String> {
         cfg.instance,
         cfg.loop_.rate_hz,
         cfg.driver.kind,
-        controller_name,
+        controller.name,
         if opts.lockstep { ", lockstep" } else { "" }
     );
 
@@ -695,19 +547,19 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, String> {
 }
 
 fn latest_sample(m: &Mailbox, ticks: u64) -> StateSample {
-    let f = |i: usize| f64::from_bits(m.latest[i].load(Ordering::Acquire));
+    let l = m.latest.snapshot();
     StateSample {
         tick: ticks.saturating_sub(1),
-        x: [f(0), f(1), f(2), f(3)],
-        r_rad: f(4),
-        u_v: f(5),
-        flags: m.latest[6].load(Ordering::Acquire) as u32,
+        x: l.x,
+        r_rad: l.r_rad,
+        u_v: l.u_v,
+        flags: l.flags,
         ..Default::default()
     }
 }
 
 fn print_status(m: &Mailbox, s: &Service) {
-    let f = |i: usize| f64::from_bits(m.latest[i].load(Ordering::Acquire));
+    let l = m.latest.snapshot();
     let stats = s.last_stats.map_or(String::new(), |st| {
         format!(
             " | wake p99 {:.0} µs, overruns {}",
@@ -720,10 +572,10 @@ fn print_status(m: &Mailbox, s: &Service) {
         m.last_tick.load(Ordering::Acquire),
         if s.armed() { "ARMED   " } else { "disarmed" },
         s.active().controller,
-        f(0),
-        f(1).to_degrees(),
-        f(5),
-        f(4),
+        l.x[0],
+        l.x[1].to_degrees(),
+        l.u_v,
+        l.r_rad,
         s.active().gain_id,
         s.active()
             .values

@@ -513,7 +513,7 @@ impl Service {
         let c = req
             .reference()
             .map_err(|e| format!("malformed request: {e}"))?;
-        let current = f64::from_bits(self.mailbox.latest[4].load(Ordering::Acquire));
+        let current = self.mailbox.latest.snapshot().r_rad;
         let r = match c.mode {
             ReferenceMode::Hold => Reference::Hold {
                 value_rad: c.value_rad,
@@ -682,12 +682,6 @@ impl Service {
         self.wait_applied(request).map(|a| a.tick)
     }
 
-    /// Queue a reference for the first tick (before the loop runs; nothing waits for it).
-    pub fn queue_reference(&mut self, reference: Reference) -> Result<(), String> {
-        self.send(|request| Command::SetReference { request, reference })
-            .map(|_| ())
-    }
-
     /// Apply new supervisor limits (config reload).
     pub fn set_limits(&mut self, limits: Limits) -> Result<u64, String> {
         let request = self.send(|request| Command::SetLimits { request, limits })?;
@@ -695,12 +689,4 @@ impl Service {
     }
 }
 
-/// The supervisor limits of a configuration.
-pub fn limits_of(cfg: &Config) -> Limits {
-    Limits {
-        arm_max_rad: cfg.safety.arm_max_deg.to_radians(),
-        fall_rad: cfg.safety.fall_deg.to_radians(),
-        u_max_v: cfg.safety.u_max_v,
-        stale_ticks: cfg.driver.stale_ticks,
-    }
-}
+pub use poise_engine::build::limits_of;

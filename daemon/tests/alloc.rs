@@ -88,6 +88,7 @@ fn thousands_of_ticks_with_swaps_allocate_nothing() {
             dt_s: 0.01,
             excitation: Some((0.1, 3)),
             virtual_clock: false,
+            reference: poise_control::Reference::Hold { value_rad: 0.0 },
         },
     );
     let queue = Arc::new(ArrayQueue::new(1024));

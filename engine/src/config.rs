@@ -201,6 +201,29 @@ pub struct IpcSection {
     pub root: String,
 }
 
+impl IpcSection {
+    /// The iceoryx2 configuration of `instance` under this section: iceoryx2's global one
+    /// (as deployed) when both keys are empty, else a private one for test isolation —
+    /// prefix `poise_` and root `$TMPDIR/poise-iox2` standing in for an empty key. The
+    /// daemon and the tools (`POISE_IPC_PREFIX` / `POISE_IPC_ROOT`) derive it here alike.
+    pub fn ipc_config(&self, instance: &str) -> poise_ipc::IpcConfig {
+        if self.prefix.is_empty() && self.root.is_empty() {
+            return poise_ipc::IpcConfig::deployed(instance);
+        }
+        let root = if self.root.is_empty() {
+            std::env::temp_dir().join("poise-iox2")
+        } else {
+            PathBuf::from(&self.root)
+        };
+        let prefix = if self.prefix.is_empty() {
+            "poise_"
+        } else {
+            &self.prefix
+        };
+        poise_ipc::IpcConfig::isolated(instance, prefix, root)
+    }
+}
+
 /// The reference r(t) the loop starts with (and takes on a reload that changes it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -472,6 +495,11 @@ impl Config {
     /// The loop period [ns].
     pub fn period_ns(&self) -> u64 {
         (1e9 / self.loop_.rate_hz).round() as u64
+    }
+
+    /// The number of ticks in `duration_s` of loop time (nearest).
+    pub fn ticks_in(&self, duration_s: f64) -> u64 {
+        (duration_s / (self.period_ns() as f64 * 1e-9)).round() as u64
     }
 
     /// The plugin directory: configured, or the directory of the running executable.

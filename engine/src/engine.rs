@@ -15,7 +15,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
 /// Per-tick factor of the bumpless-transfer offset after a controller switch: e^(−1/10),
 /// a time constant of 10 ticks (0.1 s at 100 Hz), under 1 % after 50.
@@ -139,8 +139,65 @@ pub struct Mailbox {
     pub heartbeat_ns: AtomicU64,
     /// The last completed tick number.
     pub last_tick: AtomicU64,
-    /// The last sample's φ, θ, φ̇, θ̇, r, u (f64 bits) and flags, for status displays.
-    pub latest: [AtomicU64; 7],
+    /// The last sample's state, reference, command and flags, for status displays.
+    pub latest: Latest,
+}
+
+/// The last tick's figures, each in its own atomic (f64 as bits), written by the tick
+/// and read by status displays. Fields are read one by one, so a snapshot may mix two
+/// adjacent ticks: good enough for a display, not for control.
+#[derive(Debug, Default)]
+pub struct Latest {
+    phi: AtomicU64,
+    theta: AtomicU64,
+    phi_dot: AtomicU64,
+    theta_dot: AtomicU64,
+    r: AtomicU64,
+    u: AtomicU64,
+    flags: AtomicU32,
+}
+
+/// A copy of [`Latest`] as plain values.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LatestSnapshot {
+    /// State estimate [φ, θ, φ̇, θ̇] [rad, rad, rad/s, rad/s].
+    pub x: [f64; 4],
+    /// Reference r [rad].
+    pub r_rad: f64,
+    /// Applied motor command u [V].
+    pub u_v: f64,
+    /// Supervisor flags (`poise_ipc::state_flags`).
+    pub flags: u32,
+}
+
+impl Latest {
+    /// Store one tick's figures.
+    pub fn store(&self, s: &LatestSnapshot) {
+        let put = |slot: &AtomicU64, v: f64| slot.store(v.to_bits(), Ordering::Relaxed);
+        put(&self.phi, s.x[0]);
+        put(&self.theta, s.x[1]);
+        put(&self.phi_dot, s.x[2]);
+        put(&self.theta_dot, s.x[3]);
+        put(&self.r, s.r_rad);
+        put(&self.u, s.u_v);
+        self.flags.store(s.flags, Ordering::Relaxed);
+    }
+
+    /// The figures last stored.
+    pub fn snapshot(&self) -> LatestSnapshot {
+        let get = |slot: &AtomicU64| f64::from_bits(slot.load(Ordering::Acquire));
+        LatestSnapshot {
+            x: [
+                get(&self.phi),
+                get(&self.theta),
+                get(&self.phi_dot),
+                get(&self.theta_dot),
+            ],
+            r_rad: get(&self.r),
+            u_v: get(&self.u),
+            flags: self.flags.load(Ordering::Acquire),
+        }
+    }
 }
 
 impl Mailbox {
@@ -213,6 +270,8 @@ pub struct EngineParts {
     /// σ of a Gaussian excitation added to u while armed [V], and its seed.
     pub excitation: Option<(f64, u64)>,
     pub virtual_clock: bool,
+    /// The reference r(t) in force from tick 0.
+    pub reference: Reference,
 }
 
 impl Engine {
@@ -237,7 +296,7 @@ impl Engine {
             gains: Box::new(parts.gains),
             trial: None,
             supervisor,
-            reference: Reference::Hold { value_rad: 0.0 },
+            reference: parts.reference,
             reference_t0_tick: 0,
             dt_s: parts.dt_s,
             tick: 0,
@@ -563,15 +622,12 @@ impl Engine {
         ) {
             self.emit(Event::Stats(snap));
         }
-        for (slot, v) in self
-            .mailbox
-            .latest
-            .iter()
-            .zip([x[0], x[1], x[2], x[3], r, v.u_v])
-        {
-            slot.store(v.to_bits(), Ordering::Relaxed);
-        }
-        self.mailbox.latest[6].store(f as u64, Ordering::Relaxed);
+        self.mailbox.latest.store(&LatestSnapshot {
+            x,
+            r_rad: r,
+            u_v: v.u_v,
+            flags: f,
+        });
         self.mailbox.last_tick.store(self.tick, Ordering::Release);
         self.mailbox
             .heartbeat_ns

@@ -7,10 +7,12 @@
 //! memory and writes no files: `poised` (poise-daemon) puts it in a process, and the `poise`
 //! tools run it in-process for lockstep experiments.
 
+pub mod build;
 pub mod config;
 pub mod controllers;
 pub mod driver;
 pub mod engine;
+pub mod lockstep;
 pub mod model;
 pub mod rt;
 pub mod run;

@@ -97,3 +97,37 @@ mod tests {
         assert_eq!(got[1].total.histogram.iter().sum::<u64>(), 200);
     }
 }
+
+/// Nearest-rank percentiles of a set of timings (the rule of `poised --bench` and
+/// `poise bench`), in the unit of the values given.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// 99.9th percentile.
+    pub p999: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Percentiles {
+    /// Nearest-rank percentiles of `v` (sorted in place); NaN for an empty slice.
+    pub fn of(v: &mut [f64]) -> Percentiles {
+        v.sort_by(f64::total_cmp);
+        let q = |q: f64| {
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)]
+            }
+        };
+        Percentiles {
+            p50: q(0.5),
+            p99: q(0.99),
+            p999: q(0.999),
+            max: q(1.0),
+        }
+    }
+}

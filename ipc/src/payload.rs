@@ -59,7 +59,7 @@ pub mod state_flags {
 }
 
 /// One tick of the loop, published on `poise/<instance>/state`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("poise::StateSample::v1")]
 #[repr(C)]
 pub struct StateSample {
@@ -160,7 +160,7 @@ impl TryFrom<u32> for GainSource {
 
 /// The active gain set, published on `poise/<instance>/gains` with history 1 so a late
 /// subscriber gets the current one at once.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("poise::GainSet::v1")]
 #[repr(C)]
 pub struct GainSet {
@@ -294,7 +294,9 @@ pub fn latency_bucket(latency_ns: i64) -> usize {
 }
 
 /// Loop timing over one span of ticks (a window, or since start).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("poise::LoopWindow::v1")]
 #[repr(C)]
 pub struct LoopWindow {
@@ -346,7 +348,9 @@ impl LoopWindow {
 }
 
 /// Loop statistics, published on `poise/<instance>/stats` about once a second.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("poise::LoopStats::v1")]
 #[repr(C)]
 pub struct LoopStats {

@@ -274,9 +274,7 @@ pub fn read_samples(path: &Path) -> Vec<StateSample> {
     );
     bytes
         .chunks_exact(size)
-        // SAFETY: StateSample is #[repr(C)] plain data; every bit pattern of its fields is
-        // valid, and read_unaligned copes with the Vec<u8>'s alignment.
-        .map(|c| unsafe { std::ptr::read_unaligned(c.as_ptr().cast::<StateSample>()) })
+        .map(bytemuck::pod_read_unaligned::<StateSample>)
         .collect()
 }
 

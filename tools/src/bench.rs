@@ -1,11 +1,10 @@
-//! `poise bench loop`: the daemon itself (`poise_daemon::daemon::run` on the embedded
-//! default — simulated robot, LQR plugin, shared memory) run in real time for a while, its
+//! `poise bench loop`: the daemon itself (`poised --bench` on the embedded default —
+//! simulated robot, LQR plugin, shared memory) run in real time for a while, its
 //! wake-up latency percentiles and overruns printed next to those of `cyclictest`
 //! (rt-tests) measured over the same seconds, when it is installed.
 //! `poise bench swap` (in `bench_swap.rs`): the latency of a gain swap.
 
 use clap::Subcommand;
-use poise_daemon::daemon::{RunOptions, run as run_daemon};
 use poise_engine::Config;
 use serde_json::json;
 use std::process::{Command, Stdio};
@@ -74,7 +73,7 @@ pub struct Figures {
 
 pub(crate) fn percentiles(mut v: Vec<f64>, overruns: Option<u64>) -> Figures {
     // The same nearest-rank rule as `poised --bench`.
-    let p = poise_daemon::daemon::Percentiles::of(&mut v);
+    let p = poise_engine::stats::Percentiles::of(&mut v);
     Figures {
         samples: v.len() as u64,
         p50_us: p.p50,
@@ -182,32 +181,48 @@ pub fn run(t: &crate::client::Target, json_out: bool, cmd: BenchCmd) -> Result<(
             .ok()
     };
 
-    // A private instance and iceoryx2 configuration: a running daemon is not disturbed.
-    cfg.instance = format!("bench-{}", std::process::id());
-    cfg.ipc.prefix = format!("pb{}_", std::process::id());
-    cfg.ipc.root = std::env::temp_dir()
-        .join(format!("poise-bench-{}", std::process::id()))
-        .display()
-        .to_string();
-    cfg.loop_.status_line = false;
-    let summary = run_daemon(
-        cfg.clone(),
-        RunOptions {
-            duration_s: Some(seconds),
-            bench: true,
-            ..RunOptions::default()
-        },
-    )?;
-    let _ = poise_daemon::daemon::ipc_config(&cfg).remove_private_shm();
-    let _ = std::fs::remove_dir_all(&cfg.ipc.root);
-    let b = summary.bench.ok_or("the run kept no timing")?;
+    // poised itself, with a private instance and iceoryx2 configuration (a running daemon
+    // is not disturbed), from a config file that sets only what differs from the default.
+    let pid = std::process::id();
+    let root = std::env::temp_dir().join(format!("poise-bench-{pid}"));
+    std::fs::create_dir_all(&root).map_err(|e| format!("{}: {e}", root.display()))?;
+    cfg.instance = format!("bench-{pid}");
+    cfg.ipc.prefix = format!("pb{pid}_");
+    cfg.ipc.root = root.join("iox2").display().to_string();
+    let cfg_path = root.join("poised.toml");
+    let text = format!(
+        "instance = {:?}\n[loop]\nrate_hz = {rate:?}\nstatus_line = false\n[ipc]\nprefix = {:?}\nroot = {:?}\n",
+        cfg.instance, cfg.ipc.prefix, cfg.ipc.root
+    );
+    std::fs::write(&cfg_path, text).map_err(|e| format!("{}: {e}", cfg_path.display()))?;
+    let out = Command::new(crate::bench_record::poised_path()?)
+        .arg("--config")
+        .arg(&cfg_path)
+        .args(["--quiet", "--bench", &seconds.to_string()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .output()
+        .map_err(|e| format!("poised: {e}"));
+    let _ = cfg.ipc.ipc_config(&cfg.instance).remove_private_shm();
+    let _ = std::fs::remove_dir_all(&root);
+    let out = out?;
+    if !out.status.success() {
+        return Err(format!("poised --bench failed ({})", out.status));
+    }
+    let b: serde_json::Value = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .ok_or("poised --bench printed no timing")?;
+    let lat = &b["wake_latency_us"];
+    let num = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
     let ours = Figures {
-        samples: b.ticks,
-        p50_us: b.wake_latency_us.p50,
-        p99_us: b.wake_latency_us.p99,
-        p999_us: b.wake_latency_us.p999,
-        max_us: b.wake_latency_us.max,
-        overruns: Some(b.overruns),
+        samples: b["ticks"].as_u64().unwrap_or(0),
+        p50_us: num(&lat["p50"]),
+        p99_us: num(&lat["p99"]),
+        p999_us: num(&lat["p999"]),
+        max_us: num(&lat["max"]),
+        overruns: b["overruns"].as_u64(),
     };
 
     let theirs = match cyclic {

@@ -64,7 +64,7 @@ pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), String>
 }
 
 /// The poised executable next to this one.
-fn poised_path() -> Result<PathBuf, String> {
+pub(crate) fn poised_path() -> Result<PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let p = exe
         .parent()

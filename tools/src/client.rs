@@ -17,21 +17,11 @@ impl Target {
     /// `POISE_IPC_PREFIX` / `POISE_IPC_ROOT` select a private iceoryx2 configuration (tests);
     /// otherwise iceoryx2's global one, as the deployed daemon uses.
     pub fn new(instance: &str) -> Target {
-        let prefix = std::env::var("POISE_IPC_PREFIX")
-            .ok()
-            .filter(|s| !s.is_empty());
-        let root = std::env::var("POISE_IPC_ROOT")
-            .ok()
-            .filter(|s| !s.is_empty());
-        let ipc = match (prefix, root) {
-            (None, None) => IpcConfig::deployed(instance),
-            (p, r) => IpcConfig::isolated(
-                instance,
-                p.as_deref().unwrap_or("poise_"),
-                r.map(std::path::PathBuf::from)
-                    .unwrap_or_else(|| std::env::temp_dir().join("poise-iox2")),
-            ),
+        let section = poise_engine::config::IpcSection {
+            prefix: std::env::var("POISE_IPC_PREFIX").unwrap_or_default(),
+            root: std::env::var("POISE_IPC_ROOT").unwrap_or_default(),
         };
+        let ipc = section.ipc_config(instance);
         Target {
             instance: instance.to_string(),
             ipc,

@@ -1,9 +1,9 @@
 //! `poise experiment`: run a scenario on the simulated robot, record it, and print the
 //! reference work's metrics (ū, |ε_φ|, σ_φ, σ_θ) and whether the robot fell.
 //!
-//! With `--lockstep` the daemon is embedded: `poise_daemon::daemon::run` on a virtual clock
-//! with a private iceoryx2 configuration, so runs are deterministic per seed and several
-//! can run side by side (`poise sweep`). Without it the experiment talks to a running
+//! With `--lockstep` the engine runs in-process (`poise_engine::lockstep::simulate_into`)
+//! on a virtual clock, with no shared memory and no files, so runs are deterministic per
+//! seed and several can run side by side (`poise sweep`). Without it the experiment talks to a running
 //! daemon: switches its controller, starts the scenario and records it in real time; the
 //! daemon's own config then decides noise, excitation and seed.
 
@@ -12,13 +12,14 @@ use crate::recording::{Format, Recording};
 use crate::report::{metrics_json, print_metrics, recording_metrics};
 use clap::Args;
 use poise_control::Window;
+use poise_engine::build::BuildError;
 use poise_engine::config::{Config, EstimateKind, ParamValue, PlantKind};
+use poise_engine::lockstep::LockstepError;
 use poise_ipc::{
     ControlRequest, GainSet, GainSource, ReferenceCommand, ReferenceMode, StateSample,
 };
 use serde_json::json;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 #[derive(Args, Debug, Clone)]
@@ -102,15 +103,9 @@ pub fn parse_params(params: &[String]) -> Result<Vec<(String, String)>, String> 
         .collect()
 }
 
-/// The embedded daemon's configuration for these arguments.
-pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, String> {
-    static N: AtomicU32 = AtomicU32::new(0);
-    let n = N.fetch_add(1, Ordering::Relaxed);
+/// The lockstep simulation's configuration for these arguments.
+pub fn lockstep_config(a: &ExperimentArgs) -> Result<Config, String> {
     let mut cfg = Config::default();
-    let pid = std::process::id();
-    cfg.instance = format!("exp-{pid}-{n}");
-    cfg.ipc.prefix = format!("pe{pid}x{n}_");
-    cfg.ipc.root = scratch.join("iox2").display().to_string();
     cfg.loop_.status_line = false;
     cfg.sim.plant = match a.plant.as_deref().unwrap_or("linear") {
         "linear" => PlantKind::Linear,
@@ -176,62 +171,20 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
     Ok(cfg)
 }
 
-/// Run the experiment on an embedded lockstep daemon.
+/// Run the experiment in-process in lockstep (`poise_engine::lockstep`).
 pub fn run_lockstep(a: &ExperimentArgs) -> Result<Outcome, String> {
-    let scratch = tempfile::Builder::new()
-        .prefix("poise-exp-")
-        .tempdir()
-        .map_err(|e| format!("cannot make a scratch directory: {e}"))?;
-    let cfg = lockstep_config(a, scratch.path())?;
-    // Load the controller first, so a bad name or parameter is an error here rather than
-    // a daemon that runs disarmed with no controller.
-    let models = poise_engine::model::Models::from_config(&cfg);
-    let pairs = poise_engine::controllers::parse_pairs(&cfg.controller.params_text())?;
-    let loaded = poise_engine::controllers::load(
-        &cfg.plugin_dir(),
-        &cfg.controller.plugin,
-        &pairs,
-        None,
-        &models,
-        1,
-    )
-    .map_err(|e| format!("--controller {}: {e}", a.controller))?;
-    let k = loaded.k.clone();
-    drop(loaded);
-    let samples_path = scratch.path().join("samples.bin");
-    let ipc = poise_daemon::daemon::ipc_config(&cfg);
-    let result = poise_daemon::daemon::run(
-        cfg,
-        poise_daemon::daemon::RunOptions {
-            lockstep: true,
-            duration_s: Some(a.duration),
-            samples_out: Some(samples_path.clone()),
-            ..Default::default()
+    let cfg = lockstep_config(a)?;
+    let mut samples = Vec::with_capacity(cfg.ticks_in(a.duration) as usize);
+    let finished = poise_engine::lockstep::simulate_into(&cfg, a.duration, &mut samples).map_err(
+        |e| match e {
+            // A bad name or parameter is the --controller argument's fault.
+            LockstepError::Build(BuildError::Load { reason, .. }) => {
+                format!("--controller {}: {reason}", a.controller)
+            }
+            e => e.to_string(),
         },
-    );
-    let _ = ipc.remove_private_shm();
-    result?;
-    let samples = read_samples(&samples_path)?;
-    finish(a, samples, k)
-}
-
-/// Raw samples as `poised --samples-out` writes them.
-pub fn read_samples(path: &Path) -> Result<Vec<StateSample>, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let size = std::mem::size_of::<StateSample>();
-    if bytes.len() % size != 0 {
-        return Err(format!(
-            "{}: {} bytes is not a whole number of samples",
-            path.display(),
-            bytes.len()
-        ));
-    }
-    Ok(bytes
-        .chunks_exact(size)
-        // SAFETY: StateSample is #[repr(C)] plain data (integers and floats, explicit
-        // padding): every bit pattern is a valid value; read_unaligned copes with alignment.
-        .map(|c| unsafe { std::ptr::read_unaligned(c.as_ptr().cast::<StateSample>()) })
-        .collect())
+    )?;
+    finish(a, samples, finished.controller.k)
 }
 
 fn finish(a: &ExperimentArgs, samples: Vec<StateSample>, k: Vec<f64>) -> Result<Outcome, String> {

@@ -111,10 +111,7 @@ pub fn run(json_out: bool, a: SweepArgs) -> Result<(), String> {
         .flat_map(|&v| (0..a.repeats as u64).map(move |r| (v, seed0 + r)))
         .collect();
     // Check the arguments once before fanning out, so a typo fails at once.
-    crate::experiment::lockstep_config(
-        &with_value(&a.exp, &name, values[0], seed0),
-        Path::new("/nonexistent"),
-    )?;
+    crate::experiment::lockstep_config(&with_value(&a.exp, &name, values[0], seed0))?;
     let threads = a
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))

@@ -1,0 +1,165 @@
+//! Lockstep as a library call: `poised --lockstep --samples-out` writes the same bytes as
+//! before the engine became its own crate (a fixed hash), `poise_engine::lockstep::simulate`
+//! gives exactly those samples in-process, and a sweep of lockstep experiments creates no
+//! file in shared memory, in iceoryx2's root or in the temporary directory.
+
+use poise_ipc::StateSample;
+use poise_tests::{World, bin_dir, read_samples};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeSet;
+use std::path::Path;
+use std::process::Stdio;
+use std::sync::Mutex;
+use std::time::Duration;
+
+/// sha256 of `poised --lockstep --seed 7 --duration 20 --samples-out FILE` on the embedded
+/// default, as written before the split into poise-engine (288000 bytes, 2000 samples).
+const SEED7_20S_SHA256: &str = "16e71248ebeda41f396f7e63f9cbf5b0f9fdff5dc3d5c28c71363c3f3e251d2e";
+
+/// The shared-memory test must not see the daemon of the other tests make its segments.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn seed7_samples_file(w: &World) -> Vec<u8> {
+    let out = w.path("x.bin");
+    let mut d = w.spawn_daemon(
+        "",
+        &[
+            "--lockstep",
+            "--seed",
+            "7",
+            "--duration",
+            "20",
+            "--samples-out",
+            out.to_str().unwrap(),
+        ],
+    );
+    let st = d.wait(Duration::from_secs(120));
+    assert!(st.success(), "poised failed: {st}\n{}", d.log_text());
+    std::fs::read(&out).expect("samples file")
+}
+
+#[test]
+fn poised_lockstep_samples_keep_their_bytes() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let w = World::new("hash");
+    let bytes = seed7_samples_file(&w);
+    assert_eq!(bytes.len(), 288_000);
+    assert_eq!(hex(&Sha256::digest(&bytes)), SEED7_20S_SHA256);
+}
+
+#[test]
+fn simulate_gives_the_samples_poised_writes() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let w = World::new("simeq");
+    let from_poised = read_samples(&{
+        let bytes = seed7_samples_file(&w);
+        let p = w.path("copy.bin");
+        std::fs::write(&p, bytes).unwrap();
+        p
+    });
+    let mut cfg = poise_engine::Config::default();
+    cfg.sim.seed = 7;
+    cfg.plugins.dir = bin_dir().display().to_string();
+    let simulated: Vec<StateSample> = poise_engine::lockstep::simulate(&cfg, 20.0).unwrap();
+    assert_eq!(simulated.len(), 2000);
+    assert_eq!(simulated.len(), from_poised.len());
+    for (i, (a, b)) in simulated.iter().zip(&from_poised).enumerate() {
+        assert_eq!(
+            bytemuck::bytes_of(a),
+            bytemuck::bytes_of(b),
+            "sample {i} differs: {a:?} vs {b:?}"
+        );
+    }
+    let mut sink = Vec::new();
+    let finished = poise_engine::lockstep::simulate_into(&cfg, 20.0, &mut sink).unwrap();
+    assert_eq!(finished.ticks, 2000);
+    assert_eq!(sink, simulated);
+}
+
+/// Every path under `dir` (recursively), or nothing if it does not exist.
+fn listing(dir: &Path) -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(rd) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in rd.flatten() {
+            let p = e.path();
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                stack.push(p.clone());
+            }
+            out.insert(p.display().to_string());
+        }
+    }
+    out
+}
+
+#[test]
+fn a_sweep_creates_no_file_in_shared_memory_or_the_iceoryx2_root() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let w = World::new("noshm");
+    // The sweep's temporary directory is its own, so anything it makes there shows.
+    let tmp = w.path("tmp");
+    std::fs::create_dir(&tmp).unwrap();
+    let watched = [
+        Path::new("/dev/shm").to_path_buf(),
+        // iceoryx2's default root, and that of a private configuration under TMPDIR.
+        Path::new("/tmp/iceoryx2").to_path_buf(),
+        std::env::temp_dir().join("poise-iox2"),
+        tmp.clone(),
+    ];
+    let before: Vec<BTreeSet<String>> = watched.iter().map(|d| listing(d)).collect();
+    let csv = w.path("s.csv");
+    let mut child = std::process::Command::new(bin_dir().join("poise"))
+        .args([
+            "sweep",
+            "--vary",
+            "ts=0.4:1.2:9",
+            "--repeats",
+            "4",
+            "--controller",
+            "bessel",
+            "--csv",
+        ])
+        .arg(&csv)
+        .env("TMPDIR", &tmp)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run poise sweep");
+    let pid = child.id().to_string();
+    // Look during the run too: a file made and removed again still counts.
+    let mut seen: Vec<String> = Vec::new();
+    let look = |seen: &mut Vec<String>| {
+        for (d, b) in watched.iter().zip(&before) {
+            for p in listing(d).difference(b) {
+                // Other processes on the machine may make their own segments meanwhile;
+                // ours would carry the sweep's pid (prefix, instance), or be in its TMPDIR.
+                if d == &tmp || p.contains(&pid) {
+                    seen.push(p.clone());
+                }
+            }
+        }
+    };
+    while child.try_wait().expect("wait").is_none() {
+        look(&mut seen);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    look(&mut seen);
+    let out = child.wait_with_output().expect("sweep output");
+    assert!(
+        out.status.success(),
+        "poise sweep failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows = std::fs::read_to_string(&csv).expect("sweep csv");
+    assert!(rows.lines().count() > 1, "{rows}");
+    seen.sort();
+    seen.dedup();
+    assert!(seen.is_empty(), "the sweep created files: {seen:?}");
+}
