@@ -11,6 +11,7 @@ pub mod c2d;
 pub mod dd;
 pub mod design;
 pub mod error;
+pub mod integral;
 pub mod log;
 pub mod lqr;
 pub mod metrics;
@@ -23,6 +24,10 @@ pub mod sim;
 pub use c2d::{c2d, expm};
 pub use dd::{DataSet, DdResult, Excitation, Prefilter, dd_place, dd_sysid, excitation, mre};
 pub use error::{ControlError, Result};
+pub use integral::{
+    augment_integral, augment_integral_discrete, c2d_integral, dlqi, lqi, place_integral,
+    place_integral_discrete,
+};
 pub use log::{FirmwareLog, LogError, parse_log, read_log};
 pub use lqr::{Lqr, Riccati, care, dare, dlqr, dlqr_cost_factor, lqr, lqr_cost_factor};
 pub use metrics::{Metrics, Window, metrics};
