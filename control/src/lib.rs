@@ -11,6 +11,7 @@ pub mod c2d;
 pub mod dd;
 pub mod design;
 pub mod error;
+pub mod estimator;
 pub mod integral;
 pub mod log;
 pub mod lqr;
@@ -24,6 +25,10 @@ pub mod sim;
 pub use c2d::{c2d, expm};
 pub use dd::{DataSet, DdResult, Excitation, Prefilter, dd_place, dd_sysid, excitation, mre};
 pub use error::{ControlError, Result};
+pub use estimator::{
+    Complementary, Estimator, EstimatorConfig, EstimatorError, EstimatorKind, Kalman, KalmanConfig,
+    KalmanDesign, Raw, RawMeasurement, kalman_design,
+};
 pub use integral::{
     augment_integral, augment_integral_discrete, c2d_integral, dlqi, lqi, place_integral,
     place_integral_discrete,

@@ -16,7 +16,9 @@ mod sensors;
 pub use linear::LinearPlant;
 pub use nonlinear::{NonlinearPlant, NonlinearPlantConfig};
 pub use robot::{Estimate, Plant, PlantKind, SimConfig, SimulatedRobot};
-pub use sensors::{SensorConfig, SensorReading, Sensors};
+pub use sensors::{
+    ACCEL_G_PER_LSB, DEFAULT_ACCEL_SIGMA_G, GYRO_DPS_PER_LSB, SensorConfig, SensorReading, Sensors,
+};
 
 use crate::error::{ControlError, Result};
 use crate::model::BalboaParams;
@@ -30,6 +32,10 @@ use rand_distr::Normal;
 const PLANT_STREAM: u64 = 0;
 const SENSOR_STREAM: u64 = 1;
 const MEASUREMENT_STREAM: u64 = 2;
+/// Streams added with the accelerometer and the bias walk: new draws never shift old ones.
+const GYRO_WALK_STREAM: u64 = 3;
+const ACCEL_STREAM: u64 = 4;
+const ENCODER_STREAM: u64 = 5;
 
 fn seeded_rng(seed: u64, stream: u64) -> ChaCha8Rng {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

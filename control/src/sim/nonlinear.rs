@@ -107,6 +107,10 @@ pub struct NonlinearPlant {
     substeps: usize,
     disturbance: Normal<f64>,
     rng: ChaCha8Rng,
+    /// The drive and body disturbance of the last tick, held until the next: what the
+    /// accelerometer feels at the sampling instant.
+    drive: Drive,
+    body_nm: f64,
 }
 
 fn axpy(x: &[f64; 4], h: f64, k: &[f64; 4]) -> [f64; 4] {
@@ -181,6 +185,8 @@ impl NonlinearPlant {
             substeps: cfg.substeps,
             disturbance: gaussian(cfg.disturbance_sigma_nm, "disturbance_sigma_nm")?,
             rng: seeded_rng(cfg.seed, PLANT_STREAM),
+            drive: Drive::Torque(0.0),
+            body_nm: 0.0,
         })
     }
 
@@ -206,6 +212,8 @@ impl NonlinearPlant {
             };
             mech.derivative(x, tau, body_nm)
         };
+        self.drive = drive;
+        self.body_nm = body_nm;
         let h = self.h_s;
         let mut x = self.x;
         for _ in 0..self.substeps {
@@ -235,6 +243,25 @@ impl NonlinearPlant {
 
     pub fn state(&self) -> [f64; 4] {
         self.x
+    }
+
+    /// [φ̈, θ̈] now, under the last tick's command and disturbance still held (floor
+    /// contact included): the body's acceleration at the sampling instant, for the
+    /// accelerometer. Before the first step and after [`NonlinearPlant::hold`], no drive.
+    pub fn accelerations(&self) -> [f64; 2] {
+        let tau = match self.drive {
+            Drive::Voltage(u) => self.motor.torque_nm(u, self.x[2]),
+            Drive::Torque(t) => t,
+        };
+        let d = self.mech.derivative(&self.x, tau, self.body_nm);
+        [d[2], d[3]]
+    }
+
+    /// Forget the held drive and disturbance (the robot is picked up): the next
+    /// [`NonlinearPlant::accelerations`] sees none until the next step.
+    pub fn hold(&mut self) {
+        self.drive = Drive::Torque(0.0);
+        self.body_nm = 0.0;
     }
 
     /// Put the plant at `x` (θ clamped to the floor; the noise sequence carries on).

@@ -6,6 +6,7 @@ use super::{
 };
 use crate::c2d::c2d;
 use crate::error::Result;
+use crate::estimator::RawMeasurement;
 use crate::model::BalboaParams;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -75,6 +76,16 @@ pub struct SimConfig {
     pub gyro_sigma_degps: f64,
     /// Gyro bias [deg/s].
     pub gyro_bias_degps: f64,
+    /// Random walk of the gyro bias [deg/s per √s] (0: constant bias).
+    pub gyro_bias_walk_degps_per_sqrt_s: f64,
+    /// Accelerometer white noise per axis [g].
+    pub accel_sigma_g: f64,
+    /// Accelerometer bias [x, z] [g].
+    pub accel_bias_g: [f64; 2],
+    /// Distance of the IMU from the axle along the body axis [m].
+    pub imu_height_m: f64,
+    /// Gaussian jitter on the encoder count before rounding [counts] (0: none).
+    pub encoder_sigma_counts: f64,
 }
 
 impl Default for SimConfig {
@@ -99,6 +110,11 @@ impl Default for SimConfig {
             counts_per_rad: sensors.counts_per_rad,
             gyro_sigma_degps: sensors.gyro_sigma_degps,
             gyro_bias_degps: sensors.gyro_bias_degps,
+            gyro_bias_walk_degps_per_sqrt_s: sensors.gyro_bias_walk_degps_per_sqrt_s,
+            accel_sigma_g: sensors.accel_sigma_g,
+            accel_bias_g: sensors.accel_bias_g,
+            imu_height_m: sensors.imu_height_m,
+            encoder_sigma_counts: sensors.encoder_sigma_counts,
         }
     }
 }
@@ -117,11 +133,21 @@ impl SimConfig {
         }
     }
 
+    /// The sensor model's configuration; the accelerometer is mounted at the pitch offset
+    /// (the IMU reads θ + `pitch_offset_deg`, as the estimate x̂ does).
     pub fn sensors(&self) -> SensorConfig {
         SensorConfig {
             counts_per_rad: self.counts_per_rad,
             gyro_sigma_degps: self.gyro_sigma_degps,
             gyro_bias_degps: self.gyro_bias_degps,
+            gyro_bias_walk_degps_per_sqrt_s: self.gyro_bias_walk_degps_per_sqrt_s,
+            accel_sigma_g: self.accel_sigma_g,
+            accel_bias_g: self.accel_bias_g,
+            imu_height_m: self.imu_height_m,
+            accel_mount_pitch_deg: self.pitch_offset_deg,
+            encoder_sigma_counts: self.encoder_sigma_counts,
+            wheel_radius_m: self.params.r_m,
+            g_mps2: self.params.g_mps2,
             dt_s: self.dt_s,
         }
     }
@@ -162,7 +188,14 @@ pub struct SimulatedRobot {
     noise: Normal<f64>,
     rng: ChaCha8Rng,
     reading: SensorReading,
+    raw: RawMeasurement,
+    /// Linear plant: rows 3–4 of the continuous (A, B), [φ̈, θ̈] = a x + b v, and the model
+    /// voltage of the last tick, for the linearised accelerometer.
+    lin_acc: ([[f64; 4]; 2], [f64; 2]),
+    lin_v: f64,
     tick: u64,
+    /// Tick length [µs], for the board time.
+    dt_us: f64,
 }
 
 impl SimulatedRobot {
@@ -219,10 +252,54 @@ impl SimulatedRobot {
                 gyro_radps: 0.0,
                 x_hat: [0.0; 4],
             },
+            raw: RawMeasurement::default(),
+            lin_acc: {
+                let m = cfg.params.model();
+                (
+                    [
+                        [m.a[(2, 0)], m.a[(2, 1)], m.a[(2, 2)], m.a[(2, 3)]],
+                        [m.a[(3, 0)], m.a[(3, 1)], m.a[(3, 2)], m.a[(3, 3)]],
+                    ],
+                    [m.b[2], m.b[3]],
+                )
+            },
+            lin_v: 0.0,
             tick: 0,
+            dt_us: cfg.dt_s * 1e6,
         };
         robot.reading = robot.measured(robot.sensors.last_reading(), x0);
+        robot.raw = robot.raw_of(robot.reading, x0, true);
         Ok(robot)
+    }
+
+    /// The raw measurement of a reading: counts (wrapping to the wire's i32), gyro, and
+    /// the accelerometer sampled now (at rest if `at_rest`, the robot held by hand).
+    fn raw_of(&mut self, r: SensorReading, x: [f64; 4], at_rest: bool) -> RawMeasurement {
+        let accel = match &self.plant {
+            _ if at_rest => self.sensors.accelerometer(&x, [0.0; 2]),
+            Plant::Nonlinear(p) => {
+                let q_ddot = p.accelerations();
+                self.sensors.accelerometer(&x, q_ddot)
+            }
+            Plant::Linear(_) => {
+                let (a, b) = self.lin_acc;
+                let q_ddot: [f64; 2] = std::array::from_fn(|i| {
+                    a[i][0] * x[0]
+                        + a[i][1] * x[1]
+                        + a[i][2] * x[2]
+                        + a[i][3] * x[3]
+                        + b[i] * self.lin_v
+                });
+                self.sensors.accelerometer_linearized(&x, q_ddot)
+            }
+        };
+        RawMeasurement {
+            // Board time of the tick's end, wrapping like the firmware's micros().
+            time_us: (self.tick as f64 * self.dt_us).round() as u64 as u32,
+            encoder_counts: [r.counts[0] as i32, r.counts[1] as i32],
+            gyro_radps: r.gyro_radps,
+            accel_lsb: accel,
+        }
     }
 
     /// The sensors' reading (x̂ the true `x` if the estimate is ideal) with the pitch
@@ -245,13 +322,26 @@ impl SimulatedRobot {
             Plant::Nonlinear(p) => p.step(u_v),
             Plant::Linear(p) => {
                 let v = self.motor.model_voltage_v(u_v, p.state()[2]);
+                self.lin_v = v;
                 p.step(v)
             }
         };
         let clean = self.sensors.read(&x);
         self.reading = self.measured(clean, x);
         self.tick += 1;
+        self.raw = self.raw_of(clean, x, false);
         self.reading
+    }
+
+    /// The newest raw measurement, in the form of the firmware's SENSOR frame: the
+    /// reading's counts and gyro, the accelerometer, and the board time (tick × Δt).
+    pub fn raw_measurement(&self) -> RawMeasurement {
+        self.raw
+    }
+
+    /// The gyro's true bias now [rad/s] (constant part plus walk).
+    pub fn gyro_bias_radps(&self) -> f64 {
+        self.sensors.gyro_bias_radps()
     }
 
     /// The newest sensor reading (at reset, before any step: the reset reading).
@@ -280,8 +370,13 @@ impl SimulatedRobot {
             Plant::Nonlinear(p) => p.set_state(x),
             Plant::Linear(p) => p.set_state(x),
         }
+        if let Plant::Nonlinear(p) = &mut self.plant {
+            p.hold();
+        }
+        self.lin_v = 0.0;
         let clean = self.sensors.reset(&self.plant.state());
         self.reading = self.measured(clean, self.plant.state());
+        self.raw = self.raw_of(clean, self.plant.state(), true);
         self.reading
     }
 }
@@ -614,5 +709,35 @@ mod tests {
             })
             .is_err()
         );
+    }
+
+    /// FNV-1a over the trajectory's bits: a fingerprint of the whole closed loop.
+    fn fingerprint(cfg: &SimConfig) -> u64 {
+        bits(&trajectory(cfg))
+            .iter()
+            .fold(0xcbf2_9ce4_8422_2325u64, |h, v| {
+                (h ^ v).wrapping_mul(0x0000_0100_0000_01b3)
+            })
+    }
+
+    /// Taken at commit 283720d (before the accelerometer).
+    const GOLDEN: [u64; 3] = [0x96274abcac04c82f, 0x06467102d6ed6f34, 0x5ce66fc12cbf00f1];
+
+    #[test]
+    fn the_default_sensor_model_is_unchanged_by_the_accelerometer() {
+        // Fingerprints of `trajectory` taken before the accelerometer, the bias walk and
+        // the encoder jitter existed: with those at their defaults every bit is the same.
+        let got = [
+            fingerprint(&noisy(PlantKind::Nonlinear)),
+            fingerprint(&noisy(PlantKind::Linear)),
+            fingerprint(&SimConfig {
+                pitch_offset_deg: 8.45,
+                gyro_bias_degps: 0.3,
+                measurement_noise_deg: 0.1,
+                ..noisy(PlantKind::Nonlinear)
+            }),
+        ];
+        eprintln!("fingerprints {got:#x?}");
+        assert_eq!(got, GOLDEN);
     }
 }

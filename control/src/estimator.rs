@@ -1,0 +1,774 @@
+//! The state estimate x̂ = [φ̂, θ̂, φ̂̇, θ̂̇] from one raw measurement per tick: the same code
+//! for the simulated robot and the serial one. Three estimators ([`EstimatorKind`]):
+//!
+//! - **raw** (the simulator's historical estimate, [`Sensors`](crate::Sensors)):
+//!   φ̂ = ½(n_L + n_R)/N (N counts/rad), φ̂̇ = (φ̂_k − φ̂_{k−1})/Δt, θ̂̇ = ω − β₀ (ω the gyro
+//!   pitch rate, β₀ a configured bias), θ̂_k = θ̂_{k−1} + ½(θ̂̇_{k−1} + θ̂̇_k)·Δt (trapezoidal
+//!   gyro integration) from a given start pitch, or from the accelerometer's pitch
+//!   atan2(a_x, a_z) − θ₀ at the first frame. Δt is the nominal period.
+//! - **complementary** (the serial driver's filter, `firmware/PROTOCOL.md`): φ̂, φ̂̇ as
+//!   above but with Δt the board-time difference (falling back to the nominal period when
+//!   it is outside 100 µs … 0.5 s); the gyro-integrated prediction
+//!   θ⁻ = θ̂_{k−1} + ½(ω_{k−1} + ω_k)·Δt is pulled toward the accelerometer's pitch
+//!   θ_a = atan2(a_x, a_z) − θ₀: θ̂_k = θ⁻ + min(Δt/τ, 1)·(θ_a − θ⁻), τ = `accel_tau_s`.
+//!   At the first frame θ̂ = θ_a and φ̂̇ = 0.
+//! - **kalman**: a discrete Kalman filter on the zero-order hold (A_d, B_d) of the model,
+//!   with the motor input v (the controller's output after the friction compensation it
+//!   added, v = u − b·φ̂̇ − c·sgn φ̂̇, saturation included), its state augmented with the
+//!   gyro bias β and the accelerometer's pitch zero z: ξ = [φ, θ, φ̇, θ̇, β, z],
+//!
+//!   ```text
+//!   ξ⁻_k = F ξ_{k−1} + G v_{k−1},  F = diag(A_d, 1, 1),  G = [B_d; 0; 0]
+//!   y_k  = [φ_enc, ω, θ_a] = [φ, θ̇ + β, z + ψ(x, v)] + noise
+//!   ξ_k  = ξ⁻_k + L (y_k − h(ξ⁻_k, v_{k−1}))
+//!   ```
+//!
+//!   where ψ is the pitch the accelerometer shows for the body's specific force, with the
+//!   model's accelerations φ̈, θ̈ = rows 3–4 of (A x + B v): body axes
+//!   a_x = f_v sin θ − f_h cos θ, a_z = f_v cos θ + f_h sin θ, f_h = r φ̈ + d(θ̈ cos θ −
+//!   θ̇² sin θ), f_v = g − d(θ̈ sin θ + θ̇² cos θ), ψ = atan2(a_x, a_z) (≈ θ − (r φ̈ + d θ̈)/g;
+//!   d the IMU's height above the axle). The wheel's acceleration, 1 V of v ≈ 1.1 g on a_x,
+//!   is what the complementary filter can only average out over τ; here the model predicts
+//!   it. β and z are random walks, so the pitch zero is estimated online and a configured
+//!   θ₀ is only its starting value. θ is observable without the accelerometer through the
+//!   model (φ̈ = A₃₂θ + B₃v), which is what separates z from θ.
+//!
+//!   **Steady-state gain.** The model is time-invariant and the covariances are constants,
+//!   so the time-varying gain converges to the steady-state one within about a second of
+//!   ticks (the tests check the recursion against it). L = P Hᵀ(H P Hᵀ + R)⁻¹ comes from the
+//!   stabilizing solution P of the filter DARE, solved once at construction by
+//!   [`dare`](crate::dare) on the dual (Fᵀ, Hᵀ). The tick then costs a few 6×6 products on
+//!   stack matrices, cannot lose symmetry or definiteness of a propagated P, and runs the
+//!   same on every tick; the price is a slower start (the steady gain from ξ₀ rather than a
+//!   wide-open P₀), which matters only for the first seconds of the pitch-zero estimate.
+//!   H is the linearisation of h about upright rest; the innovation uses h itself.
+//!   A frame gap of n periods (board time) predicts n times with v held.
+//!
+//! Every `update` is allocation-free: fixed-size arrays and nalgebra stack matrices.
+
+use crate::c2d::c2d;
+use crate::error::ControlError;
+use crate::lqr::dare;
+use crate::model::StateSpace;
+use nalgebra::{DMatrix, SMatrix, SVector};
+use std::fmt;
+use std::str::FromStr;
+use thiserror::Error;
+
+/// One tick's raw measurement, in the form of the firmware's SENSOR frame
+/// (`firmware/PROTOCOL.md`), fixed size and `Copy`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RawMeasurement {
+    /// Board time at sampling [µs], wrapping.
+    pub time_us: u32,
+    /// Accumulated encoder counts, left and right, wrapping (161 counts per wheel radian).
+    pub encoder_counts: [i32; 2],
+    /// Gyro pitch rate (body y) [rad/s], bias and noise included: the wire's LSB times
+    /// its scale ([`RawMeasurement::from_lsb`]).
+    pub gyro_radps: f64,
+    /// Accelerometer [x, z] in the body frame, raw LSB of the wire (0.061 mg each); only
+    /// their ratio is used.
+    pub accel_lsb: [i16; 2],
+}
+
+impl RawMeasurement {
+    /// From the SENSOR frame's fields: gyro y LSB scaled by `gyro_radps_per_lsb`,
+    /// accelerometer x and z as they are.
+    pub fn from_lsb(
+        time_us: u32,
+        encoder_counts: [i32; 2],
+        gyro_y_lsb: i16,
+        accel_xz_lsb: [i16; 2],
+        gyro_radps_per_lsb: f64,
+    ) -> Self {
+        Self {
+            time_us,
+            encoder_counts,
+            gyro_radps: gyro_y_lsb as f64 * gyro_radps_per_lsb,
+            accel_lsb: accel_xz_lsb,
+        }
+    }
+
+    /// The accelerometer's pitch atan2(a_x, a_z) [rad] (θ at rest, pitch zero included).
+    pub fn accel_pitch_rad(&self) -> f64 {
+        (self.accel_lsb[0] as f64).atan2(self.accel_lsb[1] as f64)
+    }
+}
+
+/// Which estimator turns the raw measurement into x̂; config and CLI name it in lowercase.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum EstimatorKind {
+    /// Encoder differences and gyro integration, no accelerometer (the historical sim).
+    #[default]
+    Raw,
+    /// Gyro integration pulled toward the accelerometer's pitch (the serial driver's).
+    Complementary,
+    /// Steady-state Kalman filter on the ZOH model with gyro bias and pitch zero states.
+    Kalman,
+}
+
+impl EstimatorKind {
+    /// Every kind, in the order of the docs.
+    pub const ALL: [EstimatorKind; 3] = [Self::Raw, Self::Complementary, Self::Kalman];
+
+    /// The lowercase name of config files and flags.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Raw => "raw",
+            Self::Complementary => "complementary",
+            Self::Kalman => "kalman",
+        }
+    }
+}
+
+impl fmt::Display for EstimatorKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for EstimatorKind {
+    type Err = EstimatorError;
+    fn from_str(s: &str) -> Result<Self, EstimatorError> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| EstimatorError::UnknownKind(s.to_string()))
+    }
+}
+
+/// What was wrong with an estimator's configuration.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum EstimatorError {
+    /// A covariance, period or constant that must be positive is not (or is not finite).
+    #[error("{field} = {value}: must be positive and finite")]
+    NotPositive { field: &'static str, value: f64 },
+    /// A constant outside its range (a pitch zero beyond ±90°, say).
+    #[error("{field} = {value}: {rule}")]
+    OutOfRange {
+        field: &'static str,
+        value: f64,
+        rule: &'static str,
+    },
+    #[error("unknown estimator kind {0:?} (known: raw, complementary, kalman)")]
+    UnknownKind(String),
+    /// The Kalman filter's model or its gain design failed.
+    #[error("kalman filter design: {0}")]
+    Design(#[from] ControlError),
+}
+
+fn positive(field: &'static str, value: f64) -> Result<(), EstimatorError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(EstimatorError::NotPositive { field, value })
+    }
+}
+
+fn finite_within(field: &'static str, value: f64, limit: f64) -> Result<(), EstimatorError> {
+    if value.is_finite() && value.abs() <= limit {
+        Ok(())
+    } else {
+        Err(EstimatorError::OutOfRange {
+            field,
+            value,
+            rule: "must be finite and within its physical range",
+        })
+    }
+}
+
+/// Constants shared by the estimators (the serial driver's `[driver]` keys).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatorConfig {
+    /// Encoder resolution [counts/rad].
+    pub counts_per_rad: f64,
+    /// Nominal frame period [s]: raw's Δt, the complementary filter's fallback, the
+    /// Kalman filter's sample time.
+    pub period_s: f64,
+    /// Gyro bias subtracted by raw and complementary; the Kalman bias state's start [rad/s].
+    pub gyro_bias_radps: f64,
+    /// The accelerometer's pitch at the balance point θ₀ [rad]: subtracted by raw (at its
+    /// start) and complementary; the Kalman pitch-zero state's start.
+    pub pitch_zero_rad: f64,
+    /// Complementary filter: time constant of the accelerometer correction τ [s].
+    pub accel_tau_s: f64,
+    /// The Kalman filter's covariances and accelerometer geometry.
+    pub kalman: KalmanConfig,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            counts_per_rad: 161.0,
+            period_s: crate::DT_S,
+            gyro_bias_radps: 0.0,
+            pitch_zero_rad: 0.0,
+            accel_tau_s: 2.0,
+            kalman: KalmanConfig::default(),
+        }
+    }
+}
+
+impl EstimatorConfig {
+    fn check(&self) -> Result<(), EstimatorError> {
+        positive("counts_per_rad", self.counts_per_rad)?;
+        positive("period_s", self.period_s)?;
+        positive("accel_tau_s", self.accel_tau_s)?;
+        finite_within("gyro_bias_radps", self.gyro_bias_radps, 100.0)?;
+        finite_within(
+            "pitch_zero_rad",
+            self.pitch_zero_rad,
+            std::f64::consts::FRAC_PI_2,
+        )
+    }
+}
+
+/// Covariances (as standard deviations) and accelerometer geometry of the Kalman filter.
+/// The defaults match the sensor model's defaults ([`SensorConfig`](crate::SensorConfig))
+/// where it has one, and are tuned on the simulated closed loop where the noise is the
+/// model's own error (the input and the accelerometer's dynamic term).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KalmanConfig {
+    /// σ of the encoder angle [rad]: the quantization step 1/N over √12 for N = 161.
+    pub encoder_sigma_rad: f64,
+    /// σ of the gyro's white noise [rad/s] (sensor default 0.2°/s).
+    pub gyro_sigma_radps: f64,
+    /// σ of the accelerometer's pitch [rad]: 0.02 g of noise is 0.02 rad, and the model's
+    /// prediction of the wheel's acceleration is off by what friction does.
+    pub accel_pitch_sigma_rad: f64,
+    /// σ of the model input per tick [V]: what the model does not know of the drive
+    /// (friction mis-compensation, disturbances), the filter's process noise via B_d.
+    pub input_sigma_v: f64,
+    /// Random-walk intensity of the gyro bias [rad/s per √s].
+    pub gyro_bias_walk_radps_per_sqrt_s: f64,
+    /// Random-walk intensity of the pitch zero [rad per √s].
+    pub pitch_zero_walk_rad_per_sqrt_s: f64,
+    /// Distance of the IMU from the axle along the body axis [m].
+    pub imu_height_m: f64,
+    /// Wheel radius [m].
+    pub wheel_radius_m: f64,
+    /// Gravity [m/s²].
+    pub g_mps2: f64,
+}
+
+impl Default for KalmanConfig {
+    fn default() -> Self {
+        let p = crate::model::BalboaParams::default();
+        Self {
+            encoder_sigma_rad: 1.0 / (161.0 * 12f64.sqrt()),
+            gyro_sigma_radps: 0.2f64.to_radians(),
+            accel_pitch_sigma_rad: 0.05,
+            input_sigma_v: 0.3,
+            gyro_bias_walk_radps_per_sqrt_s: 0.01f64.to_radians(),
+            pitch_zero_walk_rad_per_sqrt_s: 1e-3,
+            imu_height_m: 0.0,
+            wheel_radius_m: p.r_m,
+            g_mps2: p.g_mps2,
+        }
+    }
+}
+
+impl KalmanConfig {
+    fn check(&self) -> Result<(), EstimatorError> {
+        positive("kalman.encoder_sigma_rad", self.encoder_sigma_rad)?;
+        positive("kalman.gyro_sigma_radps", self.gyro_sigma_radps)?;
+        positive("kalman.accel_pitch_sigma_rad", self.accel_pitch_sigma_rad)?;
+        positive("kalman.input_sigma_v", self.input_sigma_v)?;
+        positive(
+            "kalman.gyro_bias_walk_radps_per_sqrt_s",
+            self.gyro_bias_walk_radps_per_sqrt_s,
+        )?;
+        positive(
+            "kalman.pitch_zero_walk_rad_per_sqrt_s",
+            self.pitch_zero_walk_rad_per_sqrt_s,
+        )?;
+        finite_within("kalman.imu_height_m", self.imu_height_m, 1.0)?;
+        positive("kalman.wheel_radius_m", self.wheel_radius_m)?;
+        positive("kalman.g_mps2", self.g_mps2)
+    }
+}
+
+/// Unwrapped encoder counts: the wire's i32 wraps, the sum of differences does not.
+#[derive(Debug, Clone, Copy, Default)]
+struct Encoders {
+    raw: [i32; 2],
+    counts: [i64; 2],
+}
+
+impl Encoders {
+    fn start(m: &RawMeasurement) -> Self {
+        Self {
+            raw: m.encoder_counts,
+            counts: [m.encoder_counts[0] as i64, m.encoder_counts[1] as i64],
+        }
+    }
+    fn advance(&mut self, m: &RawMeasurement) {
+        for i in 0..2 {
+            self.counts[i] += m.encoder_counts[i].wrapping_sub(self.raw[i]) as i64;
+        }
+        self.raw = m.encoder_counts;
+    }
+    /// Sum of both wheels' counts (twice the mean), exact in i64.
+    fn sum(&self) -> i64 {
+        self.counts[0] + self.counts[1]
+    }
+    fn phi(&self, counts_per_rad: f64) -> f64 {
+        0.5 * self.sum() as f64 / counts_per_rad
+    }
+}
+
+/// Board-time step [s], or the nominal period when it is zero or absurd (board reset).
+fn board_dt(now_us: u32, last_us: u32, period_s: f64) -> f64 {
+    let dt_us = now_us.wrapping_sub(last_us);
+    if (100..=500_000).contains(&dt_us) {
+        dt_us as f64 * 1e-6
+    } else {
+        period_s
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// raw
+
+/// The historical simulated estimate (see the module doc).
+#[derive(Debug, Clone)]
+pub struct Raw {
+    counts_per_rad: f64,
+    dt_s: f64,
+    gyro_bias_radps: f64,
+    pitch_zero_rad: f64,
+    start_pitch_rad: Option<f64>,
+    last: Option<RawLast>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct RawLast {
+    enc: Encoders,
+    omega_radps: f64,
+    theta_rad: f64,
+}
+
+impl Raw {
+    /// Raw estimate with the nominal period as Δt.
+    pub fn new(cfg: &EstimatorConfig) -> Result<Self, EstimatorError> {
+        cfg.check()?;
+        Ok(Self {
+            counts_per_rad: cfg.counts_per_rad,
+            dt_s: cfg.period_s,
+            gyro_bias_radps: cfg.gyro_bias_radps,
+            pitch_zero_rad: cfg.pitch_zero_rad,
+            start_pitch_rad: None,
+            last: None,
+        })
+    }
+
+    /// Start over at the next frame: at `start_pitch_rad` if given (a simulator knows the
+    /// true pitch), else at the accelerometer's pitch.
+    pub fn reset(&mut self, start_pitch_rad: Option<f64>) {
+        self.start_pitch_rad = start_pitch_rad;
+        self.last = None;
+    }
+
+    /// The estimate after measurement `m`.
+    pub fn update(&mut self, m: &RawMeasurement) -> [f64; 4] {
+        let omega = m.gyro_radps - self.gyro_bias_radps;
+        let Some(mut last) = self.last else {
+            let enc = Encoders::start(m);
+            let theta = self
+                .start_pitch_rad
+                .unwrap_or_else(|| m.accel_pitch_rad() - self.pitch_zero_rad);
+            self.last = Some(RawLast {
+                enc,
+                omega_radps: omega,
+                theta_rad: theta,
+            });
+            return [enc.phi(self.counts_per_rad), theta, 0.0, omega];
+        };
+        let prev_sum = last.enc.sum();
+        last.enc.advance(m);
+        // Half the change of the sum: for equal wheels exactly the count difference, so
+        // this is bit-identical to `Sensors`' one-wheel estimate.
+        let phi_dot =
+            (0.5 * (last.enc.sum() - prev_sum) as f64) / (self.counts_per_rad * self.dt_s);
+        let theta = last.theta_rad + 0.5 * (last.omega_radps + omega) * self.dt_s;
+        last.omega_radps = omega;
+        last.theta_rad = theta;
+        self.last = Some(last);
+        [last.enc.phi(self.counts_per_rad), theta, phi_dot, omega]
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// complementary
+
+/// The serial driver's complementary filter (see the module doc and PROTOCOL.md).
+#[derive(Debug, Clone)]
+pub struct Complementary {
+    counts_per_rad: f64,
+    period_s: f64,
+    gyro_bias_radps: f64,
+    pitch_zero_rad: f64,
+    accel_tau_s: f64,
+    last: Option<ComplementaryLast>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ComplementaryLast {
+    board_time_us: u32,
+    enc: Encoders,
+    phi_rad: f64,
+    omega_radps: f64,
+    theta_rad: f64,
+}
+
+impl Complementary {
+    pub fn new(cfg: &EstimatorConfig) -> Result<Self, EstimatorError> {
+        cfg.check()?;
+        Ok(Self {
+            counts_per_rad: cfg.counts_per_rad,
+            period_s: cfg.period_s,
+            gyro_bias_radps: cfg.gyro_bias_radps,
+            pitch_zero_rad: cfg.pitch_zero_rad,
+            accel_tau_s: cfg.accel_tau_s,
+            last: None,
+        })
+    }
+
+    /// Start over at the next frame (after a reconnect or a robot restart).
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+
+    /// The estimate [φ, θ, φ̇, θ̇] after frame `m`.
+    pub fn update(&mut self, m: &RawMeasurement) -> [f64; 4] {
+        let omega = m.gyro_radps - self.gyro_bias_radps;
+        let theta_acc = m.accel_pitch_rad() - self.pitch_zero_rad;
+        let Some(mut last) = self.last else {
+            let enc = Encoders::start(m);
+            let phi = enc.phi(self.counts_per_rad);
+            self.last = Some(ComplementaryLast {
+                board_time_us: m.time_us,
+                enc,
+                phi_rad: phi,
+                omega_radps: omega,
+                theta_rad: theta_acc,
+            });
+            return [phi, theta_acc, 0.0, omega];
+        };
+        last.enc.advance(m);
+        let phi = last.enc.phi(self.counts_per_rad);
+        let dt = board_dt(m.time_us, last.board_time_us, self.period_s);
+        let predicted = last.theta_rad + 0.5 * (last.omega_radps + omega) * dt;
+        let alpha = (dt / self.accel_tau_s).min(1.0);
+        let theta = predicted + alpha * (theta_acc - predicted);
+        let phi_dot = (phi - last.phi_rad) / dt;
+        self.last = Some(ComplementaryLast {
+            board_time_us: m.time_us,
+            enc: last.enc,
+            phi_rad: phi,
+            omega_radps: omega,
+            theta_rad: theta,
+        });
+        [phi, theta, phi_dot, omega]
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// kalman
+
+/// Number of filter states ξ = [φ, θ, φ̇, θ̇, β, z] and measurements y = [φ, ω, θ_a].
+const NX: usize = 6;
+const NY: usize = 3;
+/// The longest frame gap predicted across; a longer one restarts the filter.
+const MAX_GAP_PERIODS: u32 = 50;
+
+/// The steady-state Kalman filter of the module doc.
+#[derive(Debug, Clone)]
+pub struct Kalman {
+    f: SMatrix<f64, NX, NX>,
+    g: SVector<f64, NX>,
+    l: SMatrix<f64, NX, NY>,
+    /// Rows 3–4 of the continuous model: [φ̈, θ̈] = a_acc x + b_acc v.
+    a_acc: SMatrix<f64, 2, 4>,
+    b_acc: SVector<f64, 2>,
+    r_m: f64,
+    d_m: f64,
+    g_mps2: f64,
+    counts_per_rad: f64,
+    period_us: f64,
+    start_bias_radps: f64,
+    start_zero_rad: f64,
+    start_pitch_rad: Option<f64>,
+    xi: SVector<f64, NX>,
+    last: Option<(u32, Encoders)>,
+}
+
+/// The accelerometer's pitch for body pitch θ, rate θ̇ and accelerations [φ̈, θ̈] (no
+/// pitch zero, no noise): atan2 of the specific force in body axes.
+fn accel_pitch(theta: f64, theta_dot: f64, q_ddot: [f64; 2], r_m: f64, d_m: f64, g: f64) -> f64 {
+    let (s, c) = theta.sin_cos();
+    let w2 = theta_dot * theta_dot;
+    let f_h = r_m * q_ddot[0] + d_m * (q_ddot[1] * c - w2 * s);
+    let f_v = g - d_m * (q_ddot[1] * s + w2 * c);
+    (f_v * s - f_h * c).atan2(f_v * c + f_h * s)
+}
+
+/// An angle difference wrapped into (−π, π].
+fn wrap_angle(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let w = (a + PI).rem_euclid(TAU) - PI;
+    if w == -PI { PI } else { w }
+}
+
+/// Matrices of the Kalman filter's design, for inspection and tests.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KalmanDesign {
+    /// ξ⁺ = F ξ + G v.
+    pub f: DMatrix<f64>,
+    pub g: DMatrix<f64>,
+    /// The measurement's linearisation about upright rest, y ≈ H ξ + D v.
+    pub h: DMatrix<f64>,
+    pub d: DMatrix<f64>,
+    /// Process and measurement covariances.
+    pub q: DMatrix<f64>,
+    pub r: DMatrix<f64>,
+    /// Steady-state prior covariance (the DARE's solution) and gain.
+    pub p: DMatrix<f64>,
+    pub l: DMatrix<f64>,
+}
+
+/// The filter's matrices for the 4-state, 1-input continuous `model` (input the model
+/// voltage) at the nominal period, and its steady-state gain.
+pub fn kalman_design(
+    model: &StateSpace,
+    cfg: &EstimatorConfig,
+) -> Result<KalmanDesign, EstimatorError> {
+    cfg.check()?;
+    cfg.kalman.check()?;
+    if model.n_states() != 4 || model.n_inputs() != 1 {
+        return Err(EstimatorError::Design(ControlError::Dimension(format!(
+            "the Kalman filter needs a 4-state, 1-input model, got {} states and {} inputs",
+            model.n_states(),
+            model.n_inputs()
+        ))));
+    }
+    let k = &cfg.kalman;
+    let dt = cfg.period_s;
+    let d = c2d(model, dt)?;
+    let mut f = DMatrix::identity(NX, NX);
+    f.view_mut((0, 0), (4, 4)).copy_from(&d.a);
+    let mut g = DMatrix::zeros(NX, 1);
+    g.view_mut((0, 0), (4, 1)).copy_from(&d.b);
+    // y₃ ≈ θ + z − (r φ̈ + d θ̈)/g with φ̈, θ̈ from the continuous model.
+    let (r_m, d_m, grav) = (k.wheel_radius_m, k.imu_height_m, k.g_mps2);
+    let mut h = DMatrix::zeros(NY, NX);
+    h[(0, 0)] = 1.0;
+    h[(1, 3)] = 1.0;
+    h[(1, 4)] = 1.0;
+    for j in 0..4 {
+        h[(2, j)] = -(r_m * model.a[(2, j)] + d_m * model.a[(3, j)]) / grav;
+    }
+    h[(2, 1)] += 1.0;
+    h[(2, 5)] = 1.0;
+    let mut dm = DMatrix::zeros(NY, 1);
+    dm[2] = -(r_m * model.b[2] + d_m * model.b[3]) / grav;
+    let mut q = &g * g.transpose() * k.input_sigma_v.powi(2);
+    q[(4, 4)] = k.gyro_bias_walk_radps_per_sqrt_s.powi(2) * dt;
+    q[(5, 5)] = k.pitch_zero_walk_rad_per_sqrt_s.powi(2) * dt;
+    let r = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+        k.encoder_sigma_rad.powi(2),
+        k.gyro_sigma_radps.powi(2),
+        k.accel_pitch_sigma_rad.powi(2),
+    ]));
+    let sol = dare(&f.transpose(), &h.transpose(), &q, &r)?;
+    let p = sol.x;
+    let s = &h * &p * h.transpose() + &r;
+    let s_inv = s
+        .cholesky()
+        .ok_or_else(|| ControlError::NoConvergence("H P Hᵀ + R is not positive definite".into()))?;
+    let l = s_inv.solve(&(&h * &p)).transpose();
+    Ok(KalmanDesign {
+        f,
+        g,
+        h,
+        d: dm,
+        q,
+        r,
+        p,
+        l,
+    })
+}
+
+impl Kalman {
+    /// The filter for the continuous `model` (4 states, input the model voltage), designed
+    /// at `cfg.period_s`. Fails naming the field of a non-positive covariance.
+    pub fn new(model: &StateSpace, cfg: &EstimatorConfig) -> Result<Self, EstimatorError> {
+        let des = kalman_design(model, cfg)?;
+        let k = &cfg.kalman;
+        Ok(Self {
+            f: SMatrix::from_fn(|i, j| des.f[(i, j)]),
+            g: SVector::from_fn(|i, _| des.g[i]),
+            l: SMatrix::from_fn(|i, j| des.l[(i, j)]),
+            a_acc: SMatrix::from_fn(|i, j| model.a[(i + 2, j)]),
+            b_acc: SVector::from_fn(|i, _| model.b[i + 2]),
+            r_m: k.wheel_radius_m,
+            d_m: k.imu_height_m,
+            g_mps2: k.g_mps2,
+            counts_per_rad: cfg.counts_per_rad,
+            period_us: cfg.period_s * 1e6,
+            start_bias_radps: cfg.gyro_bias_radps,
+            start_zero_rad: cfg.pitch_zero_rad,
+            start_pitch_rad: None,
+            xi: SVector::zeros(),
+            last: None,
+        })
+    }
+
+    /// Start over at the next frame: θ at `start_pitch_rad` if given, else at the
+    /// accelerometer's pitch minus the configured pitch zero; bias and pitch zero at their
+    /// configured values.
+    pub fn reset(&mut self, start_pitch_rad: Option<f64>) {
+        self.start_pitch_rad = start_pitch_rad;
+        self.last = None;
+    }
+
+    /// The steady-state gain L (6 × 3).
+    pub fn gain(&self) -> SMatrix<f64, NX, NY> {
+        self.l
+    }
+
+    /// The estimated gyro bias β̂ [rad/s].
+    pub fn gyro_bias_radps(&self) -> f64 {
+        self.xi[4]
+    }
+
+    /// The estimated pitch zero ẑ [rad]: the accelerometer's pitch at the balance point.
+    pub fn pitch_zero_rad(&self) -> f64 {
+        self.xi[5]
+    }
+
+    /// The whole filter state [φ, θ, φ̇, θ̇, β, z].
+    pub fn state(&self) -> [f64; NX] {
+        self.xi.into()
+    }
+
+    fn predict_measurement(&self, xi: &SVector<f64, NX>, v: f64) -> SVector<f64, NY> {
+        let x = xi.fixed_rows::<4>(0);
+        let q_ddot = self.a_acc * x + self.b_acc * v;
+        let psi = accel_pitch(
+            xi[1],
+            xi[3],
+            [q_ddot[0], q_ddot[1]],
+            self.r_m,
+            self.d_m,
+            self.g_mps2,
+        );
+        SVector::<f64, NY>::new(xi[0], xi[3] + xi[4], psi + xi[5])
+    }
+
+    /// The estimate after measurement `m`, `input_v` the model input held over the period
+    /// that ends at `m` (the controller's output minus its friction compensation, after
+    /// saturation).
+    pub fn update(&mut self, m: &RawMeasurement, input_v: f64) -> [f64; 4] {
+        let v = if input_v.is_finite() { input_v } else { 0.0 };
+        let Some((last_us, mut enc)) = self.last.filter(|(t, _)| {
+            m.time_us.wrapping_sub(*t) as f64 <= MAX_GAP_PERIODS as f64 * self.period_us
+        }) else {
+            let enc = Encoders::start(m);
+            let theta = self
+                .start_pitch_rad
+                .unwrap_or_else(|| m.accel_pitch_rad() - self.start_zero_rad);
+            self.xi = SVector::<f64, NX>::from_column_slice(&[
+                enc.phi(self.counts_per_rad),
+                theta,
+                0.0,
+                m.gyro_radps - self.start_bias_radps,
+                self.start_bias_radps,
+                self.start_zero_rad,
+            ]);
+            self.last = Some((m.time_us, enc));
+            return self.x_hat();
+        };
+        enc.advance(m);
+        let gap = m.time_us.wrapping_sub(last_us) as f64 / self.period_us;
+        let steps = (gap.round() as u32).clamp(1, MAX_GAP_PERIODS);
+        let mut xi = self.xi;
+        for _ in 0..steps {
+            xi = self.f * xi + self.g * v;
+        }
+        let phi = enc.phi(self.counts_per_rad);
+        let y = SVector::<f64, NY>::new(phi, m.gyro_radps, m.accel_pitch_rad());
+        let mut nu = y - self.predict_measurement(&xi, v);
+        nu[2] = wrap_angle(nu[2]);
+        xi += self.l * nu;
+        if xi.iter().all(|v| v.is_finite()) {
+            self.xi = xi;
+            self.last = Some((m.time_us, enc));
+        } else {
+            // A broken frame must not poison the filter for good: start over next time.
+            self.last = None;
+        }
+        self.x_hat()
+    }
+
+    fn x_hat(&self) -> [f64; 4] {
+        [self.xi[0], self.xi[1], self.xi[2], self.xi[3]]
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// one of them
+
+/// One estimator of a kind chosen at run time; what the drivers hold.
+#[derive(Debug, Clone)]
+pub enum Estimator {
+    Raw(Raw),
+    Complementary(Complementary),
+    Kalman(Box<Kalman>),
+}
+
+impl Estimator {
+    /// An estimator of `kind`; `model` is the Kalman filter's (ignored by the others).
+    pub fn new(
+        kind: EstimatorKind,
+        cfg: &EstimatorConfig,
+        model: &StateSpace,
+    ) -> Result<Self, EstimatorError> {
+        Ok(match kind {
+            EstimatorKind::Raw => Self::Raw(Raw::new(cfg)?),
+            EstimatorKind::Complementary => Self::Complementary(Complementary::new(cfg)?),
+            EstimatorKind::Kalman => Self::Kalman(Box::new(Kalman::new(model, cfg)?)),
+        })
+    }
+
+    pub fn kind(&self) -> EstimatorKind {
+        match self {
+            Self::Raw(_) => EstimatorKind::Raw,
+            Self::Complementary(_) => EstimatorKind::Complementary,
+            Self::Kalman(_) => EstimatorKind::Kalman,
+        }
+    }
+
+    /// Start over at the next frame; `start_pitch_rad` is where θ̂ starts if known (the
+    /// complementary filter always takes the accelerometer's pitch).
+    pub fn reset(&mut self, start_pitch_rad: Option<f64>) {
+        match self {
+            Self::Raw(e) => e.reset(start_pitch_rad),
+            Self::Complementary(e) => e.reset(),
+            Self::Kalman(e) => e.reset(start_pitch_rad),
+        }
+    }
+
+    /// x̂ after measurement `m`; `input_v` is the model input held over the period that ends
+    /// at `m` (used by the Kalman filter only).
+    pub fn update(&mut self, m: &RawMeasurement, input_v: f64) -> [f64; 4] {
+        match self {
+            Self::Raw(e) => e.update(m),
+            Self::Complementary(e) => e.update(m),
+            Self::Kalman(e) => e.update(m, input_v),
+        }
+    }
+}
