@@ -33,9 +33,17 @@
 //!   θ₀ is only its starting value. θ is observable without the accelerometer through the
 //!   model (φ̈ = A₃₂θ + B₃v), which is what separates z from θ.
 //!
+//!   Process noise: the input (σ_v along B_d: friction mis-compensation, saturation) and a
+//!   body torque (along the ZOH of A's θ column, the direction gravity acts in: it moves
+//!   φ̈ and θ̈ in another ratio than the input, so without it the filter reads every push
+//!   on the body as input and φ̂̇ goes wrong, enough to destabilize the friction limit cycle
+//!   in closed loop), plus the random walks of β and z. Measurement noise: the encoder's
+//!   quantization, the gyro's white noise, the accelerometer's pitch noise.
+//!
 //!   **Steady-state gain.** The model is time-invariant and the covariances are constants,
-//!   so the time-varying gain converges to the steady-state one within about a second of
-//!   ticks (the tests check the recursion against it). L = P Hᵀ(H P Hᵀ + R)⁻¹ comes from the
+//!   so the time-varying gain converges to the steady-state one (to 0.1 % within about
+//!   1 000 ticks from P₀ = 0.1·I, mostly the slow β and z entries; the tests check the
+//!   recursion against it). L = P Hᵀ(H P Hᵀ + R)⁻¹ comes from the
 //!   stabilizing solution P of the filter DARE, solved once at construction by
 //!   [`dare`](crate::dare) on the dual (Fᵀ, Hᵀ). The tick then costs a few 6×6 products on
 //!   stack matrices, cannot lose symmetry or definiteness of a propagated P, and runs the
@@ -242,6 +250,10 @@ pub struct KalmanConfig {
     /// σ of the model input per tick [V]: what the model does not know of the drive
     /// (friction mis-compensation, disturbances), the filter's process noise via B_d.
     pub input_sigma_v: f64,
+    /// σ of a torque on the body per tick, as the pitch whose gravity torque it equals
+    /// [rad] (τ_d / (m_p g l); 2 mN m is 0.028 rad): process noise along the model's
+    /// gravity column A[:, θ], which moves φ̈ and θ̈ in another ratio than the input does.
+    pub body_disturbance_rad: f64,
     /// Random-walk intensity of the gyro bias [rad/s per √s].
     pub gyro_bias_walk_radps_per_sqrt_s: f64,
     /// Random-walk intensity of the pitch zero [rad per √s].
@@ -262,6 +274,7 @@ impl Default for KalmanConfig {
             gyro_sigma_radps: 0.2f64.to_radians(),
             accel_pitch_sigma_rad: 0.05,
             input_sigma_v: 0.3,
+            body_disturbance_rad: 0.03,
             gyro_bias_walk_radps_per_sqrt_s: 0.01f64.to_radians(),
             pitch_zero_walk_rad_per_sqrt_s: 1e-3,
             imu_height_m: 0.0,
@@ -277,6 +290,7 @@ impl KalmanConfig {
         positive("kalman.gyro_sigma_radps", self.gyro_sigma_radps)?;
         positive("kalman.accel_pitch_sigma_rad", self.accel_pitch_sigma_rad)?;
         positive("kalman.input_sigma_v", self.input_sigma_v)?;
+        positive("kalman.body_disturbance_rad", self.body_disturbance_rad)?;
         positive(
             "kalman.gyro_bias_walk_radps_per_sqrt_s",
             self.gyro_bias_walk_radps_per_sqrt_s,
@@ -575,7 +589,15 @@ pub fn kalman_design(
     h[(2, 5)] = 1.0;
     let mut dm = DMatrix::zeros(NY, 1);
     dm[2] = -(r_m * model.b[2] + d_m * model.b[3]) / grav;
-    let mut q = &g * g.transpose() * k.input_sigma_v.powi(2);
+    // The body's disturbance enters like gravity does: along A's θ column.
+    let body = c2d(
+        &StateSpace::new(model.a.clone(), model.a.columns(1, 1).into_owned())?,
+        dt,
+    )?;
+    let mut g_body = DMatrix::zeros(NX, 1);
+    g_body.view_mut((0, 0), (4, 1)).copy_from(&body.b);
+    let mut q = &g * g.transpose() * k.input_sigma_v.powi(2)
+        + &g_body * g_body.transpose() * k.body_disturbance_rad.powi(2);
     q[(4, 4)] = k.gyro_bias_walk_radps_per_sqrt_s.powi(2) * dt;
     q[(5, 5)] = k.pitch_zero_walk_rad_per_sqrt_s.powi(2) * dt;
     let r = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
@@ -770,5 +792,580 @@ impl Estimator {
             Self::Complementary(e) => e.update(m),
             Self::Kalman(e) => e.update(m, input_v),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::BalboaParams;
+    use crate::poles::{PoleTable, to_discrete};
+    use crate::sim::{PlantKind, SimConfig, SimulatedRobot};
+    use crate::{DT_S, place};
+
+    fn model() -> StateSpace {
+        BalboaParams::default().model()
+    }
+
+    // -----------------------------------------------------------------------------------
+    // kind
+
+    #[test]
+    fn kinds_have_lowercase_names_in_serde_and_from_str() {
+        for k in EstimatorKind::ALL {
+            assert_eq!(k.name().parse::<EstimatorKind>().unwrap(), k);
+            assert_eq!(k.to_string(), k.name());
+            let json = format!("\"{}\"", k.name());
+            assert_eq!(serde_json::from_str::<EstimatorKind>(&json).unwrap(), k);
+            assert_eq!(serde_json::to_string(&k).unwrap(), json);
+        }
+        let e = "Kalman".parse::<EstimatorKind>().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "unknown estimator kind \"Kalman\" (known: raw, complementary, kalman)"
+        );
+        assert!(serde_json::from_str::<EstimatorKind>("\"ekf\"").is_err());
+    }
+
+    // -----------------------------------------------------------------------------------
+    // raw
+
+    /// A Bessel-4 (t_s = 0.6 s) discrete gain, the controller of the simulated runs.
+    fn bessel_k() -> [f64; 4] {
+        let d = c2d(&model(), DT_S).unwrap();
+        let p = to_discrete(&PoleTable::Bessel.poles(4, 0.6).unwrap(), DT_S);
+        let k = place(&d.a, &d.b, &p).unwrap();
+        [k[0], k[1], k[2], k[3]]
+    }
+
+    fn sgn(v: f64) -> f64 {
+        if v > 0.0 {
+            1.0
+        } else if v < 0.0 {
+            -1.0
+        } else {
+            0.0
+        }
+    }
+
+    /// u = −K x̂ + b φ̂̇ + c sgn φ̂̇, and the model input v the estimator is told: u
+    /// saturated, compensation taken out again.
+    fn control(k: &[f64; 4], x: &[f64; 4], p: &BalboaParams) -> (f64, f64) {
+        let fb = -(0..4).map(|i| k[i] * x[i]).sum::<f64>();
+        let comp = p.motor_b_v_per_radps * x[2] + p.motor_c_v * sgn(x[2]);
+        let u = fb + comp;
+        (u, u.clamp(-p.battery_v, p.battery_v) - comp)
+    }
+
+    #[test]
+    fn raw_reproduces_the_simulated_sensors_bit_for_bit() {
+        for plant in [PlantKind::Nonlinear, PlantKind::Linear] {
+            let cfg = SimConfig {
+                plant,
+                seed: 77,
+                theta0_deg: 2.0,
+                gyro_sigma_degps: 0.5,
+                gyro_bias_degps: 0.3,
+                gyro_bias_walk_degps_per_sqrt_s: 0.02,
+                encoder_sigma_counts: 0.3,
+                disturbance_sigma_nm: 2e-3,
+                linear_noise_sigma_deg: 0.01,
+                ..Default::default()
+            };
+            let k = bessel_k();
+            let mut robot = SimulatedRobot::new(&cfg).unwrap();
+            let mut raw = Raw::new(&EstimatorConfig::default()).unwrap();
+            raw.reset(Some(robot.true_state()[1]));
+            let mut x = raw.update(&robot.raw_measurement());
+            for tick in 0..3000 {
+                let want = robot.reading().x_hat;
+                assert_eq!(
+                    x.map(f64::to_bits),
+                    want.map(f64::to_bits),
+                    "{plant:?} tick {tick}"
+                );
+                let (u, _) = control(&k, &want, &cfg.params);
+                robot.step(u);
+                x = raw.update(&robot.raw_measurement());
+            }
+            assert!(robot.true_state()[1].abs() < 0.3, "{plant:?} fell");
+        }
+    }
+
+    // -----------------------------------------------------------------------------------
+    // complementary: the serial driver's tests, ported
+
+    fn cfg() -> EstimatorConfig {
+        EstimatorConfig {
+            counts_per_rad: 161.0,
+            gyro_bias_radps: 0.0,
+            accel_tau_s: 2.0,
+            pitch_zero_rad: 0.0,
+            period_s: 0.01,
+            ..Default::default()
+        }
+    }
+
+    const GYRO_RADPS_PER_LSB: f64 = 0.035 * std::f64::consts::PI / 180.0;
+
+    fn frame(k: u32, counts: i32, gyro: i16, theta: f64) -> RawMeasurement {
+        RawMeasurement::from_lsb(
+            k.wrapping_mul(10_000),
+            [counts, counts],
+            gyro,
+            [
+                (theta.sin() * 16_393.0) as i16,
+                (theta.cos() * 16_393.0) as i16,
+            ],
+            0.035f64.to_radians(),
+        )
+    }
+
+    #[test]
+    fn encoders_give_phi_and_its_rate_across_the_wrap() {
+        let mut e = Complementary::new(&cfg()).unwrap();
+        let start = i32::MAX - 5;
+        e.update(&frame(0, start, 0, 0.0));
+        let x = e.update(&frame(1, start.wrapping_add(10), 0, 0.0));
+        assert!((x[0] - (start as f64 + 10.0) / 161.0).abs() < 1e-6, "{x:?}");
+        // 10 counts in 10 ms: 1000/161 rad/s.
+        // (φ near 1.3e7 rad here: differencing loses digits, hence the tolerance.)
+        assert!((x[2] - 1000.0 / 161.0).abs() < 1e-5, "{}", x[2]);
+    }
+
+    #[test]
+    fn a_gyro_bias_is_held_to_bias_times_tau_by_the_accelerometer() {
+        // 1 deg/s of uncorrected bias at rest upright: pure integration would drift 60° in a
+        // minute; the correction holds the error at bias·τ = 2°.
+        let bias_lsb = (1.0 / 0.035f64) as i16;
+        let mut e = Complementary::new(&cfg()).unwrap();
+        let mut x = [0.0; 4];
+        for k in 0..6000 {
+            x = e.update(&frame(k, 0, bias_lsb, 0.0));
+        }
+        let err_deg = x[1].to_degrees();
+        let want = (bias_lsb as f64 * 0.035) * 2.0;
+        assert!((err_deg - want).abs() < 0.1, "{err_deg} vs {want}");
+    }
+
+    #[test]
+    fn the_first_frame_takes_the_accelerometer_pitch() {
+        let mut e = Complementary::new(&cfg()).unwrap();
+        let x = e.update(&frame(0, 0, 0, 0.05));
+        assert!((x[1] - 0.05).abs() < 1e-3, "{x:?}");
+        e.reset();
+        let x = e.update(&frame(5, 0, 0, -0.02));
+        assert!((x[1] + 0.02).abs() < 1e-3, "{x:?}");
+    }
+
+    #[test]
+    fn the_pitch_zero_is_taken_off_the_accelerometer() {
+        // An IMU that reads 8.45° at the balance point: with the zero set, the estimate
+        // there is 0, at once and after the filter has run a while.
+        let zero = 8.45f64.to_radians();
+        let mut e = Complementary::new(&EstimatorConfig {
+            pitch_zero_rad: zero,
+            ..cfg()
+        })
+        .unwrap();
+        let x = e.update(&frame(0, 0, 0, zero));
+        assert!(x[1].abs() < 1e-3, "{x:?}");
+        let mut x = x;
+        for k in 1..1000 {
+            x = e.update(&frame(k, 0, 0, zero + 0.01));
+        }
+        // Tilted 0.01 rad past the balance point: θ̂ converges to 0.01.
+        assert!((x[1] - 0.01).abs() < 1e-3, "{x:?}");
+    }
+
+    /// daemon/src/driver/estimator.rs as it was (commit 283720d), on the wire's fields.
+    struct SerialEstimator {
+        cfg: EstimatorConfig,
+        counts: [i64; 2],
+        last: Option<(u32, [i32; 2], f64, f64, f64)>,
+    }
+
+    impl SerialEstimator {
+        fn update(&mut self, t: u32, enc: [i32; 2], gyro: i16, accel: [i16; 3]) -> [f64; 4] {
+            let c = &self.cfg;
+            let omega = gyro as f64 * GYRO_RADPS_PER_LSB - c.gyro_bias_radps;
+            let theta_acc = (accel[0] as f64).atan2(accel[2] as f64) - c.pitch_zero_rad;
+            let Some((lt, lraw, lphi, lomega, ltheta)) = self.last else {
+                self.counts = [enc[0] as i64, enc[1] as i64];
+                let phi = 0.5 * (self.counts[0] + self.counts[1]) as f64 / c.counts_per_rad;
+                self.last = Some((t, enc, phi, omega, theta_acc));
+                return [phi, theta_acc, 0.0, omega];
+            };
+            for i in 0..2 {
+                self.counts[i] += enc[i].wrapping_sub(lraw[i]) as i64;
+            }
+            let phi = 0.5 * (self.counts[0] + self.counts[1]) as f64 / c.counts_per_rad;
+            let dt_us = t.wrapping_sub(lt);
+            let dt = if (100..=500_000).contains(&dt_us) {
+                dt_us as f64 * 1e-6
+            } else {
+                c.period_s
+            };
+            let predicted = ltheta + 0.5 * (lomega + omega) * dt;
+            let alpha = (dt / c.accel_tau_s).min(1.0);
+            let theta = predicted + alpha * (theta_acc - predicted);
+            let phi_dot = (phi - lphi) / dt;
+            self.last = Some((t, enc, phi, omega, theta));
+            [phi, theta, phi_dot, omega]
+        }
+    }
+
+    #[test]
+    fn complementary_is_the_serial_estimator_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let c = EstimatorConfig {
+            gyro_bias_radps: 0.004,
+            pitch_zero_rad: 0.1,
+            accel_tau_s: 0.7,
+            ..cfg()
+        };
+        let mut old = SerialEstimator {
+            cfg: c,
+            counts: [0; 2],
+            last: None,
+        };
+        let mut new = Complementary::new(&c).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (mut t, mut enc) = (u32::MAX - 30_000, [i32::MAX - 40, i32::MIN + 40]);
+        for k in 0..20_000 {
+            // Jittered board time with an occasional absurd step, wrapping counts.
+            t = t.wrapping_add(if k % 997 == 0 {
+                0
+            } else {
+                rng.random_range(9_000..11_000)
+            });
+            enc = [
+                enc[0].wrapping_add(rng.random_range(-5..=5)),
+                enc[1].wrapping_sub(rng.random_range(-5..=5)),
+            ];
+            let gyro: i16 = rng.random();
+            let accel = [rng.random(), rng.random(), rng.random()];
+            let want = old.update(t, enc, gyro, accel);
+            let m =
+                RawMeasurement::from_lsb(t, enc, gyro, [accel[0], accel[2]], GYRO_RADPS_PER_LSB);
+            let got = new.update(&m);
+            assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "frame {k}");
+        }
+    }
+
+    // -----------------------------------------------------------------------------------
+    // kalman
+
+    #[test]
+    fn the_steady_state_gain_is_the_limit_of_the_time_varying_filter() {
+        let des = kalman_design(&model(), &EstimatorConfig::default()).unwrap();
+        let (f, h, q, r) = (&des.f, &des.h, &des.q, &des.r);
+        let mut p = DMatrix::<f64>::identity(NX, NX) * 0.1;
+        let mut settled = None;
+        for k in 0..20_000 {
+            let s = h * &p * h.transpose() + r;
+            let l = &p * h.transpose() * s.try_inverse().unwrap();
+            if settled.is_none() && (&l - &des.l).norm() < 1e-3 * des.l.norm() {
+                settled = Some(k);
+            }
+            let post = &p - &l * h * &p;
+            p = f * post * f.transpose() + q;
+        }
+        let s = h * &p * h.transpose() + r;
+        let l = &p * h.transpose() * s.try_inverse().unwrap();
+        assert!((&l - &des.l).norm() < 1e-8 * des.l.norm(), "{l}{}", des.l);
+        let settled = settled.expect("the recursion converges");
+        eprintln!("time-varying gain within 0.1 % of the steady one after {settled} ticks");
+        // The filter is stable: eig(F − F L H) inside the unit circle.
+        let a = f - f * &des.l * h;
+        let rho = a
+            .complex_eigenvalues()
+            .iter()
+            .map(|z| z.norm())
+            .fold(0.0, f64::max);
+        assert!(rho < 1.0, "{rho}");
+    }
+
+    #[test]
+    fn non_positive_covariances_are_refused_by_name() {
+        let base = EstimatorConfig::default();
+        type Setter = fn(&mut KalmanConfig);
+        let cases: [(&str, Setter); 4] = [
+            ("kalman.gyro_sigma_radps", |k| k.gyro_sigma_radps = 0.0),
+            ("kalman.encoder_sigma_rad", |k| k.encoder_sigma_rad = -1.0),
+            ("kalman.input_sigma_v", |k| k.input_sigma_v = f64::NAN),
+            ("kalman.pitch_zero_walk_rad_per_sqrt_s", |k| {
+                k.pitch_zero_walk_rad_per_sqrt_s = 0.0
+            }),
+        ];
+        for (field, set) in cases {
+            let mut cfg = base;
+            set(&mut cfg.kalman);
+            let e = Kalman::new(&model(), &cfg).unwrap_err();
+            assert!(
+                matches!(e, EstimatorError::NotPositive { field: f, .. } if f == field),
+                "{e}"
+            );
+            assert!(e.to_string().starts_with(field), "{e}");
+        }
+        let e = Estimator::new(
+            EstimatorKind::Raw,
+            &EstimatorConfig {
+                period_s: 0.0,
+                ..base
+            },
+            &model(),
+        )
+        .unwrap_err();
+        assert_eq!(e.to_string(), "period_s = 0: must be positive and finite");
+    }
+
+    #[test]
+    fn kalman_at_rest_finds_the_pitch_zero_and_the_gyro_bias() {
+        let zero = 8.45f64.to_radians();
+        let bias = 0.5f64.to_radians();
+        let mut e = Kalman::new(&model(), &EstimatorConfig::default()).unwrap();
+        let mut x = [0.0; 4];
+        for k in 0..6000u32 {
+            let m = RawMeasurement {
+                time_us: k * 10_000,
+                encoder_counts: [0, 0],
+                gyro_radps: bias,
+                accel_lsb: [
+                    (zero.sin() * 16_393.0).round() as i16,
+                    (zero.cos() * 16_393.0).round() as i16,
+                ],
+            };
+            x = e.update(&m, 0.0);
+        }
+        assert!(x.iter().all(|v| v.abs() < 1e-3), "{x:?}");
+        assert!(
+            (e.pitch_zero_rad() - zero).abs() < 1e-3,
+            "{}",
+            e.pitch_zero_rad()
+        );
+        assert!(
+            (e.gyro_bias_radps() - bias).abs() < 1e-5,
+            "{}",
+            e.gyro_bias_radps()
+        );
+    }
+
+    #[derive(Debug, Clone, Copy, Default)]
+    struct Errors {
+        theta_rms_deg: f64,
+        theta_std_deg: f64,
+        phi_dot_rms: f64,
+        phi_mean_rad: f64,
+        theta_true_max_deg: f64,
+        theta_true_rms_deg: f64,
+        pitch_zero_deg: Option<f64>,
+    }
+
+    /// The scenario of the comparison: nonlinear robot, gyro noise, a gyro bias that walks,
+    /// accelerometer noise (default 0.02 g), body disturbance, and the IMU 8.45° off the
+    /// balance axis; no estimator is told the bias or the pitch zero.
+    fn scenario(motor_c_v: f64) -> SimConfig {
+        let mut sim = SimConfig {
+            seed: 845,
+            gyro_sigma_degps: 0.5,
+            gyro_bias_degps: 0.3,
+            gyro_bias_walk_degps_per_sqrt_s: 0.01,
+            disturbance_sigma_nm: 2e-3,
+            pitch_offset_deg: 8.45,
+            ..Default::default()
+        };
+        sim.params.motor_c_v = motor_c_v;
+        sim
+    }
+
+    /// Held upright at rest for `hold_s` (disarmed, v = 0), then `run_s` of closed loop
+    /// with `drive`'s estimate in the loop; all three estimators see the same raw
+    /// measurements and the same input. Errors over the last `score_s`, in `ALL` order.
+    fn closed_loop(
+        sim: &SimConfig,
+        drive: EstimatorKind,
+        hold_s: f64,
+        run_s: f64,
+        score_s: f64,
+    ) -> [Errors; 3] {
+        let k = bessel_k();
+        let mut robot = SimulatedRobot::new(sim).unwrap();
+        let cfg = EstimatorConfig::default();
+        let mut ests = EstimatorKind::ALL.map(|kind| Estimator::new(kind, &cfg, &model()).unwrap());
+        let mut xs = [[0.0; 4]; 3];
+        let update = |ests: &mut [Estimator; 3], xs: &mut [[f64; 4]; 3], m: RawMeasurement, v| {
+            for (e, x) in ests.iter_mut().zip(xs.iter_mut()) {
+                *x = e.update(&m, v);
+            }
+        };
+        update(&mut ests, &mut xs, robot.raw_measurement(), 0.0);
+        for _ in 0..(hold_s / DT_S) as usize {
+            robot.hold([0.0; 4]);
+            update(&mut ests, &mut xs, robot.raw_measurement(), 0.0);
+        }
+        let di = EstimatorKind::ALL.iter().position(|&d| d == drive).unwrap();
+        let n = (run_s / DT_S) as usize;
+        let n0 = n - (score_s / DT_S) as usize;
+        let mut sums = [[0.0f64; 5]; 3];
+        let mut th_max = 0.0f64;
+        for i in 0..n {
+            let (u, v) = control(&k, &xs[di], &sim.params);
+            robot.step(u);
+            update(&mut ests, &mut xs, robot.raw_measurement(), v);
+            let t = robot.true_state();
+            if i >= n0 {
+                th_max = th_max.max(t[1].abs());
+                for (s, x) in sums.iter_mut().zip(&xs) {
+                    let e = x[1] - t[1];
+                    s[0] += e * e;
+                    s[1] += e;
+                    s[2] += (x[2] - t[2]).powi(2);
+                    s[3] += t[0];
+                    s[4] += t[1] * t[1];
+                }
+            }
+        }
+        let m = (n - n0) as f64;
+        let mut out = [Errors::default(); 3];
+        for i in 0..3 {
+            let s = sums[i];
+            out[i] = Errors {
+                theta_rms_deg: (s[0] / m).sqrt().to_degrees(),
+                theta_std_deg: (s[0] / m - (s[1] / m).powi(2)).max(0.0).sqrt().to_degrees(),
+                phi_dot_rms: (s[2] / m).sqrt(),
+                phi_mean_rad: s[3] / m,
+                theta_true_max_deg: th_max.to_degrees(),
+                theta_true_rms_deg: (s[4] / m).sqrt().to_degrees(),
+                pitch_zero_deg: match &ests[i] {
+                    Estimator::Kalman(kf) => Some(kf.pitch_zero_rad().to_degrees()),
+                    _ => None,
+                },
+            };
+        }
+        out
+    }
+
+    fn print_table(title: &str, rows: &[(String, Errors)]) {
+        eprintln!("{title}");
+        eprintln!(
+            "  {:<28} {:>11} {:>10} {:>15} {:>12} {:>10} {:>10} {:>7}",
+            "estimator",
+            "rms θ̂−θ [°]",
+            "σ θ̂−θ [°]",
+            "rms φ̂̇−φ̇ [rad/s]",
+            "mean φ [rad]",
+            "rms θ [°]",
+            "max|θ| [°]",
+            "ẑ [°]"
+        );
+        for (name, e) in rows {
+            eprintln!(
+                "  {:<28} {:>11.3} {:>10.3} {:>15.4} {:>12.3} {:>10.2} {:>10.2} {:>7}",
+                name,
+                e.theta_rms_deg,
+                e.theta_std_deg,
+                e.phi_dot_rms,
+                e.phi_mean_rad,
+                e.theta_true_rms_deg,
+                e.theta_true_max_deg,
+                e.pitch_zero_deg.map_or("-".into(), |z| format!("{z:.3}"))
+            );
+        }
+    }
+
+    fn assert_kalman_best(rows: &[Errors; 3], what: &str) {
+        let [raw, comp, kf] = rows;
+        for other in [raw, comp] {
+            assert!(
+                kf.theta_rms_deg < other.theta_rms_deg,
+                "{what}: θ {kf:?} vs {other:?}"
+            );
+            assert!(
+                kf.phi_dot_rms < other.phi_dot_rms,
+                "{what}: φ̇ {kf:?} vs {other:?}"
+            );
+        }
+        let z = kf.pitch_zero_deg.unwrap();
+        assert!((z - 8.45).abs() < 0.5, "{what}: pitch zero {z}°");
+    }
+
+    #[test]
+    fn kalman_estimates_best_and_finds_the_pitch_offset() {
+        let (hold, run, score) = (15.0, 60.0, 30.0);
+        eprintln!(
+            "nonlinear robot, Bessel-4 t_s = 0.6 s, seed 845: gyro σ 0.5°/s, bias 0.3°/s + walk \
+             0.01°/s/√s, accel σ 0.02 g, body disturbance σ 2 mN m, IMU pitched 8.45°;\n\
+             held at rest {hold} s, then {run} s in closed loop, errors over the last {score} s"
+        );
+        // (a) Today's robot: Coulomb friction c = 0.4 V, the complementary filter in the
+        // loop (it limit-cycles); every estimator on the same measurements.
+        let shared = closed_loop(
+            &scenario(0.4),
+            EstimatorKind::Complementary,
+            hold,
+            run,
+            score,
+        );
+        let rows: Vec<_> = EstimatorKind::ALL
+            .iter()
+            .zip(shared)
+            .map(|(k, e)| (k.name().to_string(), e))
+            .collect();
+        print_table(
+            "(a) c = 0.4 V, complementary in the loop, all three on its data:",
+            &rows,
+        );
+        assert_kalman_best(&shared, "shared data");
+        // (b) Each estimator in its own loop (same plant and seed).
+        let own: Vec<Errors> = EstimatorKind::ALL
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| closed_loop(&scenario(0.4), k, hold, run, score)[i])
+            .collect();
+        let rows: Vec<_> = EstimatorKind::ALL
+            .iter()
+            .zip(&own)
+            .map(|(k, e)| (format!("{} (in the loop)", k.name()), *e))
+            .collect();
+        print_table("(b) c = 0.4 V, each estimator in its own loop:", &rows);
+        let own: [Errors; 3] = own.try_into().unwrap();
+        assert_kalman_best(&own, "own loop");
+        // With θ̂ unbiased the wheels stay at the reference instead of −K₂/K₁ times the
+        // offset (about −2.7 rad with the complementary filter), and the better φ̂̇ quiets
+        // the friction limit cycle.
+        assert!(
+            own[2].phi_mean_rad.abs() < 0.1 * own[1].phi_mean_rad.abs(),
+            "{own:?}"
+        );
+        assert!(
+            own[2].theta_true_rms_deg < own[1].theta_true_rms_deg,
+            "{own:?}"
+        );
+    }
+
+    #[test]
+    fn the_estimators_do_not_allocate_on_the_tick() {
+        let mut robot = SimulatedRobot::new(&SimConfig {
+            theta0_deg: 1.0,
+            ..Default::default()
+        })
+        .unwrap();
+        let k = bessel_k();
+        let mut ests: Vec<Estimator> = EstimatorKind::ALL
+            .iter()
+            .map(|&kind| Estimator::new(kind, &EstimatorConfig::default(), &model()).unwrap())
+            .collect();
+        let mut x = [0.0; 4];
+        let before = crate::sim::alloc_count::allocations();
+        for _ in 0..1000 {
+            let (u, v) = control(&k, &x, &BalboaParams::default());
+            robot.step(u);
+            let m = robot.raw_measurement();
+            for e in ests.iter_mut() {
+                x = e.update(&m, v);
+            }
+        }
+        assert_eq!(crate::sim::alloc_count::allocations() - before, 0);
     }
 }

@@ -363,6 +363,16 @@ impl SimulatedRobot {
         self.tick
     }
 
+    /// One tick in the hand: the tick (and the board time) advances with the robot held
+    /// at rest at `x`, the sensors sampling it (accelerometer at rest), as a hand holds it
+    /// on the bench before it is armed. The estimate restarts at `x` like [`reset`].
+    ///
+    /// [`reset`]: SimulatedRobot::reset
+    pub fn hold(&mut self, x: [f64; 4]) -> SensorReading {
+        self.tick += 1;
+        self.reset(x)
+    }
+
     /// Pick the robot up: put the plant at `x` and restart the estimate there. The random
     /// sequences carry on, they are not re-seeded.
     pub fn reset(&mut self, x: [f64; 4]) -> SensorReading {
