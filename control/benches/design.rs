@@ -130,8 +130,42 @@ fn bench_place(c: &mut Criterion) {
     });
 }
 
+/// One tick of each estimator on a recorded minute of the simulated robot's raw
+/// measurements (the Kalman filter's design is offline, in `new`).
+fn bench_estimators(c: &mut Criterion) {
+    use poise_control::{Estimator, EstimatorConfig, EstimatorKind};
+    let mut robot = SimulatedRobot::new(&SimConfig {
+        theta0_deg: 1.0,
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let raw: Vec<_> = (0..6000)
+        .map(|k| {
+            robot.step(0.3 * (k as f64 * 0.05).sin());
+            robot.raw_measurement()
+        })
+        .collect();
+    let model = BalboaParams::default().model();
+    for kind in EstimatorKind::ALL {
+        let mut e = Estimator::new(kind, &EstimatorConfig::default(), &model).unwrap();
+        let mut i = 0;
+        c.bench_function(&format!("estimator update {kind}"), |b| {
+            b.iter(|| {
+                i = (i + 1) % raw.len();
+                black_box(e.update(black_box(&raw[i]), 0.1))
+            })
+        });
+    }
+    c.bench_function("kalman design (dare on the dual)", |b| {
+        b.iter(|| {
+            Estimator::new(EstimatorKind::Kalman, &EstimatorConfig::default(), &model).unwrap()
+        })
+    });
+}
+
 criterion_group!(
     benches,
+    bench_estimators,
     bench_c2d,
     bench_lqr,
     bench_dlqr,

@@ -153,14 +153,23 @@ impl FromStr for EstimatorKind {
 pub enum EstimatorError {
     /// A covariance, period or constant that must be positive is not (or is not finite).
     #[error("{field} = {value}: must be positive and finite")]
-    NotPositive { field: &'static str, value: f64 },
+    NotPositive {
+        /// The configuration field, as `kalman.gyro_sigma_radps`.
+        field: &'static str,
+        /// The value given.
+        value: f64,
+    },
     /// A constant outside its range (a pitch zero beyond ±90°, say).
     #[error("{field} = {value}: {rule}")]
     OutOfRange {
+        /// The configuration field.
         field: &'static str,
+        /// The value given.
         value: f64,
+        /// What it must be.
         rule: &'static str,
     },
+    /// A kind name that is none of `raw`, `complementary`, `kalman`.
     #[error("unknown estimator kind {0:?} (known: raw, complementary, kalman)")]
     UnknownKind(String),
     /// The Kalman filter's model or its gain design failed.
@@ -439,6 +448,7 @@ struct ComplementaryLast {
 }
 
 impl Complementary {
+    /// The filter with the shared constants and τ = `accel_tau_s`.
     pub fn new(cfg: &EstimatorConfig) -> Result<Self, EstimatorError> {
         cfg.check()?;
         Ok(Self {
@@ -542,15 +552,19 @@ fn wrap_angle(a: f64) -> f64 {
 pub struct KalmanDesign {
     /// ξ⁺ = F ξ + G v.
     pub f: DMatrix<f64>,
+    /// Input column of ξ⁺ = F ξ + G v.
     pub g: DMatrix<f64>,
     /// The measurement's linearisation about upright rest, y ≈ H ξ + D v.
     pub h: DMatrix<f64>,
+    /// Feedthrough of the input to the accelerometer's pitch (the wheel's acceleration).
     pub d: DMatrix<f64>,
-    /// Process and measurement covariances.
+    /// Process covariance (per tick).
     pub q: DMatrix<f64>,
+    /// Measurement covariance, diag(σ_enc², σ_gyro², σ_acc²).
     pub r: DMatrix<f64>,
     /// Steady-state prior covariance (the DARE's solution) and gain.
     pub p: DMatrix<f64>,
+    /// Steady-state gain L = P Hᵀ (H P Hᵀ + R)⁻¹, 6 × 3.
     pub l: DMatrix<f64>,
 }
 
@@ -747,8 +761,11 @@ impl Kalman {
 /// One estimator of a kind chosen at run time; what the drivers hold.
 #[derive(Debug, Clone)]
 pub enum Estimator {
+    /// Encoder differences and gyro integration.
     Raw(Raw),
+    /// The serial driver's complementary filter.
     Complementary(Complementary),
+    /// The steady-state Kalman filter (boxed: its matrices are a few hundred bytes).
     Kalman(Box<Kalman>),
 }
 
@@ -766,6 +783,7 @@ impl Estimator {
         })
     }
 
+    /// Which kind this is.
     pub fn kind(&self) -> EstimatorKind {
         match self {
             Self::Raw(_) => EstimatorKind::Raw,

@@ -750,4 +750,40 @@ mod tests {
         eprintln!("fingerprints {got:#x?}");
         assert_eq!(got, GOLDEN);
     }
+
+    #[test]
+    fn the_raw_measurement_has_the_sensor_frame_form_on_both_plants() {
+        for kind in [PlantKind::Nonlinear, PlantKind::Linear] {
+            let cfg = SimConfig {
+                pitch_offset_deg: 8.45,
+                accel_sigma_g: 0.0,
+                ..noisy(kind)
+            };
+            let k = bessel_k();
+            let mut robot = SimulatedRobot::new(&cfg).unwrap();
+            assert_eq!(robot.raw_measurement().time_us, 0);
+            let (mut err, n) = (0.0, 2000);
+            for tick in 1..=n {
+                let u = control(&k, &robot.reading().x_hat, &cfg.params);
+                let r = robot.step(u);
+                let m = robot.raw_measurement();
+                assert_eq!(m.time_us, tick * 10_000);
+                assert_eq!(m.encoder_counts, [r.counts[0] as i32, r.counts[1] as i32]);
+                assert_eq!(m.gyro_radps, r.gyro_radps);
+                // Apparent pitch = θ + mount − (r φ̈)/g: on average over the run the
+                // wheel's acceleration averages out.
+                err += m.accel_pitch_rad() - robot.true_state()[1] - 8.45f64.to_radians();
+            }
+            let mean = (err / n as f64).to_degrees();
+            assert!(
+                mean.abs() < 0.5,
+                "{kind:?}: mean accelerometer pitch error {mean}°"
+            );
+            // Held in the hand, the accelerometer reads the mount pitch exactly.
+            robot.hold([0.0; 4]);
+            let m = robot.raw_measurement();
+            assert_eq!(m.time_us, (n + 1) * 10_000);
+            assert!((m.accel_pitch_rad() - 8.45f64.to_radians()).abs() < 1e-4);
+        }
+    }
 }

@@ -445,4 +445,126 @@ mod tests {
             var.sqrt()
         );
     }
+
+    fn pitch(a: [i16; 2]) -> f64 {
+        (a[0] as f64).atan2(a[1] as f64)
+    }
+
+    fn quiet_accel(mount_deg: f64, height_m: f64) -> Sensors {
+        let cfg = SensorConfig {
+            accel_sigma_g: 0.0,
+            accel_mount_pitch_deg: mount_deg,
+            imu_height_m: height_m,
+            ..noiseless()
+        };
+        Sensors::new(&cfg, 0, &[0.0; 4]).unwrap()
+    }
+
+    #[test]
+    fn the_accelerometer_at_rest_reads_gravity_at_the_mount_pitch() {
+        let mut s = quiet_accel(8.45, 0.03);
+        for theta in [-0.3, 0.0, 0.1, 0.5] {
+            let a = s.accelerometer(&[0.0, theta, 0.0, 0.0], [0.0; 2]);
+            let want = theta + 8.45f64.to_radians();
+            // 1 g = 16 393 LSB: quantization moves the angle by < 1e-4 rad.
+            assert!((pitch(a) - want).abs() < 1e-4, "{theta}: {}", pitch(a));
+            let norm = (a[0] as f64).hypot(a[1] as f64) * ACCEL_G_PER_LSB;
+            assert!((norm - 1.0).abs() < 1e-4, "{norm} g");
+            let l = s.accelerometer_linearized(&[0.0, theta, 0.0, 0.0], [0.0; 2]);
+            if theta == 0.0 {
+                assert_eq!(l, a);
+            }
+        }
+    }
+
+    #[test]
+    fn forward_acceleration_tilts_the_apparent_pitch_back() {
+        // Upright, wheels accelerating forward at φ̈ = 50 rad/s² (r φ̈ = 2 m/s²): the
+        // specific force leans forward, so the IMU reads a backward pitch
+        // atan2(−r φ̈, g); an IMU d up the body adds d θ̈, and θ̇² pulls toward the axle.
+        let mut s = quiet_accel(0.0, 0.0);
+        let a = s.accelerometer(&[0.0, 0.0, 0.0, 0.0], [50.0, 0.0]);
+        assert!(
+            (pitch(a) - (-2.0f64).atan2(9.81)).abs() < 1e-4,
+            "{}",
+            pitch(a)
+        );
+        let mut s = quiet_accel(0.0, 0.05);
+        let a = s.accelerometer(&[0.0, 0.0, 0.0, 3.0], [0.0, -40.0]);
+        let g = 1.0 / ACCEL_G_PER_LSB;
+        assert!((a[0] as f64 - 0.05 * 40.0 / 9.81 * g).abs() <= 1.0, "{a:?}");
+        assert!(
+            (a[1] as f64 - (1.0 - 0.05 * 9.0 / 9.81) * g).abs() <= 1.0,
+            "{a:?}"
+        );
+    }
+
+    #[test]
+    fn the_linearised_accelerometer_is_the_first_order_of_the_nonlinear_one() {
+        let mut s = quiet_accel(8.45, 0.03);
+        for (x, q) in [
+            ([0.0, 0.002, 0.3, 0.01], [2.0, -3.0]),
+            ([0.0, -0.004, 0.0, -0.02], [-1.0, 4.0]),
+        ] {
+            let (n, l) = (s.accelerometer(&x, q), s.accelerometer_linearized(&x, q));
+            for i in 0..2 {
+                // Second-order terms (θ·r φ̈, θ², d θ̇²) are below 2e-4 g here.
+                assert!((n[i] - l[i]).abs() <= 4, "{x:?} {q:?}: {n:?} vs {l:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_new_sensors_draw_from_their_own_streams() {
+        let base = SensorConfig {
+            gyro_sigma_degps: 0.5,
+            accel_sigma_g: 0.0,
+            ..Default::default()
+        };
+        let on = SensorConfig {
+            accel_sigma_g: 0.05,
+            encoder_sigma_counts: 0.4,
+            ..base
+        };
+        let x = |k: usize| [k as f64 * 1e-3, 0.01, 0.1, 0.02 * (k as f64 * 0.1).sin()];
+        let (mut a, mut b) = (
+            Sensors::new(&base, 9, &x(0)).unwrap(),
+            Sensors::new(&on, 9, &x(0)).unwrap(),
+        );
+        let mut jittered = 0;
+        for k in 1..2000 {
+            let (ra, rb) = (a.read(&x(k)), b.read(&x(k)));
+            // The gyro draws are the same bits; the encoder jitter moves some counts.
+            assert_eq!(ra.gyro_radps.to_bits(), rb.gyro_radps.to_bits(), "tick {k}");
+            jittered += (ra.counts != rb.counts) as usize;
+            a.accelerometer(&x(k), [0.0; 2]);
+            b.accelerometer(&x(k), [0.0; 2]);
+        }
+        assert!(jittered > 100, "{jittered}");
+    }
+
+    #[test]
+    fn the_gyro_bias_walks_at_the_configured_intensity() {
+        let cfg = SensorConfig {
+            gyro_bias_walk_degps_per_sqrt_s: 0.1,
+            ..noiseless()
+        };
+        let mut s = Sensors::new(&cfg, 4, &[0.0; 4]).unwrap();
+        let n = 40_000;
+        let mut prev = s.gyro_bias_radps();
+        let mut sq = 0.0;
+        for _ in 0..n {
+            let r = s.read(&[0.0; 4]);
+            let b = s.gyro_bias_radps();
+            assert_eq!(
+                r.gyro_radps, b,
+                "the gyro reads the bias at rest without noise"
+            );
+            sq += (b - prev).powi(2);
+            prev = b;
+        }
+        // Step σ = 0.1°/s·√0.01 = 0.01°/s; its estimate's relative error is 1/√(2n) = 0.35 %.
+        let step = (sq / n as f64).sqrt().to_degrees();
+        assert!((step / 0.01 - 1.0).abs() < 0.02, "{step}");
+    }
 }
