@@ -258,14 +258,19 @@ pub struct KalmanConfig {
     pub accel_pitch_sigma_rad: f64,
     /// σ of the model input per tick [V]: what the model does not know of the drive
     /// (friction mis-compensation, disturbances), the filter's process noise via B_d.
+    /// Above ~0.01 V it hardly changes the gain: the gyro sees the input's effect on θ̇
+    /// within one tick far above its noise, so the filter reconstructs the input anyway.
     pub input_sigma_v: f64,
     /// σ of a torque on the body per tick, as the pitch whose gravity torque it equals
     /// [rad] (τ_d / (m_p g l); 2 mN m is 0.028 rad): process noise along the model's
     /// gravity column A[:, θ], which moves φ̈ and θ̈ in another ratio than the input does.
     pub body_disturbance_rad: f64,
-    /// Random-walk intensity of the gyro bias [rad/s per √s].
+    /// Random-walk intensity of the gyro bias [rad/s per √s]. Positive even where the
+    /// simulated bias is constant (the sensor model's default): it keeps the bias state
+    /// tracking; 0.01°/s/√s.
     pub gyro_bias_walk_radps_per_sqrt_s: f64,
-    /// Random-walk intensity of the pitch zero [rad per √s].
+    /// Random-walk intensity of the pitch zero [rad per √s]: sets how fast ẑ follows
+    /// (1 mrad/√s finds an 8.45° offset to 0.5° in about 15 s at rest).
     pub pitch_zero_walk_rad_per_sqrt_s: f64,
     /// Distance of the IMU from the axle along the body axis [m].
     pub imu_height_m: f64,
