@@ -1207,6 +1207,7 @@ mod tests {
     /// measurements and the same input. Errors over the last `score_s`, in `ALL` order.
     fn closed_loop(
         sim: &SimConfig,
+        filter_model: &StateSpace,
         drive: EstimatorKind,
         hold_s: f64,
         run_s: f64,
@@ -1215,7 +1216,8 @@ mod tests {
         let k = bessel_k();
         let mut robot = SimulatedRobot::new(sim).unwrap();
         let cfg = EstimatorConfig::default();
-        let mut ests = EstimatorKind::ALL.map(|kind| Estimator::new(kind, &cfg, &model()).unwrap());
+        let mut ests =
+            EstimatorKind::ALL.map(|kind| Estimator::new(kind, &cfg, filter_model).unwrap());
         let mut xs = [[0.0; 4]; 3];
         let update = |ests: &mut [Estimator; 3], xs: &mut [[f64; 4]; 3], m: RawMeasurement, v| {
             for (e, x) in ests.iter_mut().zip(xs.iter_mut()) {
@@ -1325,6 +1327,7 @@ mod tests {
         // loop (it limit-cycles); every estimator on the same measurements.
         let shared = closed_loop(
             &scenario(0.4),
+            &model(),
             EstimatorKind::Complementary,
             hold,
             run,
@@ -1344,7 +1347,7 @@ mod tests {
         let own: Vec<Errors> = EstimatorKind::ALL
             .iter()
             .enumerate()
-            .map(|(i, &k)| closed_loop(&scenario(0.4), k, hold, run, score)[i])
+            .map(|(i, &k)| closed_loop(&scenario(0.4), &model(), k, hold, run, score)[i])
             .collect();
         let rows: Vec<_> = EstimatorKind::ALL
             .iter()
@@ -1365,6 +1368,44 @@ mod tests {
             own[2].theta_true_rms_deg < own[1].theta_true_rms_deg,
             "{own:?}"
         );
+    }
+
+    #[test]
+    fn a_wrong_model_costs_the_kalman_filter_accuracy_but_it_still_estimates_best() {
+        // B 10 % high and the pendulum entries A[φ̈, θ], A[θ̈, θ] 10 % high: the filter's
+        // model is wrong, the plant and the controller are not.
+        let mut wrong = model();
+        wrong.b *= 1.1;
+        wrong.a[(2, 1)] *= 1.1;
+        wrong.a[(3, 1)] *= 1.1;
+        let (hold, run, score) = (15.0, 60.0, 30.0);
+        let shared = closed_loop(
+            &scenario(0.4),
+            &wrong,
+            EstimatorKind::Complementary,
+            hold,
+            run,
+            score,
+        );
+        let own = closed_loop(
+            &scenario(0.4),
+            &wrong,
+            EstimatorKind::Kalman,
+            hold,
+            run,
+            score,
+        )[2];
+        print_table(
+            "Kalman filter with B and the pendulum column 10 % off (c = 0.4 V, seed 845):",
+            &[
+                ("kalman, complementary's loop".into(), shared[2]),
+                ("kalman (in the loop)".into(), own),
+            ],
+        );
+        for e in [shared[2], own] {
+            assert!(e.theta_rms_deg < shared[1].theta_rms_deg, "{e:?}");
+            assert!(e.phi_dot_rms < shared[1].phi_dot_rms, "{e:?}");
+        }
     }
 
     #[test]
