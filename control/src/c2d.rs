@@ -7,6 +7,10 @@ use crate::model::{DiscreteStateSpace, StateSpace};
 use nalgebra::DMatrix;
 
 /// Zero-order hold: A_d = e^{AΔt}, B_d = ∫₀^Δt e^{Aτ} dτ B.
+///
+/// # Errors
+/// [`ControlError::Dimension`] for a period that is not positive and finite; what
+/// [`expm`] reports.
 pub fn c2d(sys: &StateSpace, dt_s: f64) -> Result<DiscreteStateSpace> {
     if !(dt_s.is_finite() && dt_s > 0.0) {
         return Err(ControlError::Dimension(format!(
@@ -52,6 +56,10 @@ fn norm1(m: &DMatrix<f64>) -> f64 {
 }
 
 /// Matrix exponential e^M of a square matrix.
+///
+/// # Errors
+/// [`ControlError::Dimension`] for a matrix that is not square, [`ControlError::NonFinite`]
+/// for a NaN or infinite entry.
 pub fn expm(m: &DMatrix<f64>) -> Result<DMatrix<f64>> {
     if !m.is_square() {
         return Err(ControlError::Dimension(format!(

@@ -23,9 +23,17 @@ pub enum Prefilter {
     /// Use the logged input as it is.
     None,
     /// The motor model: u − b·φ̇ − c·sgn(φ̇), φ̇ = state 2 (Balboa state order).
-    MotorModel { b_v_per_radps: f64, c_v: f64 },
+    MotorModel {
+        /// Viscous coefficient b [V/(rad/s)].
+        b_v_per_radps: f64,
+        /// Coulomb voltage c \[V\].
+        c_v: f64,
+    },
     /// The reference work's cruder u − c·sgn(u), for logs whose firmware folded b into K₃.
-    CoulombOnInput { c_v: f64 },
+    CoulombOnInput {
+        /// Coulomb voltage c \[V\].
+        c_v: f64,
+    },
 }
 
 impl Prefilter {
@@ -67,6 +75,10 @@ pub struct DataSet {
 
 impl DataSet {
     /// From X0, X1 (n×T) and U0 (m×T); no prefilter applied.
+    ///
+    /// # Errors
+    /// [`ControlError::Dimension`] when the matrices do not share T columns (or X0, X1 not
+    /// the same rows); [`ControlError::NonFinite`] for a NaN or infinite entry.
     pub fn new(x0: DMatrix<f64>, x1: DMatrix<f64>, u0: DMatrix<f64>) -> Result<Self> {
         let (n, t) = x0.shape();
         if n == 0 || t == 0 {
@@ -101,6 +113,10 @@ impl DataSet {
 
     /// From a Balboa trajectory x_0..x_T and inputs u_0..u_{T−1}. `u` may also have T+1
     /// entries, as a log has (u_T, applied after the last recorded state, is unused).
+    ///
+    /// # Errors
+    /// [`ControlError::Dimension`] when `u` has neither T nor T+1 entries or there are fewer
+    /// than two states; as [`DataSet::new`].
     pub fn from_trajectory(x: &[[f64; 4]], u: &[f64]) -> Result<Self> {
         if x.len() < 2 {
             return Err(ControlError::Dimension(format!(
@@ -124,6 +140,10 @@ impl DataSet {
     }
 
     /// The same data with `prefilter` applied to U0. A data set is filtered at most once.
+    ///
+    /// # Errors
+    /// [`ControlError::Data`] when the data were already filtered;
+    /// [`ControlError::NonFinite`] when the filtered input is not finite.
     pub fn with_prefilter(mut self, prefilter: Prefilter) -> Result<Self> {
         if self.prefilter != Prefilter::None {
             return Err(ControlError::Data(format!(
@@ -156,9 +176,11 @@ impl DataSet {
         Ok(self)
     }
 
+    /// X0 = [x_0 … x_{T−1}] (n×T).
     pub fn x0(&self) -> &DMatrix<f64> {
         &self.x0
     }
+    /// X1 = [x_1 … x_T] (n×T).
     pub fn x1(&self) -> &DMatrix<f64> {
         &self.x1
     }
@@ -166,12 +188,15 @@ impl DataSet {
     pub fn u0(&self) -> &DMatrix<f64> {
         &self.u0
     }
+    /// The prefilter the input went through.
     pub fn prefilter(&self) -> Prefilter {
         self.prefilter
     }
+    /// n, the number of states.
     pub fn n_states(&self) -> usize {
         self.x0.nrows()
     }
+    /// m, the number of inputs.
     pub fn n_inputs(&self) -> usize {
         self.u0.nrows()
     }
@@ -274,9 +299,11 @@ pub struct DdResult {
     /// The gain (m×n), u = −K x. Equal to `excitation.running_gain` when
     /// `excitation.running_controller_only`: such data determine nothing else.
     pub k: DMatrix<f64>,
+    /// Whether the data determine a gain at all.
     pub excitation: Excitation,
     /// The least-squares model (`dd_sysid` only).
     pub a_hat: Option<DMatrix<f64>>,
+    /// The least-squares input matrix (`dd_sysid` only).
     pub b_hat: Option<DMatrix<f64>>,
     /// The prefilter the data went through.
     pub prefilter: Prefilter,
@@ -360,6 +387,11 @@ fn to_complex(m: &DMatrix<f64>) -> DMatrix<Complex64> {
 /// pair (λ, λ̄) the two columns Re m_i, Im m_i (m_i computed for the member with Im > 0;
 /// the partner's vector is its conjugate), so V, W and K = −W V⁻¹ are real.
 /// Repeated poles give repeated eigenvectors and a singular V: they are rejected.
+///
+/// # Errors
+/// [`ControlError::PoleCount`] / [`ControlError::UnpairedPole`] for a bad pole set,
+/// [`ControlError::Data`] for data that cannot place it (too short, repeated poles, a
+/// singular X0 M).
 pub fn dd_place(data: &DataSet, poles_d: &[Complex64]) -> Result<DdResult> {
     let (n, m) = (data.n_states(), data.n_inputs());
     let blocks = pole_blocks(poles_d, n)?;
@@ -433,6 +465,10 @@ pub fn dd_place(data: &DataSet, poles_d: &[Complex64]) -> Result<DdResult> {
 /// Identify [Â B̂] = X1 [X0; U0]† (minimum-norm least squares), then place the poles on
 /// (Â, B̂). Â and B̂ are returned even when the data show only the running controller
 /// (then they are the minimum-norm fit, not a model of the plant, and K = K_x).
+///
+/// # Errors
+/// [`ControlError::Data`] for data too short to identify [Â B̂]; what [`place`](crate::place())
+/// reports on the identified model.
 pub fn dd_sysid(data: &DataSet, poles_d: &[Complex64]) -> Result<DdResult> {
     let n = data.n_states();
     pole_blocks(poles_d, n)?;

@@ -17,19 +17,31 @@ use num_complex::Complex64;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Method {
     /// `K = lqr(A, B, diag(1, 0, …), R²)` with R the cost factor.
-    Lqr { cost_factor: f64 },
+    Lqr {
+        /// R, the input weight's square root, against 1 on the wheel angle.
+        cost_factor: f64,
+    },
     /// A pole table scaled by 1/t_s, placed on (A, B).
-    Poles { table: PoleTable, ts_s: f64 },
+    Poles {
+        /// The normalized pole set.
+        table: PoleTable,
+        /// The settling time t_s \[s\] the set is scaled to.
+        ts_s: f64,
+    },
 }
 
 /// A design request: continuous on (A, B), or discrete on the ZOH model at `dt_s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Spec {
+    /// LQR or a pole table.
     pub method: Method,
+    /// Design on the ZOH model (dlqr, discrete poles exp(Δt·p)) instead of the continuous one.
     pub discrete: bool,
+    /// The sampling period Δt \[s\] of the ZOH model.
     pub dt_s: f64,
 }
 
+/// A designed gain with its closed-loop poles.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Designed {
     /// u = −K x (m×n).
@@ -41,6 +53,12 @@ pub struct Designed {
     pub poles_d: Vec<Complex64>,
 }
 
+/// Design K for `sys` as `spec` asks, and report the closed-loop poles in the design's
+/// domain and on the ZOH model.
+///
+/// # Errors
+/// What the solver reports ([`ControlError`](crate::ControlError)): a bad period, a
+/// system that is not stabilizable or controllable, a pole count that does not fit.
 pub fn design(sys: &StateSpace, spec: &Spec) -> Result<Designed> {
     let d = c2d(sys, spec.dt_s)?;
     let k = match (spec.method, spec.discrete) {
@@ -66,6 +84,9 @@ pub fn design(sys: &StateSpace, spec: &Spec) -> Result<Designed> {
 
 /// `design` on a model given as rows, with K and the poles flattened for a JSON reply:
 /// what every design plugin does with its request.
+///
+/// # Errors
+/// As [`design`], and \[`ControlError::Dimension`\] for ragged rows.
 pub fn design_flat(
     a_rows: &[Vec<f64>],
     b_rows: &[Vec<f64>],
@@ -104,6 +125,7 @@ impl std::str::FromStr for DdMethod {
 /// A data-driven design with what a control engineer checks before using it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DdReport {
+    /// The data-driven gain (m×n), u = −K x.
     pub k: DMatrix<f64>,
     /// The model-based gain for the same discrete poles, `place(A_d, B_d, poles_d)`.
     pub k_model: DMatrix<f64>,
@@ -113,12 +135,18 @@ pub struct DdReport {
     pub poles_model: Vec<Complex64>,
     /// Largest |z| of `poles_model`: ≥ 1 means the model calls `k` unstable.
     pub spectral_radius: f64,
+    /// Whether the data determine a gain at all (see [`Excitation`]).
     pub excitation: Excitation,
+    /// What was taken out of the logged input before the design.
     pub prefilter: Prefilter,
 }
 
 /// Run a data-driven method on `data` for the discrete poles `poles_d`, and judge the
 /// result against the model `model_d`.
+///
+/// # Errors
+/// What [`dd_place`] / [`dd_sysid`] report, and
+/// \[`ControlError::Dimension`\] when the model does not fit the data.
 pub fn dd_design(
     data: &DataSet,
     method: DdMethod,

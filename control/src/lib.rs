@@ -7,10 +7,17 @@
 //! Conventions (see DESIGN.md): state `x = [φ, θ, φ̇, θ̇]` in rad and rad/s, input the
 //! motor voltage, period 10 ms, control law `u = −K x` (K negative for this robot).
 
+// The library has no `unsafe`; only the test build's counting allocator (sim/mod.rs,
+// `alloc_count`) implements `GlobalAlloc`, which cannot be written without it.
+#![cfg_attr(not(test), forbid(unsafe_code))]
+#![deny(missing_docs)]
+
 pub mod c2d;
 pub mod dd;
 pub mod design;
 pub mod error;
+// Documented by the helper that owns the firmware log reader (issue 11).
+#[allow(missing_docs)]
 pub mod log;
 pub mod lqr;
 pub mod metrics;
@@ -18,6 +25,8 @@ pub mod model;
 pub mod place;
 pub mod poles;
 pub mod reference;
+// Documented by the helper that owns the plant simulation (issue 11).
+#[allow(missing_docs)]
 pub mod sim;
 
 pub use c2d::{c2d, expm};
@@ -35,5 +44,5 @@ pub use sim::{
     SensorReading, Sensors, SimConfig, SimulatedRobot,
 };
 
-/// The loop period of the reference work and of poised [s].
+/// The loop period of the reference work and of poised \[s\].
 pub const DT_S: f64 = 0.01;

@@ -78,6 +78,10 @@ struct Problem {
 }
 
 /// Stabilizing solution of the CARE AᵀX + XA − XBR⁻¹BᵀX + Q = 0.
+///
+/// # Errors
+/// [`ControlError`]: weights of the wrong size or not (semi)definite, (A, B) not
+/// stabilizable, (A, Q) not detectable, no convergence, or a residual check that fails.
 pub fn care(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,
@@ -89,6 +93,9 @@ pub fn care(
 }
 
 /// Stabilizing solution of the DARE X = AᵀXA − AᵀXB(R + BᵀXB)⁻¹BᵀXA + Q.
+///
+/// # Errors
+/// As [`care`].
 pub fn dare(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,
@@ -100,6 +107,9 @@ pub fn dare(
 }
 
 /// Continuous LQR: minimizes ∫ xᵀQx + uᵀRu dt with u = −K x, K = R⁻¹BᵀX.
+///
+/// # Errors
+/// As [`care`].
 pub fn lqr(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<Lqr> {
     let p = validate(a, b, q, r, Time::Continuous)?;
     let sol = solve(&p, Time::Continuous)?;
@@ -108,6 +118,9 @@ pub fn lqr(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64
 }
 
 /// Discrete LQR: minimizes Σ xᵀQx + uᵀRu with u = −K x, K = (R + BᵀXB)⁻¹BᵀXA.
+///
+/// # Errors
+/// As [`dare`].
 pub fn dlqr(
     ad: &DMatrix<f64>,
     bd: &DMatrix<f64>,
@@ -122,12 +135,19 @@ pub fn dlqr(
 
 /// The reference work's "cost factor R": Q = diag(1, 0, …, 0) (only the first state, the
 /// wheel angle, is weighted), R = cost_factor² · I.
+///
+/// # Errors
+/// [`ControlError::InvalidParameter`] for a cost factor that is not positive and finite;
+/// as [`care`].
 pub fn lqr_cost_factor(sys: &StateSpace, cost_factor: f64) -> Result<Lqr> {
     let (q, r) = cost_factor_weights(sys.n_states(), sys.n_inputs(), cost_factor)?;
     lqr(&sys.a, &sys.b, &q, &r)
 }
 
 /// [`lqr_cost_factor`]'s weights on the discrete model.
+///
+/// # Errors
+/// As [`lqr_cost_factor`], with [`dare`].
 pub fn dlqr_cost_factor(sys: &DiscreteStateSpace, cost_factor: f64) -> Result<Lqr> {
     let (q, r) = cost_factor_weights(sys.n_states(), sys.n_inputs(), cost_factor)?;
     dlqr(&sys.a, &sys.b, &q, &r)

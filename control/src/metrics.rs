@@ -1,5 +1,5 @@
 //! Run metrics of the reference work (DESIGN.md), over a time window of a run:
-//! ū = mean|u| [V]; |ε_φ| = |mean(φ − r)|; σ_φ = std(φ − r); σ_θ = sqrt(mean(θ²)),
+//! ū = mean|u| \[V\]; |ε_φ| = |mean(φ − r)|; σ_φ = std(φ − r); σ_θ = sqrt(mean(θ²)),
 //! angles in degrees.
 //!
 //! Two choices the formulas leave open, settled against the reference figures for
@@ -19,11 +19,17 @@ use std::str::FromStr;
 /// A half-open time window [start_s, end_s) on a run's time axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Window {
+    /// First time in the window \[s\].
     pub start_s: f64,
+    /// End of the window \[s\], excluded.
     pub end_s: f64,
 }
 
 impl Window {
+    /// The window [start_s, end_s).
+    ///
+    /// # Errors
+    /// [`ControlError::Data`] when the window is empty or a bound is not finite.
     pub fn new(start_s: f64, end_s: f64) -> Result<Self> {
         if !(start_s.is_finite() && end_s.is_finite() && start_s < end_s) {
             return Err(ControlError::Data(format!(
@@ -54,22 +60,27 @@ impl FromStr for Window {
     }
 }
 
+/// The run metrics of DESIGN.md over one window (angles in degrees).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Metrics {
     /// Samples in the window.
     pub samples: usize,
-    /// ū = mean|u| [V].
+    /// ū = mean|u| \[V\].
     pub u_mean_abs_v: f64,
-    /// |ε_φ| = |mean(φ − r)| [deg].
+    /// |ε_φ| = |mean(φ − r)| \[deg\].
     pub phi_err_mean_abs_deg: f64,
-    /// σ_φ = population std of φ − r [deg].
+    /// σ_φ = population std of φ − r \[deg\].
     pub phi_std_deg: f64,
-    /// σ_θ = sqrt(mean(θ²)) [deg].
+    /// σ_θ = sqrt(mean(θ²)) \[deg\].
     pub theta_rms_deg: f64,
 }
 
 /// Metrics of the samples whose time `t_s` lies in `window`. `x` rows are [φ, θ, φ̇, θ̇]
-/// [rad, rad/s], `u_v` the input [V], `r_rad` the wheel-angle reference [rad].
+/// [rad, rad/s], `u_v` the input \[V\], `r_rad` the wheel-angle reference \[rad\].
+///
+/// # Errors
+/// [`ControlError::Dimension`] when the series have different lengths,
+/// [`ControlError::Data`] when no sample lies in the window.
 pub fn metrics(
     t_s: &[f64],
     x: &[[f64; 4]],

@@ -7,15 +7,20 @@ use num_complex::Complex64;
 /// Continuous-time model ẋ = A x + B u (n states, m inputs).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StateSpace {
+    /// System matrix A (n×n).
     pub a: DMatrix<f64>,
+    /// Input matrix B (n×m).
     pub b: DMatrix<f64>,
 }
 
 /// Discrete-time model x⁺ = A_d x + B_d u, sampled every `dt_s` seconds.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DiscreteStateSpace {
+    /// System matrix A_d (n×n).
     pub a: DMatrix<f64>,
+    /// Input matrix B_d (n×m).
     pub b: DMatrix<f64>,
+    /// Sampling period Δt \[s\].
     pub dt_s: f64,
 }
 
@@ -43,27 +48,45 @@ pub(crate) fn check_ab(a: &DMatrix<f64>, b: &DMatrix<f64>) -> Result<()> {
 }
 
 impl StateSpace {
+    /// The model ẋ = A x + B u.
+    ///
+    /// # Errors
+    /// [`ControlError::Dimension`] when A is not square or B does not fit it,
+    /// [`ControlError::NonFinite`] for a NaN or infinite entry.
     pub fn new(a: DMatrix<f64>, b: DMatrix<f64>) -> Result<Self> {
         check_ab(&a, &b)?;
         Ok(Self { a, b })
     }
     /// From row-major nested rows, as a JSON design request carries them.
+    ///
+    /// # Errors
+    /// As [`StateSpace::new`], and [`ControlError::Dimension`] for ragged rows.
     pub fn from_rows(a: &[Vec<f64>], b: &[Vec<f64>]) -> Result<Self> {
         Self::new(matrix_from_rows(a, "A")?, matrix_from_rows(b, "B")?)
     }
+    /// n, the number of states.
     pub fn n_states(&self) -> usize {
         self.a.nrows()
     }
+    /// m, the number of inputs.
     pub fn n_inputs(&self) -> usize {
         self.b.ncols()
     }
     /// Eigenvalues of A − B K: the closed-loop poles of u = −K x.
+    ///
+    /// # Errors
+    /// [`ControlError::Dimension`] when K is not m×n.
     pub fn closed_loop_poles(&self, k: &DMatrix<f64>) -> Result<Vec<Complex64>> {
         closed_loop_poles(&self.a, &self.b, k)
     }
 }
 
 impl DiscreteStateSpace {
+    /// The model x⁺ = A_d x + B_d u sampled every `dt_s`.
+    ///
+    /// # Errors
+    /// As [`StateSpace::new`], and [`ControlError::Dimension`] for a period that is not
+    /// positive and finite.
     pub fn new(a: DMatrix<f64>, b: DMatrix<f64>, dt_s: f64) -> Result<Self> {
         check_ab(&a, &b)?;
         if !(dt_s.is_finite() && dt_s > 0.0) {
@@ -73,17 +96,25 @@ impl DiscreteStateSpace {
         }
         Ok(Self { a, b, dt_s })
     }
+    /// n, the number of states.
     pub fn n_states(&self) -> usize {
         self.a.nrows()
     }
+    /// m, the number of inputs.
     pub fn n_inputs(&self) -> usize {
         self.b.ncols()
     }
     /// Eigenvalues of A_d − B_d K.
+    ///
+    /// # Errors
+    /// [`ControlError::Dimension`] when K is not m×n.
     pub fn closed_loop_poles(&self, k: &DMatrix<f64>) -> Result<Vec<Complex64>> {
         closed_loop_poles(&self.a, &self.b, k)
     }
     /// Largest closed-loop pole magnitude: < 1 means u = −K x stabilizes the model.
+    ///
+    /// # Errors
+    /// [`ControlError::Dimension`] when K is not m×n.
     pub fn spectral_radius(&self, k: &DMatrix<f64>) -> Result<f64> {
         Ok(self
             .closed_loop_poles(k)?
@@ -104,6 +135,9 @@ fn matrix_from_rows(rows: &[Vec<f64>], what: &str) -> Result<DMatrix<f64>> {
 }
 
 /// Eigenvalues of A − B K, sorted by real part then imaginary part.
+///
+/// # Errors
+/// [`ControlError::Dimension`] when K is not m×n.
 pub fn closed_loop_poles(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,
@@ -133,26 +167,27 @@ pub fn sorted_poles(p: impl IntoIterator<Item = Complex64>) -> Vec<Complex64> {
 /// Physical parameters of the Balboa 32U4 (SI units), as identified by the reference work.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BalboaParams {
-    /// Pendulum (body) mass [kg].
+    /// Pendulum (body) mass \[kg\].
     pub m_p_kg: f64,
-    /// Mass of both wheels [kg].
+    /// Mass of both wheels \[kg\].
     pub m_w_kg: f64,
-    /// Axle to body centre of mass [m].
+    /// Axle to body centre of mass \[m\].
     pub l_m: f64,
-    /// Wheel radius [m].
+    /// Wheel radius \[m\].
     pub r_m: f64,
     /// Body inertia about the axle [kg m²].
     pub i_p_kgm2: f64,
     /// Inertia of both wheels [kg m²].
     pub i_w_kgm2: f64,
+    /// Gravity [m/s²].
     pub g_mps2: f64,
     /// Motor model u = a·τ + b·φ̇ + c·sgn(φ̇): a [V/Nm].
     pub motor_a_v_per_nm: f64,
     /// Back-EMF / viscous term b [V/(rad/s)].
     pub motor_b_v_per_radps: f64,
-    /// Coulomb friction offset c [V].
+    /// Coulomb friction offset c \[V\].
     pub motor_c_v: f64,
-    /// Battery voltage, the input saturation [V].
+    /// Battery voltage, the input saturation \[V\].
     pub battery_v: f64,
 }
 

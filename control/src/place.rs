@@ -30,6 +30,11 @@ const SVD_MAX_ITER: usize = 100_000;
 /// Complex poles must come with their conjugates; a pole may be repeated at most
 /// rank(B) times (the closed loop is kept diagonalizable, as MATLAB's and SciPy's
 /// `place` do). Fails with `NotControllable` if (A, B) has a mode the inputs cannot move.
+///
+/// # Errors
+/// [`ControlError::PoleCount`], [`ControlError::UnpairedPole`],
+/// [`ControlError::PoleMultiplicity`], [`ControlError::NotControllable`], or
+/// [`ControlError::Dimension`] / [`ControlError::NonFinite`] for bad inputs.
 pub fn place(a: &DMatrix<f64>, b: &DMatrix<f64>, poles: &[Complex64]) -> Result<DMatrix<f64>> {
     check_inputs(a, b, poles)?;
     let n = a.nrows();
@@ -177,11 +182,17 @@ pub(crate) fn balancing_scale(m: &DMatrix<f64>) -> Vec<f64> {
 }
 
 /// Place continuous-time poles on ẋ = A x + B u.
+///
+/// # Errors
+/// As [`place`].
 pub fn place_continuous(sys: &StateSpace, poles_c: &[Complex64]) -> Result<DMatrix<f64>> {
     place(&sys.a, &sys.b, poles_c)
 }
 
 /// Place discrete-time poles (inside the unit circle for stability) on x⁺ = A_d x + B_d u.
+///
+/// # Errors
+/// As [`place`].
 pub fn place_discrete(sys: &DiscreteStateSpace, poles_d: &[Complex64]) -> Result<DMatrix<f64>> {
     place(&sys.a, &sys.b, poles_d)
 }

@@ -49,6 +49,7 @@ pub enum PoleTable {
 }
 
 impl PoleTable {
+    /// The table's name as the CLI and plugins spell it (`bessel`, `itae`).
     pub fn name(self) -> &'static str {
         match self {
             Self::Bessel => "bessel",
@@ -58,6 +59,10 @@ impl PoleTable {
 
     /// The `order` continuous poles of the table for a settling time of `ts_s` seconds
     /// (the 1 s set scaled by 1/t_s), conjugate pairs adjacent, upper member first.
+    ///
+    /// # Errors
+    /// [`ControlError::BadPoleSpec`] for a settling time that is not positive and finite,
+    /// [`ControlError::UnknownPoleSet`] for an order the table does not have (4 or 5).
     pub fn poles(self, order: usize, ts_s: f64) -> Result<Vec<Complex64>> {
         if !(ts_s.is_finite() && ts_s > 0.0) {
             return Err(ControlError::BadPoleSpec(format!(
@@ -114,13 +119,24 @@ pub fn to_discrete(poles_c: &[Complex64], dt_s: f64) -> Vec<Complex64> {
 /// Where the closed-loop poles come from: a table and settling time, or a list.
 #[derive(Debug, Clone, PartialEq)]
 pub enum PoleSpec {
-    Table { table: PoleTable, ts_s: f64 },
+    /// A normalized table scaled by 1/t_s.
+    Table {
+        /// The pole table.
+        table: PoleTable,
+        /// The settling time t_s \[s\].
+        ts_s: f64,
+    },
+    /// Continuous poles given one by one.
     Explicit(Vec<Complex64>),
 }
 
 impl PoleSpec {
     /// The poles for a plant with `order` states: continuous poles for a table (map them
     /// with [`to_discrete`] for a discrete design), explicit poles exactly as given.
+    ///
+    /// # Errors
+    /// [`ControlError::PoleCount`] when an explicit list has another length than `order`;
+    /// as [`PoleTable::poles`] for a table.
     pub fn resolve(&self, order: usize) -> Result<Vec<Complex64>> {
         match self {
             Self::Table { table, ts_s } => table.poles(order, *ts_s),

@@ -1,21 +1,30 @@
 //! Wheel-angle reference profiles r(t): hold, step, ramp, and the reference work's 40 s
 //! "thesis-tracking" scenario. Pure functions of time, so the loop and offline tools agree.
 
-/// A reference r(t) [rad] as a function of time since the profile started.
+/// A reference r(t) \[rad\] as a function of time since the profile started.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Reference {
     /// r = value.
-    Hold { value_rad: f64 },
+    Hold {
+        /// The held wheel angle \[rad\].
+        value_rad: f64,
+    },
     /// r = from before `at_s`, `to` after.
     Step {
+        /// Angle before the step \[rad\].
         from_rad: f64,
+        /// Angle after the step \[rad\].
         to_rad: f64,
+        /// Time of the step \[s\].
         at_s: f64,
     },
     /// r moves from `from_rad` at `rate_radps` until it reaches `to_rad`, then holds.
     Ramp {
+        /// Start angle \[rad\].
         from_rad: f64,
+        /// End angle, held once reached \[rad\].
         to_rad: f64,
+        /// Speed of the ramp [rad/s] (its sign is taken from the direction).
         rate_radps: f64,
     },
     /// 0 for 0–10 s, +2.5 rad/s to 12.5 rad over 10–15 s, hold 15–25 s, −2.5 rad/s over
@@ -23,22 +32,29 @@ pub enum Reference {
     ThesisTracking,
     /// r = offset + amplitude·sin(2π t / period).
     Sine {
+        /// Centre of the wave \[rad\].
         offset_rad: f64,
+        /// Amplitude \[rad\].
         amplitude_rad: f64,
+        /// Period \[s\].
         period_s: f64,
     },
     /// r = offset ± amplitude, starting high, switching every period/2.
     Square {
+        /// Centre of the wave \[rad\].
         offset_rad: f64,
+        /// Amplitude \[rad\].
         amplitude_rad: f64,
+        /// Period \[s\].
         period_s: f64,
     },
 }
 
-/// Length of the thesis-tracking scenario [s].
+/// Length of the thesis-tracking scenario \[s\].
 pub const THESIS_TRACKING_S: f64 = 40.0;
 
 impl Reference {
+    /// r(t) \[rad\] at `t_s` seconds since the profile started.
     pub fn at(&self, t_s: f64) -> f64 {
         match *self {
             Reference::Hold { value_rad } => value_rad,
@@ -82,6 +98,9 @@ impl Reference {
 
     /// Every parameter finite, a ramp rate non-zero and a period positive: checked off the
     /// real-time path. The error names the first offending parameter.
+    ///
+    /// # Errors
+    /// A message naming the first offending parameter and its value.
     pub fn validate(&self) -> Result<(), String> {
         let finite: &[(&str, f64)] = match self {
             Reference::Hold { value_rad } => &[("value", *value_rad)],

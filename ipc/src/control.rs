@@ -117,10 +117,15 @@ impl TryFrom<u32> for ReferenceMode {
 /// A reference command as carried by a `SetReference` request.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReferenceCommand {
+    /// The profile.
     pub mode: ReferenceMode,
+    /// Target (hold, ramp) or offset (sine, square) \[rad\].
     pub value_rad: f64,
+    /// Ramp speed [rad/s].
     pub rate_rad_s: f64,
+    /// Amplitude of a sine or square wave \[rad\].
     pub amplitude_rad: f64,
+    /// Period of a sine or square wave \[s\].
     pub period_s: f64,
 }
 
@@ -143,10 +148,15 @@ pub struct ControlRequest {
     pub values: [f64; MAX_GAIN_VALUES],
     /// A [`ReferenceMode`] discriminant.
     pub ref_mode: u32,
+    /// Explicit padding, zero.
     pub _pad0: u32,
+    /// [`ReferenceCommand::value_rad`].
     pub ref_value_rad: f64,
+    /// [`ReferenceCommand::rate_rad_s`].
     pub ref_rate_rad_s: f64,
+    /// [`ReferenceCommand::amplitude_rad`].
     pub ref_amplitude_rad: f64,
+    /// [`ReferenceCommand::period_s`].
     pub ref_period_s: f64,
     /// Controller name (`SwitchController`) or scenario name, NUL-padded.
     pub name: [u8; REQUEST_NAME_LEN],
@@ -185,6 +195,9 @@ impl ControlRequest {
     }
 
     /// `SetGains` with `values` (≤ 16), a trial length (0 = permanent) and FORCE.
+    ///
+    /// # Errors
+    /// [`IpcError::TooManyValues`] for more than 16 values.
     pub fn set_gains(values: &[f64], trial_ms: u32, force: bool) -> Result<Self> {
         let mut r = Self::new(ControlKind::SetGains);
         r.len = copy_values(&mut r.values, values, "ControlRequest::values")?;
@@ -204,6 +217,10 @@ impl ControlRequest {
     }
 
     /// `SwitchController` to `name` (≤ 63 bytes) with `params` (≤ 255 bytes).
+    ///
+    /// # Errors
+    /// [`IpcError::TextTooLong`] / [`IpcError::TextContainsNul`] for a name or params that
+    /// do not fit, [`IpcError::MalformedParam`] for a pair that is not `key=value`.
     pub fn switch_controller(name: &str, params: &str) -> Result<Self> {
         let mut r = Self::new(ControlKind::SwitchController);
         r.set_name(name)?;
@@ -213,6 +230,9 @@ impl ControlRequest {
     }
 
     /// `SetReference`; a `Scenario` needs `scenario` as its name.
+    ///
+    /// # Errors
+    /// As [`ControlRequest::set_name`] for the scenario name.
     pub fn set_reference(cmd: ReferenceCommand, scenario: &str) -> Result<Self> {
         let mut r = Self::new(ControlKind::SetReference);
         r.ref_mode = cmd.mode as u32;
@@ -225,11 +245,17 @@ impl ControlRequest {
     }
 
     /// Sets `name` (≤ 63 bytes, no NUL).
+    ///
+    /// # Errors
+    /// [`IpcError::TextTooLong`] or [`IpcError::TextContainsNul`].
     pub fn set_name(&mut self, name: &str) -> Result<()> {
         text::write_checked(&mut self.name, name, "ControlRequest::name")
     }
 
     /// The kind; errors on an unknown discriminant (including a zeroed request).
+    ///
+    /// # Errors
+    /// [`IpcError::UnknownDiscriminant`].
     pub fn kind(&self) -> Result<ControlKind> {
         ControlKind::try_from(self.kind)
     }
@@ -240,22 +266,35 @@ impl ControlRequest {
     }
 
     /// The used gain values.
+    ///
+    /// # Errors
+    /// [`IpcError::TooManyValues`] when `len` is beyond the array (a corrupt request).
     pub fn values(&self) -> Result<&[f64]> {
         used_values(&self.values, self.len, "ControlRequest::values")
     }
 
     /// The name field.
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidUtf8`].
     pub fn name(&self) -> Result<&str> {
         text::read(&self.name, "ControlRequest::name")
     }
 
     /// The raw params text.
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidUtf8`].
     pub fn params(&self) -> Result<&str> {
         text::read(&self.params, "ControlRequest::params")
     }
 
     /// The params as `(key, value)` pairs; a pair without `=` or with an empty key is an
     /// error item.
+    ///
+    /// # Errors
+    /// Each malformed pair is an [`IpcError::MalformedParam`] item; a params field that is
+    /// not UTF-8 is one [`IpcError::InvalidUtf8`] item.
     pub fn parse_params(&self) -> impl Iterator<Item = Result<(&str, &str)>> {
         let (text, err) = match self.params() {
             Ok(t) => (t, None),
@@ -274,6 +313,9 @@ impl ControlRequest {
     }
 
     /// The reference command of a `SetReference` request.
+    ///
+    /// # Errors
+    /// [`IpcError::UnknownDiscriminant`] for an unknown reference mode.
     pub fn reference(&self) -> Result<ReferenceCommand> {
         Ok(ReferenceCommand {
             mode: ReferenceMode::try_from(self.ref_mode)?,
@@ -319,6 +361,10 @@ impl Default for ControlStatus {
 
 impl ControlStatus {
     /// A status block; errors when `k` has more than 16 entries or the name is too long.
+    ///
+    /// # Errors
+    /// [`IpcError::TooManyValues`] for more than 16 gains, [`IpcError::TextTooLong`] /
+    /// [`IpcError::TextContainsNul`] for the controller name.
     pub fn new(tick: u64, gain_id: u64, armed: bool, controller: &str, k: &[f64]) -> Result<Self> {
         let mut s = ControlStatus {
             tick,
@@ -331,14 +377,23 @@ impl ControlStatus {
         Ok(s)
     }
 
+    /// Whether the daemon is armed.
     pub fn armed(&self) -> bool {
         self.armed != 0
     }
 
+    /// The active gains.
+    ///
+    /// # Errors
+    /// [`IpcError::TooManyValues`] when `k_len` is beyond the array (a corrupt reply).
     pub fn k(&self) -> Result<&[f64]> {
         used_values(&self.k, self.k_len, "ControlStatus::k")
     }
 
+    /// The active controller's name.
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidUtf8`] when the field is not UTF-8.
     pub fn controller(&self) -> Result<&str> {
         text::read(&self.controller, "ControlStatus::controller")
     }
@@ -359,6 +414,7 @@ pub struct ControlReply {
     pub applied_tick: u64,
     /// Used entries of `poles`.
     pub pole_count: u32,
+    /// Explicit padding, zero.
     pub _pad0: u32,
     /// Closed-loop poles of the new gains as [re, im] (discrete, |z| < 1 is stable).
     pub poles: [[f64; 2]; MAX_POLES],
@@ -407,16 +463,23 @@ impl ControlReply {
         r
     }
 
+    /// Whether the request succeeded.
     pub fn is_ok(&self) -> bool {
         self.ok != 0
     }
 
     /// The error message (empty on success).
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidUtf8`].
     pub fn error(&self) -> Result<&str> {
         text::read(&self.error, "ControlReply::error")
     }
 
     /// Sets the poles (≤ 16).
+    ///
+    /// # Errors
+    /// [`IpcError::TooManyValues`] for more than 16 poles.
     pub fn set_poles(&mut self, poles: &[[f64; 2]]) -> Result<()> {
         if poles.len() > MAX_POLES {
             return Err(IpcError::TooManyValues {
@@ -432,6 +495,9 @@ impl ControlReply {
     }
 
     /// The used poles as \[re, im\].
+    ///
+    /// # Errors
+    /// [`IpcError::TooManyValues`] when `pole_count` is beyond the array.
     pub fn poles(&self) -> Result<&[[f64; 2]]> {
         self.poles
             .get(..self.pole_count as usize)
@@ -449,6 +515,9 @@ impl ControlReply {
     }
 
     /// The text payload.
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidUtf8`].
     pub fn text(&self) -> Result<&str> {
         text::read(&self.text, "ControlReply::text")
     }

@@ -129,6 +129,9 @@
 //!
 //! The publish-subscribe and request-response services use no user header (`()`).
 
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
 pub mod control;
 pub mod error;
 pub mod names;

@@ -47,6 +47,9 @@ impl Topic {
 
 /// Checks an instance name: 1..=32 of `[A-Za-z0-9_-]`, starting with a letter or digit
 /// (it becomes a path element, and must not be `.`/`..` or contain `/`).
+///
+/// # Errors
+/// [`IpcError::InvalidInstance`] with the rule the name breaks.
 pub fn validate_instance(instance: &str) -> Result<()> {
     let bad = |why| {
         Err(IpcError::InvalidInstance {
@@ -73,12 +76,18 @@ pub fn validate_instance(instance: &str) -> Result<()> {
 }
 
 /// `poise/<instance>/<topic>` as text.
+///
+/// # Errors
+/// As [`validate_instance`].
 pub fn service_name_string(instance: &str, topic: Topic) -> Result<String> {
     validate_instance(instance)?;
     Ok(format!("poise/{instance}/{}", topic.as_str()))
 }
 
 /// `poise/<instance>/<topic>` as an iceoryx2 [`ServiceName`].
+///
+/// # Errors
+/// As [`validate_instance`]; [`IpcError::Iceoryx`] if iceoryx2 refuses the name.
 pub fn service_name(instance: &str, topic: Topic) -> Result<ServiceName> {
     let name = service_name_string(instance, topic)?;
     ServiceName::new(&name).map_err(|e| IpcError::iceoryx("ServiceName::new", e))

@@ -94,6 +94,10 @@ impl IpcConfig {
     }
 
     /// The iceoryx2 configuration to use; `None` means the global one. Creates `root`.
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidPrefix`], [`IpcError::InvalidRoot`] (not absolute, not UTF-8,
+    /// cannot be created).
     pub fn iceoryx_config(&self) -> Result<Option<Config>> {
         if self.prefix.is_none() && self.root.is_none() {
             return Ok(None);
@@ -121,6 +125,10 @@ impl IpcConfig {
     }
 
     /// Creates the iceoryx2 node `node_name` (shown by `iox2 node list`) for this instance.
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidInstance`], the errors of [`IpcConfig::iceoryx_config`], or
+    /// [`IpcError::Iceoryx`] when iceoryx2 cannot create the node.
     pub fn open_node(&self, node_name: &str) -> Result<IpcNode> {
         validate_instance(&self.instance)?;
         let name = NodeName::new(node_name).map_err(|e| IpcError::iceoryx("NodeName::new", e))?;
@@ -148,6 +156,10 @@ impl IpcConfig {
     /// `<prefix>…_node.0_10_0.global_mgmt` segment per prefix for ever; tests that make a
     /// fresh prefix per run would pile them up. Call it only once every node using this
     /// prefix is gone. Does nothing for a deployed (global) configuration.
+    ///
+    /// # Errors
+    /// An I/O error listing `/dev/shm` or removing a file; an invalid prefix as
+    /// [`std::io::ErrorKind::Other`].
     pub fn remove_private_shm(&self) -> std::io::Result<usize> {
         let Some(prefix) = &self.prefix else {
             return Ok(0);
@@ -240,11 +252,17 @@ pub struct TopicSubscriber<T: Topical> {
     service: pubsub_factory::PortFactory<Svc, T, ()>,
 }
 
+/// Publisher of `state` (the daemon, one sample per tick).
 pub type StatePublisher = TopicPublisher<StateSample>;
+/// Subscriber to `state`.
 pub type StateSubscriber = TopicSubscriber<StateSample>;
+/// Publisher of `gains` (the daemon, on every change).
 pub type GainsPublisher = TopicPublisher<GainSet>;
+/// Subscriber to `gains`.
 pub type GainsSubscriber = TopicSubscriber<GainSet>;
+/// Publisher of `stats` (the daemon, about once a second).
 pub type StatsPublisher = TopicPublisher<LoopStats>;
+/// Subscriber to `stats`.
 pub type StatsSubscriber = TopicSubscriber<LoopStats>;
 
 impl IpcNode {
@@ -259,6 +277,9 @@ impl IpcNode {
     }
 
     /// `poise/<instance>/<topic>` of this instance.
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidInstance`].
     pub fn service_name(&self, topic: Topic) -> Result<ServiceName> {
         service_name(&self.instance, topic)
     }
@@ -368,6 +389,10 @@ impl IpcNode {
     }
 
     /// The daemon's `state` publisher plus the `state-event` notifier.
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`] when the service or a port cannot be opened (e.g. another
+    /// daemon already publishes on this instance, or the service was created with other settings).
     pub fn state_publisher(&self) -> Result<StatePublisher> {
         self.publisher(true, false)
     }
@@ -375,31 +400,50 @@ impl IpcNode {
     /// A `state` publisher that never drops: the service is created without safe overflow
     /// and `publish` waits while a subscriber's buffer is full. For lockstep simulation,
     /// where the loop may outrun its readers; never on a real-time path.
+    ///
+    /// # Errors
+    /// As [`IpcNode::state_publisher`].
     pub fn state_publisher_lossless(&self) -> Result<StatePublisher> {
         self.publisher(true, true)
     }
 
     /// A `state` subscriber plus a `state-event` listener to sleep on.
+    ///
+    /// # Errors
+    /// [`IpcError::NoPublisher`] when no daemon has created the service;
+    /// [`IpcError::Iceoryx`] when a port cannot be created (e.g. too many subscribers).
     pub fn state_subscriber(&self) -> Result<StateSubscriber> {
         self.subscriber(true)
     }
 
     /// The daemon's `gains` publisher (history 1).
+    ///
+    /// # Errors
+    /// As [`IpcNode::state_publisher`].
     pub fn gains_publisher(&self) -> Result<GainsPublisher> {
         self.publisher(false, false)
     }
 
     /// A `gains` subscriber; receives the current gain set at once if one was published.
+    ///
+    /// # Errors
+    /// As [`IpcNode::state_subscriber`].
     pub fn gains_subscriber(&self) -> Result<GainsSubscriber> {
         self.subscriber(false)
     }
 
     /// The daemon's `stats` publisher (history 1).
+    ///
+    /// # Errors
+    /// As [`IpcNode::state_publisher`].
     pub fn stats_publisher(&self) -> Result<StatsPublisher> {
         self.publisher(false, false)
     }
 
     /// A `stats` subscriber; receives the latest stats at once if any were published.
+    ///
+    /// # Errors
+    /// As [`IpcNode::state_subscriber`].
     pub fn stats_subscriber(&self) -> Result<StatsSubscriber> {
         self.subscriber(false)
     }
@@ -417,6 +461,10 @@ impl IpcNode {
     }
 
     /// The daemon's control server.
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`] when the service or the server cannot be created (a second
+    /// server on the same instance).
     pub fn control_server(&self) -> Result<ControlServer> {
         let service = self.control()?;
         let server = service
@@ -428,6 +476,9 @@ impl IpcNode {
     }
 
     /// A control client (CLI, tuner).
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`] when the service or the client cannot be created.
     pub fn control_client(&self) -> Result<ControlClient> {
         let service = self.control()?;
         let client = service
@@ -449,6 +500,9 @@ impl<T: Topical> TopicPublisher<T> {
     /// oldest sample), but is not allocation-free: iceoryx2 0.10's loan allocates one
     /// 48-byte `Rc` per sample, and the first send after a subscriber joins sets up its
     /// connection (see the crate docs and `tests/alloc.rs`).
+    ///
+    /// # Errors
+    /// [`PublishError`]: no free sample to loan, a failed send, or a failed notify.
     pub fn publish(&self, value: &T) -> Result<usize, PublishError> {
         let sample = self.publisher.loan_uninit().map_err(PublishError::Loan)?;
         let delivered = sample
@@ -465,6 +519,9 @@ impl<T: Topical> TopicPublisher<T> {
     /// (the current gain set / stats). iceoryx2 does this only inside `send` or here, so
     /// a publisher that sends rarely (`gains`) must call this every few ms, or a late
     /// subscriber waits for the next change.
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`].
     pub fn update_connections(&self) -> Result<()> {
         use iceoryx2::port::update_connections::UpdateConnections;
         self.publisher
@@ -504,6 +561,9 @@ impl<T: Topical> TopicPublisher<T> {
 
 impl<T: Topical> TopicSubscriber<T> {
     /// The next sample, copied out, or `None` when the buffer is empty.
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`] when iceoryx2 fails to receive (e.g. a corrupted segment).
     pub fn receive(&self) -> Result<Option<T>> {
         match self.subscriber.receive() {
             Ok(Some(sample)) => Ok(Some(*sample.payload())),
@@ -515,6 +575,9 @@ impl<T: Topical> TopicSubscriber<T> {
     /// Sleeps on the `state-event` listener until the publisher notifies or `timeout`
     /// passes; returns the number of notifications collected (0 on timeout). Topics
     /// without an event sleep the whole timeout and return 0.
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`] when the listener fails.
     pub fn wait(&self, timeout: Duration) -> Result<u64> {
         match &self.listener {
             Some(l) => l
@@ -553,6 +616,9 @@ pub struct ControlServer {
 
 impl ControlServer {
     /// Answers every waiting request with `handle`; returns how many were answered.
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`] when receiving a request or sending a reply fails.
     pub fn serve(&self, mut handle: impl FnMut(&ControlRequest) -> ControlReply) -> Result<usize> {
         self.serve_with_origin(|req, _| handle(req))
     }
@@ -561,6 +627,9 @@ impl ControlServer {
     /// sent the request (iceoryx2 builds node ids from the creating pid), for a permission
     /// check. `None` when the id does not tell. The header is written by the client, so
     /// the pid is what the client claims: good against mistakes, not against forgery.
+    ///
+    /// # Errors
+    /// As [`ControlServer::serve`].
     pub fn serve_with_origin(
         &self,
         mut handle: impl FnMut(&ControlRequest, Option<u32>) -> ControlReply,
@@ -615,6 +684,10 @@ const REPLY_POLL: Duration = Duration::from_micros(500);
 
 impl ControlClient {
     /// Sends `request` and waits up to `timeout` for the reply.
+    ///
+    /// # Errors
+    /// [`IpcError::NoServer`] when no daemon serves the instance, [`IpcError::Timeout`]
+    /// when no reply comes in time, [`IpcError::Iceoryx`] for a failed send or receive.
     pub fn request(&self, request: &ControlRequest, timeout: Duration) -> Result<ControlReply> {
         let deadline = Instant::now() + timeout;
         let pending = self

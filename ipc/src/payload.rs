@@ -87,6 +87,7 @@ pub struct StateSample {
     pub wake_latency_ns: i64,
     /// Time from wake to publish of the previous tick \[ns\].
     pub compute_ns: u32,
+    /// Explicit padding, zero.
     pub _pad0: u32,
     /// Excitation added to u (identification experiments), 0 otherwise \[V\].
     pub excitation_v: f64,
@@ -193,6 +194,10 @@ impl Default for GainSet {
 
 impl GainSet {
     /// A gain set; errors when `values` has more than 16 entries or the name is too long.
+    ///
+    /// # Errors
+    /// [`IpcError::TooManyValues`] for more than 16 values, [`IpcError::TextTooLong`] /
+    /// [`IpcError::TextContainsNul`] for the controller name.
     pub fn new(
         gain_id: u64,
         applied_tick: u64,
@@ -212,27 +217,42 @@ impl GainSet {
     }
 
     /// Replaces the values (clearing unused entries to 0).
+    ///
+    /// # Errors
+    /// [`IpcError::TooManyValues`] for more than 16 values.
     pub fn set_values(&mut self, values: &[f64]) -> Result<()> {
         self.len = copy_values(&mut self.values, values, "GainSet::values")?;
         Ok(())
     }
 
     /// The used values; errors when a foreign writer set `len` beyond 16.
+    ///
+    /// # Errors
+    /// [`IpcError::TooManyValues`].
     pub fn values(&self) -> Result<&[f64]> {
         used_values(&self.values, self.len, "GainSet::values")
     }
 
     /// Sets the controller name (at most 31 bytes, no NUL).
+    ///
+    /// # Errors
+    /// [`IpcError::TextTooLong`] or [`IpcError::TextContainsNul`].
     pub fn set_controller(&mut self, name: &str) -> Result<()> {
         text::write_checked(&mut self.controller, name, "GainSet::controller")
     }
 
     /// The controller name.
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidUtf8`].
     pub fn controller(&self) -> Result<&str> {
         text::read(&self.controller, "GainSet::controller")
     }
 
     /// The source as an enum.
+    ///
+    /// # Errors
+    /// [`IpcError::UnknownDiscriminant`].
     pub fn source(&self) -> Result<GainSource> {
         GainSource::try_from(self.source)
     }

@@ -11,6 +11,9 @@ use crate::error::{IpcError, Result};
 
 /// Writes `text` into `field`, NUL-padded; errors when it does not fit with one NUL after
 /// it or when it contains a NUL.
+///
+/// # Errors
+/// [`IpcError::TextTooLong`] or [`IpcError::TextContainsNul`], naming the field.
 pub fn write_checked(field: &mut [u8], text: &str, name: &'static str) -> Result<()> {
     let max = field.len().saturating_sub(1);
     if text.len() > max {
@@ -47,6 +50,9 @@ pub fn write_truncated(field: &mut [u8], text: &str) -> bool {
 
 /// Reads a field written by either writer (or by a foreign one: a field with no NUL is
 /// read to its end). Invalid UTF-8 is an error naming the field.
+///
+/// # Errors
+/// [`IpcError::InvalidUtf8`], naming the field.
 pub fn read<'a>(field: &'a [u8], name: &'static str) -> Result<&'a str> {
     let end = field.iter().position(|&b| b == 0).unwrap_or(field.len());
     core::str::from_utf8(&field[..end]).map_err(|e| IpcError::InvalidUtf8 {

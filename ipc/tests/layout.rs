@@ -25,6 +25,7 @@ macro_rules! layout {
         assert_eq!(end, size_of::<$t>(), "{}: padding at the end", stringify!($t));
         assert_eq!(size_of::<$t>(), $size, "{} size", stringify!($t));
         assert_eq!(align_of::<$t>(), 8, "{} align", stringify!($t));
+        // SAFETY: `type_name` is unsafe only to implement; calling it reads a constant.
         assert_eq!(unsafe { <$t as ZeroCopySend>::type_name() }, $name);
     }};
 }

@@ -47,18 +47,21 @@ const SENSOR_LEN: usize = 32;
 const HELLO_REQUEST_LEN: usize = 1;
 const COMMAND_LEN: usize = 5;
 
+/// The robot's greeting: what it speaks and how fast it samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Hello {
+    /// Protocol version ([`VERSION`](crate::VERSION) when compatible).
     pub version: u8,
+    /// Firmware build number.
     pub firmware: u16,
-    /// The robot's sample period [µs] (10 000 for 100 Hz).
+    /// The robot's sample period \[µs\] (10 000 for 100 Hz).
     pub period_us: u32,
 }
 
 /// One sample of the robot's sensors, raw as the chips give them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Sensor {
-    /// Board time at sampling [µs], wrapping.
+    /// Board time at sampling \[µs\], wrapping.
     pub board_time_us: u32,
     /// Accumulated encoder counts, left and right, wrapping.
     pub encoder: [i32; 2],
@@ -66,7 +69,9 @@ pub struct Sensor {
     pub gyro: [i16; 3],
     /// Accelerometer [x, y, z] raw LSB in the body frame (x forward, z up when upright).
     pub accel: [i16; 3],
+    /// Battery voltage \[mV\].
     pub battery_mv: u16,
+    /// Firmware state bits ([`status_bits`]).
     pub status: u16,
     /// Sequence number of the last valid command the robot applied.
     pub last_cmd_seq: u16,
@@ -77,22 +82,34 @@ pub struct Sensor {
 /// The motor command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Command {
-    /// Motor voltage, left and right [mV]; the firmware scales by the battery voltage.
+    /// Motor voltage, left and right \[mV\]; the firmware scales by the battery voltage.
     pub motor_mv: [i16; 2],
+    /// Command bits ([`cmd_flags`]).
     pub flags: u8,
 }
 
+/// The body of a frame, one variant per frame type.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Payload {
+    /// Robot → host: the greeting, at boot and on request.
     Hello(Hello),
+    /// Robot → host: one sensor sample per period.
     Sensor(Sensor),
-    HelloRequest { version: u8 },
+    /// Host → robot: ask for a hello.
+    HelloRequest {
+        /// The host's protocol version.
+        version: u8,
+    },
+    /// Host → robot: the motor command.
     Command(Command),
 }
 
+/// A decoded frame: its sequence number and payload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Frame {
+    /// 16-bit wrapping sequence number of the sender.
     pub seq: u16,
+    /// What the frame carries.
     pub payload: Payload,
 }
 
@@ -105,17 +122,23 @@ pub enum DecodeError {
     Oversized,
     /// Shorter than a header and CRC.
     Truncated {
+        /// Bytes received.
         len: usize,
     },
     /// CRC mismatch.
     Crc {
+        /// The CRC computed over the received bytes.
         expected: u16,
+        /// The CRC the frame carried.
         got: u16,
     },
+    /// A frame type byte no version of the protocol defines.
     UnknownType(u8),
     /// The payload length does not match the frame type.
     Length {
+        /// The frame type byte.
         frame_type: u8,
+        /// The payload length received.
         len: usize,
     },
     /// A field outside its documented range (the name says which).
@@ -249,6 +272,10 @@ pub fn encode(frame: &Frame, out: &mut [u8; MAX_ENCODED]) -> usize {
 }
 
 /// Decode one raw frame (already COBS-decoded, without delimiter).
+///
+/// # Errors
+/// [`DecodeError`] naming what is wrong: too short, a CRC mismatch, an unknown type, a
+/// length that does not fit the type, a field out of range.
 pub fn decode_raw(raw: &[u8]) -> Result<Frame, DecodeError> {
     if raw.len() < 5 {
         return Err(DecodeError::Truncated { len: raw.len() });
@@ -315,6 +342,9 @@ pub fn decode_raw(raw: &[u8]) -> Result<Frame, DecodeError> {
 
 /// Decode one COBS-encoded frame (the bytes between two delimiters). `encoded` is copied to
 /// a stack buffer first, so the caller's buffer is left as it was.
+///
+/// # Errors
+/// [`DecodeError::Oversized`], [`DecodeError::Cobs`], or what [`decode_raw`] reports.
 pub fn decode(encoded: &[u8]) -> Result<Frame, DecodeError> {
     if encoded.len() > MAX_ENCODED - 1 {
         return Err(DecodeError::Oversized);

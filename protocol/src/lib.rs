@@ -5,6 +5,9 @@
 //! allocation: everything works on fixed-size stack buffers, so the daemon's reader thread
 //! and the tick may call it freely.
 
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
 mod frame;
 mod seq;
 mod stream;

@@ -13,6 +13,7 @@ pub enum SeqCheck {
     Replay,
 }
 
+/// The receiving side's memory of the last accepted sequence number.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SeqTracker {
     last: Option<u16>,

@@ -4,6 +4,7 @@
 
 use crate::frame::{DecodeError, Frame, MAX_ENCODED, decode};
 
+/// Bytes in, frames out; a fixed buffer of one maximal frame, no allocation.
 pub struct Deframer {
     buf: [u8; MAX_ENCODED],
     len: usize,
@@ -17,6 +18,7 @@ impl Default for Deframer {
 }
 
 impl Deframer {
+    /// An empty deframer.
     pub const fn new() -> Self {
         Self {
             buf: [0; MAX_ENCODED],

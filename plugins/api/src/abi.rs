@@ -13,7 +13,8 @@ pub const POISE_STATE_DIM: usize = 4;
 /// Capacity of a gain set.
 pub const POISE_MAX_GAINS: usize = 16;
 
-// Return codes of reset, step and design.
+/// Return code of `reset`, `step` and `design`: success (the other `POISE_E_*` codes are
+/// negative; a positive `design` return is the reply size it needs).
 pub const POISE_OK: i32 = 0;
 /// A required pointer argument was null.
 pub const POISE_E_NULL: i32 = -1;
@@ -24,7 +25,7 @@ pub const POISE_E_PANIC: i32 = -3;
 /// `design` failed; the output buffer holds the message.
 pub const POISE_E_FAILED: i32 = -4;
 
-// `PoiseStepOutput::status`: 0 = valid output, anything else is a fault.
+/// `PoiseStepOutput::status` of a valid output; anything else is a fault.
 pub const POISE_STATUS_OK: u32 = 0;
 /// The controller cannot produce a valid output.
 pub const POISE_STATUS_FAULT: u32 = 1;
@@ -37,11 +38,11 @@ pub const POISE_STATUS_BAD_GAINS: u32 = 2;
 pub struct PoiseStepInput {
     /// Tick index k.
     pub tick: u64,
-    /// Period of this tick [s].
+    /// Period of this tick \[s\].
     pub dt_s: f64,
     /// State `[φ, θ, φ̇, θ̇]` [rad, rad, rad/s, rad/s].
     pub x: [f64; 4],
-    /// Wheel-angle reference r(t) [rad].
+    /// Wheel-angle reference r(t) \[rad\].
     pub r_rad: f64,
 }
 
@@ -49,11 +50,13 @@ pub struct PoiseStepInput {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoiseGains {
+    /// The host's id of this gain set (as published on `gains`).
     pub id: u64,
     /// Number of valid entries in `values`.
     pub len: u32,
     /// Zero; explicit padding so C and Rust agree byte for byte.
     pub _reserved: u32,
+    /// K (then any extra entries the controller takes), `len` of them valid.
     pub values: [f64; POISE_MAX_GAINS],
 }
 
@@ -61,7 +64,7 @@ pub struct PoiseGains {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PoiseStepOutput {
-    /// Motor voltage command [V].
+    /// Motor voltage command \[V\].
     pub u_v: f64,
     /// `POISE_STATUS_*`.
     pub status: u32,
@@ -69,16 +72,22 @@ pub struct PoiseStepOutput {
     pub _reserved: u32,
 }
 
+/// `create(params, err, err_len)`: a new instance from `key=value` lines, or null with a
+/// message in `err`.
 pub type CreateFn =
     unsafe extern "C" fn(params: *const c_char, err: *mut c_char, err_len: usize) -> *mut c_void;
+/// `reset(inst, x, r)`: bumpless start from the current state and reference.
 pub type ResetFn = unsafe extern "C" fn(inst: *mut c_void, x: *const f64, r: f64) -> i32;
+/// `step(inst, input, gains, out)`: one tick, real time.
 pub type StepFn = unsafe extern "C" fn(
     inst: *mut c_void,
     input: *const PoiseStepInput,
     gains: *const PoiseGains,
     out: *mut PoiseStepOutput,
 ) -> i32;
+/// `destroy(inst)`: free an instance.
 pub type DestroyFn = unsafe extern "C" fn(inst: *mut c_void);
+/// `design(request_json, out, out_len)`: offline design, JSON in, JSON out.
 pub type DesignFn =
     unsafe extern "C" fn(request_json: *const c_char, out: *mut c_char, out_len: usize) -> i32;
 /// Signature of the exported `poise_controller_v1`.
@@ -89,29 +98,39 @@ pub type EntryFn = unsafe extern "C" fn() -> *const PoiseControllerV1;
 #[repr(C)]
 #[derive(Debug, Clone, Copy)]
 pub struct PoiseControllerV1 {
+    /// [`POISE_ABI_VERSION`] as the plugin was built.
     pub abi_version: u32,
     /// `size_of::<PoiseControllerV1>()` as the plugin was built.
     pub struct_size: u32,
     /// UTF-8, NUL-terminated, static.
     pub name: *const c_char,
+    /// One line for `poise controller list`; UTF-8, NUL-terminated, static.
     pub description: *const c_char,
     /// JSON array of `{name, type, default, unit, description}` objects.
     pub param_schema: *const c_char,
+    /// Required: [`CreateFn`].
     pub create: Option<CreateFn>,
+    /// Required: [`ResetFn`].
     pub reset: Option<ResetFn>,
+    /// Required: [`StepFn`].
     pub step: Option<StepFn>,
+    /// Required: [`DestroyFn`].
     pub destroy: Option<DestroyFn>,
     /// Optional: offline design.
     pub design: Option<DesignFn>,
 }
 
-// The vtable is immutable static data (pointers to static strings and functions), so a
-// plugin can keep it in a `static` and the host can share it between threads.
+// SAFETY: the vtable is immutable static data (pointers to static strings and functions),
+// so a plugin can keep it in a `static` and the host can share it between threads.
 unsafe impl Sync for PoiseControllerV1 {}
+// SAFETY: as for `Sync`: nothing behind the pointers is ever written.
 unsafe impl Send for PoiseControllerV1 {}
 
 impl PoiseGains {
     /// A gain set from `values` (at most `POISE_MAX_GAINS`, all finite).
+    ///
+    /// # Errors
+    /// A message naming the set when there are too many values or one is not finite.
     pub fn new(id: u64, values: &[f64]) -> Result<Self, String> {
         if values.len() > POISE_MAX_GAINS {
             return Err(format!(
@@ -144,7 +163,9 @@ impl PoiseGains {
     }
 }
 
-/// Rust-side names for the ABI types.
+/// Rust-side name of [`PoiseStepInput`].
 pub type StepInput = PoiseStepInput;
+/// Rust-side name of [`PoiseGains`].
 pub type Gains = PoiseGains;
+/// Rust-side name of [`PoiseStepOutput`].
 pub type StepOutput = PoiseStepOutput;

@@ -17,8 +17,11 @@ use serde_json::{Value, json};
 pub struct DesignRequest {
     /// Rows of the continuous A (n×n) and B (n×m).
     pub a: Vec<Vec<f64>>,
+    /// Rows of the continuous B (n×m).
     pub b: Vec<Vec<f64>>,
+    /// The loop period \[s\] (0.01 when the request has none).
     pub dt_s: f64,
+    /// The plugin's parameters, as `key=value` pairs.
     pub params: Params,
 }
 
@@ -39,6 +42,10 @@ fn rows(v: &Value, what: &str) -> Result<Vec<Vec<f64>>, String> {
 }
 
 impl DesignRequest {
+    /// Parse the JSON request described in the module docs.
+    ///
+    /// # Errors
+    /// A message naming what is missing or malformed (`model.a`, `dt_s`, a parameter).
     pub fn parse(text: &str) -> Result<DesignRequest, String> {
         let v: Value =
             serde_json::from_str(text).map_err(|e| format!("design request is not JSON: {e}"))?;

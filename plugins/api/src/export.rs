@@ -20,7 +20,7 @@ pub trait Controller: Sized + Send + 'static {
     /// Bumpless start from the current state and reference.
     fn reset(&mut self, x: &[f64; 4], r_rad: f64);
 
-    /// One tick: the motor voltage [V].
+    /// One tick: the motor voltage \[V\].
     fn step(&mut self, input: &StepInput, gains: &Gains) -> f64;
 
     /// Checked before every `step`; `false` makes the step report
@@ -262,6 +262,26 @@ pub unsafe extern "C" fn design<T: Controller>(
     unsafe { design_with(request, out, out_len, T::design) }
 }
 
+/// A free design function as a type, for [`design_by`] (the `design = …` form of
+/// [`export_controller!`](crate::export_controller)).
+pub trait DesignFunction {
+    /// The design: a JSON request to a JSON reply, or a message.
+    fn design(request: &str) -> Result<String, String>;
+}
+
+/// `design` for a [`DesignFunction`].
+///
+/// # Safety
+/// As [`design_with`].
+pub unsafe extern "C" fn design_by<D: DesignFunction>(
+    request: *const c_char,
+    out: *mut c_char,
+    out_len: usize,
+) -> i32 {
+    // SAFETY: forwarded contract.
+    unsafe { design_with(request, out, out_len, D::design) }
+}
+
 /// `s` with a NUL appended, checked at compile time (no interior NUL, `N == s.len() + 1`).
 pub const fn nul_terminated<const N: usize>(s: &str) -> [u8; N] {
     let b = s.as_bytes();
@@ -298,15 +318,15 @@ macro_rules! export_controller {
     };
     ($ty:ty, $name:expr, $description:expr, $schema:expr, design = $design:expr $(,)?) => {
         $crate::export_controller!(@emit $ty, $name, $description, $schema, {
-            unsafe extern "C" fn __poise_design(
-                request: *const ::std::ffi::c_char,
-                out: *mut ::std::ffi::c_char,
-                out_len: usize,
-            ) -> i32 {
-                // SAFETY: the C contract of `design` is forwarded unchanged.
-                unsafe { $crate::__export::design_with(request, out, out_len, $design) }
+            // A type carries the function, so the C shim is a generic of this crate and
+            // the expansion holds no `unsafe` block (plugin crates forbid `unsafe_code`).
+            struct __PoiseDesign;
+            impl $crate::__export::DesignFunction for __PoiseDesign {
+                fn design(request: &str) -> ::std::result::Result<::std::string::String, ::std::string::String> {
+                    ($design)(request)
+                }
             }
-            Some(__poise_design as $crate::abi::DesignFn)
+            Some($crate::__export::design_by::<__PoiseDesign> as $crate::abi::DesignFn)
         });
     };
     (@emit $ty:ty, $name:expr, $description:expr, $schema:expr, $design:expr) => {

@@ -19,61 +19,128 @@ const DESIGN_REPLY_LEN: usize = 64 * 1024;
 /// Largest design reply the host accepts (a bogus size must not exhaust memory).
 const DESIGN_REPLY_MAX: usize = 64 * 1024 * 1024;
 
+/// Why a plugin could not be loaded, instantiated or asked for a design; every message
+/// names the file (and the plugin, once its name is known).
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum PluginError {
+    /// The dynamic loader refused the file.
     #[error("plugin {path}: cannot load: {reason}")]
-    Open { path: PathBuf, reason: String },
+    Open {
+        /// The shared library.
+        path: PathBuf,
+        /// The loader's message.
+        reason: String,
+    },
+    /// The library does not export `poise_controller_v1`.
     #[error("plugin {path}: missing symbol `{symbol}` ({reason})")]
     MissingSymbol {
+        /// The shared library.
         path: PathBuf,
+        /// The symbol looked for.
         symbol: &'static str,
+        /// The loader's message.
         reason: String,
     },
+    /// The entry point returned null or a misaligned vtable.
     #[error("plugin {path}: bad vtable: {reason}")]
-    BadVtable { path: PathBuf, reason: String },
+    BadVtable {
+        /// The shared library.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The plugin speaks another ABI version.
     #[error("plugin {path}: ABI version {found} but host speaks {expected}")]
     AbiVersion {
+        /// The shared library.
         path: PathBuf,
+        /// The plugin's version.
         found: u32,
+        /// The host's version.
         expected: u32,
     },
+    /// The vtable's size is not the one of this ABI version.
     #[error("plugin {path}: vtable is {found} bytes but host expects {expected} for ABI version 1")]
     StructSize {
+        /// The shared library.
         path: PathBuf,
+        /// The plugin's `struct_size`.
         found: u32,
+        /// `size_of::<PoiseControllerV1>()`.
         expected: u32,
     },
+    /// A required vtable entry is null.
     #[error("plugin {path}: required vtable field `{field}` is null")]
-    NullField { path: PathBuf, field: &'static str },
+    NullField {
+        /// The shared library.
+        path: PathBuf,
+        /// The vtable field.
+        field: &'static str,
+    },
+    /// A vtable string is not UTF-8.
     #[error("plugin {path}: `{field}` is not valid UTF-8: {reason}")]
     BadString {
+        /// The shared library.
         path: PathBuf,
+        /// The vtable field.
         field: &'static str,
+        /// The UTF-8 error.
         reason: String,
     },
+    /// The parameter schema is not a JSON array.
     #[error("plugin {path}: `param_schema` is not a JSON array: {reason}")]
-    BadSchema { path: PathBuf, reason: String },
+    BadSchema {
+        /// The shared library.
+        path: PathBuf,
+        /// The JSON error.
+        reason: String,
+    },
+    /// The create parameters contain a NUL byte, which C would read as their end.
     #[error("plugin `{plugin}` ({path}): parameters contain a NUL byte")]
-    ParamsNul { plugin: String, path: PathBuf },
+    ParamsNul {
+        /// The plugin's name.
+        plugin: String,
+        /// The shared library.
+        path: PathBuf,
+    },
+    /// `create` returned null.
     #[error("plugin `{plugin}` ({path}): create failed: {message}")]
     Create {
+        /// The plugin's name.
         plugin: String,
+        /// The shared library.
         path: PathBuf,
+        /// The plugin's message.
         message: String,
     },
+    /// The vtable's `design` is null.
     #[error("plugin `{plugin}` ({path}) has no offline design")]
-    NoDesign { plugin: String, path: PathBuf },
+    NoDesign {
+        /// The plugin's name.
+        plugin: String,
+        /// The shared library.
+        path: PathBuf,
+    },
+    /// `design` failed.
     #[error("plugin `{plugin}` ({path}): design failed (code {code}): {message}")]
     Design {
+        /// The plugin's name.
         plugin: String,
+        /// The shared library.
         path: PathBuf,
+        /// The return code (`POISE_E_*`).
         code: i32,
+        /// The plugin's message.
         message: String,
     },
+    /// A plugin name that does not resolve to a file in the plugin directory.
     #[error("plugin name `{name}` in {dir}: {reason}")]
     Resolve {
+        /// The plugin directory.
         dir: PathBuf,
+        /// The name given.
         name: String,
+        /// Why it does not resolve.
         reason: String,
     },
 }
@@ -157,6 +224,11 @@ impl Plugin {
     ///
     /// Loading runs the library's initialisers: only load files from the plugin directory
     /// (see [`resolve_plugin`]).
+    ///
+    /// # Errors
+    /// [`PluginError`] naming the file: it cannot be loaded, lacks the entry symbol, or its
+    /// vtable is null, of another ABI version or size, has a null required entry, a
+    /// non-UTF-8 string or a schema that is not a JSON array.
     pub fn load(path: impl AsRef<Path>) -> Result<Plugin, PluginError> {
         let path = path.as_ref().to_path_buf();
         // SAFETY: see above; a plugin is trusted code once it is in the plugin directory.
@@ -268,10 +340,12 @@ impl Plugin {
         })
     }
 
+    /// The controller's name from the vtable (e.g. `lqr`).
     pub fn name(&self) -> &str {
         &self.loaded.name
     }
 
+    /// The one-line description from the vtable.
     pub fn description(&self) -> &str {
         &self.loaded.description
     }
@@ -281,15 +355,21 @@ impl Plugin {
         &self.loaded.param_schema
     }
 
+    /// The shared library this was loaded from.
     pub fn path(&self) -> &Path {
         &self.loaded.path
     }
 
+    /// Whether the plugin offers an offline `design`.
     pub fn has_design(&self) -> bool {
         self.loaded.vtable.design.is_some()
     }
 
     /// Create an instance from "key=value" lines (off the real-time thread).
+    ///
+    /// # Errors
+    /// [`PluginError::ParamsNul`] for a NUL in `params`, [`PluginError::Create`] with the
+    /// plugin's message when `create` returns null (bad parameters, a panic).
     pub fn create(&self, params: &str) -> Result<Instance, PluginError> {
         let l = &*self.loaded;
         let params = CString::new(params).map_err(|_| PluginError::ParamsNul {
@@ -317,6 +397,10 @@ impl Plugin {
     }
 
     /// Run the plugin's offline design on a JSON request; the JSON reply.
+    ///
+    /// # Errors
+    /// [`PluginError::NoDesign`] when the plugin has none, [`PluginError::Design`] with the
+    /// plugin's code and message when it fails or asks for an absurd reply size.
     pub fn design(&self, request_json: &str) -> Result<String, PluginError> {
         let l = &*self.loaded;
         let Some(design) = l.vtable.design else {
@@ -387,7 +471,8 @@ pub struct Instance {
     plugin: Plugin,
 }
 
-// The ABI lets an instance move between threads (used by one at a time).
+// SAFETY: the ABI lets an instance move between threads (used by one at a time), and
+// `&mut self` on reset/step keeps it to one thread at a time.
 unsafe impl Send for Instance {}
 
 impl fmt::Debug for Instance {
@@ -400,11 +485,15 @@ impl fmt::Debug for Instance {
 }
 
 impl Instance {
+    /// The plugin this instance was created from.
     pub fn plugin(&self) -> &Plugin {
         &self.plugin
     }
 
     /// Bumpless start from the current state and reference.
+    ///
+    /// # Errors
+    /// [`StepFault`] when the plugin returns an error code or panicked.
     pub fn reset(&mut self, x: &[f64; 4], r_rad: f64) -> Result<(), StepFault> {
         // SAFETY: live instance, 4 doubles.
         match unsafe { (self.reset)(self.inst.as_ptr(), x.as_ptr(), r_rad) } {
@@ -414,7 +503,10 @@ impl Instance {
         }
     }
 
-    /// One tick: the motor voltage [V], or the fault the supervisor must act on.
+    /// One tick: the motor voltage \[V\], or the fault the supervisor must act on.
+    ///
+    /// # Errors
+    /// [`StepFault`]: an error code, a panic, or a non-OK status.
     pub fn step(&mut self, input: &PoiseStepInput, gains: &PoiseGains) -> Result<f64, StepFault> {
         // Pre-set to a fault, so a plugin that returns OK without writing is caught.
         let mut out = PoiseStepOutput {
@@ -461,6 +553,10 @@ pub fn plugin_file_name(name: &str) -> String {
 /// Map a plugin name to its library inside `dir`. Only plain names (ASCII letters, digits,
 /// `_`, `-`) are accepted, and the file, after following symlinks, must lie inside `dir`:
 /// a config can name a plugin but never point the daemon at an arbitrary library.
+///
+/// # Errors
+/// [`PluginError::Resolve`]: a name that is not plain, no such file, or a file (after
+/// symlinks) outside `dir`.
 pub fn resolve_plugin(dir: impl AsRef<Path>, name: &str) -> Result<PathBuf, PluginError> {
     let dir = dir.as_ref();
     let fail = |reason: String| PluginError::Resolve {
@@ -506,6 +602,9 @@ pub fn resolve_plugin(dir: impl AsRef<Path>, name: &str) -> Result<PathBuf, Plug
 }
 
 /// Names of the plugins in `dir` (files named like [`plugin_file_name`]), sorted.
+///
+/// # Errors
+/// An I/O error reading `dir`.
 pub fn available_plugins(dir: impl AsRef<Path>) -> std::io::Result<Vec<String>> {
     let prefix = format!("{}poise_plugin_", std::env::consts::DLL_PREFIX);
     let suffix = std::env::consts::DLL_SUFFIX;

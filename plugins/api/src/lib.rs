@@ -8,6 +8,8 @@
 //!   whole state-feedback plugin from one design function;
 //! - [`testing`]: build the C test plugins and find workspace cdylibs from tests.
 
+#![deny(missing_docs)]
+
 pub mod abi;
 pub mod design;
 mod export;
@@ -29,7 +31,7 @@ pub use state_feedback::{FrictionSign, STATE_FEEDBACK_SCHEMA, StateFeedback};
 #[doc(hidden)]
 pub mod __export {
     pub use crate::export::{
-        create, design, design_with, destroy, nul_terminated, panic_message, reset, step,
-        write_c_str,
+        DesignFunction, create, design, design_by, design_with, destroy, nul_terminated,
+        panic_message, reset, step, write_c_str,
     };
 }

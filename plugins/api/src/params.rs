@@ -5,28 +5,51 @@ use std::fmt;
 
 use thiserror::Error;
 
+/// What is wrong with a parameter text or one parameter; the message names the key or line.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ParamError {
+    /// A line that is not `key=value`.
     #[error("parameter line {line}: expected `key=value`, got `{text}`")]
-    Syntax { line: usize, text: String },
+    Syntax {
+        /// 1-based line number.
+        line: usize,
+        /// The line, trimmed.
+        text: String,
+    },
+    /// A key given twice.
     #[error("parameter `{0}` is given twice")]
     Duplicate(String),
+    /// A required key is absent.
     #[error("parameter `{0}` is required")]
     Missing(String),
+    /// A value that does not parse as the type asked for.
     #[error("parameter `{key}`: expected {expected}, got `{value}`")]
     Invalid {
+        /// The key.
         key: String,
+        /// The value given.
         value: String,
+        /// What was expected, e.g. `a number`.
         expected: &'static str,
     },
+    /// A value outside its fixed set of choices.
     #[error("parameter `{key}`: expected one of {choices}, got `{value}`")]
     NotAChoice {
+        /// The key.
         key: String,
+        /// The value given.
         value: String,
+        /// The choices, comma-separated.
         choices: String,
     },
+    /// A key the controller does not take.
     #[error("unknown parameter `{key}` (known: {known})")]
-    Unknown { key: String, known: String },
+    Unknown {
+        /// The key given.
+        key: String,
+        /// The keys the controller takes, comma-separated.
+        known: String,
+    },
 }
 
 /// Parsed create parameters, in the order given.
@@ -38,6 +61,10 @@ pub struct Params {
 impl Params {
     /// Parse "key=value" lines. Blank lines and lines starting with `#` are skipped; key and
     /// value are trimmed; the value may contain `=`; a repeated key is an error.
+    ///
+    /// # Errors
+    /// [`ParamError::Syntax`] for a line without `=` or with an empty key,
+    /// [`ParamError::Duplicate`] for a repeated key.
     pub fn parse(text: &str) -> Result<Self, ParamError> {
         let mut entries: Vec<(String, String)> = Vec::new();
         for (i, raw) in text.lines().enumerate() {
@@ -78,10 +105,12 @@ impl Params {
         }
     }
 
+    /// Whether no parameter is given.
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
     }
 
+    /// The keys in the order given.
     pub fn keys(&self) -> impl Iterator<Item = &str> {
         self.entries.iter().map(|(k, _)| k.as_str())
     }
@@ -91,6 +120,7 @@ impl Params {
         self.entries.iter().map(|(k, v)| (k.as_str(), v.as_str()))
     }
 
+    /// The value of `key`, if given.
     pub fn get(&self, key: &str) -> Option<&str> {
         self.entries
             .iter()
@@ -99,6 +129,9 @@ impl Params {
     }
 
     /// Reject keys not in `known`, so a typo (`friction_bb=0`) is not silently ignored.
+    ///
+    /// # Errors
+    /// [`ParamError::Unknown`] for the first unknown key.
     pub fn check_known(&self, known: &[&str]) -> Result<(), ParamError> {
         match self.keys().find(|k| !known.contains(k)) {
             None => Ok(()),
@@ -110,12 +143,19 @@ impl Params {
     }
 
     /// A required finite number.
+    ///
+    /// # Errors
+    /// [`ParamError::Missing`], or [`ParamError::Invalid`] for a value that is not a finite
+    /// number.
     pub fn f64(&self, key: &str) -> Result<f64, ParamError> {
         self.f64_opt(key)?
             .ok_or_else(|| ParamError::Missing(key.to_owned()))
     }
 
     /// A finite number, or `default` when absent.
+    ///
+    /// # Errors
+    /// [`ParamError::Invalid`] for a value that is not a finite number.
     pub fn f64_or(&self, key: &str, default: f64) -> Result<f64, ParamError> {
         Ok(self.f64_opt(key)?.unwrap_or(default))
     }
@@ -131,6 +171,9 @@ impl Params {
     }
 
     /// `true/false`, `on/off`, `yes/no`, `1/0` (case-insensitive), or `default` when absent.
+    ///
+    /// # Errors
+    /// [`ParamError::Invalid`] for a value that is not one of the words above.
     pub fn bool_or(&self, key: &str, default: bool) -> Result<bool, ParamError> {
         let Some(value) = self.get(key) else {
             return Ok(default);
@@ -143,6 +186,9 @@ impl Params {
     }
 
     /// A non-negative integer, or `default` when absent.
+    ///
+    /// # Errors
+    /// [`ParamError::Invalid`] for a value that is not a non-negative integer.
     pub fn u64_or(&self, key: &str, default: u64) -> Result<u64, ParamError> {
         let Some(value) = self.get(key) else {
             return Ok(default);
@@ -153,6 +199,9 @@ impl Params {
     }
 
     /// One of `choices`, or `default` when absent.
+    ///
+    /// # Errors
+    /// [`ParamError::NotAChoice`] for a value outside `choices`.
     pub fn choice_or<'a>(
         &'a self,
         key: &str,

@@ -11,7 +11,7 @@ use crate::params::{ParamError, Params};
 
 /// Motor viscous friction / back-EMF slope b [V/(rad/s)] (DESIGN.md).
 pub const FRICTION_B_DEFAULT: f64 = 0.19;
-/// Motor Coulomb friction offset c [V] (DESIGN.md).
+/// Motor Coulomb friction offset c \[V\] (DESIGN.md).
 pub const FRICTION_C_DEFAULT: f64 = 0.4;
 /// Half-width of the band around φ̇ = 0 where sgn(φ̇) is taken as 0 [rad/s]. The reference
 /// firmware quantises φ̇ to multiples of 1.25 rad/s, so on the robot this only means
@@ -58,9 +58,13 @@ pub enum FrictionSign {
 /// `u = −K·(x − x_ref) + b·φ̇ + c·sgn(φ̇)`; stateless, so `reset` is trivially bumpless.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StateFeedback {
+    /// Viscous compensation b [V/(rad/s)]: adds b·φ̇.
     pub friction_b: f64,
+    /// Coulomb compensation c \[V\]: adds c·sgn.
     pub friction_c: f64,
+    /// |φ̇| at or below this counts as standstill (sgn = 0) [rad/s].
     pub deadband_rad_s: f64,
+    /// What the sign of the Coulomb term follows.
     pub sign: FrictionSign,
 }
 
@@ -89,6 +93,9 @@ impl StateFeedback {
     }
 
     /// From create parameters (see [`STATE_FEEDBACK_SCHEMA`]); unknown keys are rejected.
+    ///
+    /// # Errors
+    /// [`ParamError`] for an unknown key or a value of the wrong type or choice.
     pub fn from_params(p: &Params) -> Result<Self, ParamError> {
         p.check_known(&KEYS)?;
         let on = p.bool_or("friction", true)?;

@@ -37,6 +37,9 @@ pub fn c_test_plugin_source(name: &str) -> PathBuf {
 /// Compile a C plugin with `$CC` (default `cc`) `-shared -fPIC`, warnings as errors, the
 /// header on the include path, into `out_dir/libpoise_plugin_<stem>.so`, so that
 /// `resolve_plugin(out_dir, stem)` finds it.
+///
+/// # Errors
+/// A message with the compiler's output when it fails or cannot be run.
 pub fn build_c_plugin(src: impl AsRef<Path>, out_dir: impl AsRef<Path>) -> Result<PathBuf, String> {
     let src = src.as_ref();
     let stem = src
@@ -80,6 +83,9 @@ pub fn target_profile_dir() -> PathBuf {
 /// The cdylib of workspace package `package` (e.g. `poise-plugin-testkit`) built with the
 /// same profile and target dir as the running test, running `cargo build -p` first so it
 /// is never missing or stale. Once per package and process.
+///
+/// # Errors
+/// A message when `cargo build` fails or the library is not where it should be.
 pub fn workspace_cdylib(package: &str) -> Result<PathBuf, String> {
     type Built = (String, Result<PathBuf, String>);
     static BUILT: OnceLock<Mutex<Vec<Built>>> = OnceLock::new();
@@ -141,6 +147,9 @@ fn build_workspace_cdylib(package: &str) -> Result<PathBuf, String> {
 }
 
 /// The `poise-plugin-testkit` cdylib (a Rust controller that panics on request).
+///
+/// # Errors
+/// As [`workspace_cdylib`].
 pub fn testkit_plugin() -> Result<PathBuf, String> {
     workspace_cdylib("poise-plugin-testkit")
 }

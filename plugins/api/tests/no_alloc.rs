@@ -17,6 +17,8 @@ thread_local! {
     static ALLOCS: Cell<u64> = const { Cell::new(0) };
 }
 
+// SAFETY: every call is forwarded unchanged to the system allocator; counting touches
+// only a thread-local and never allocates.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         let _ = ALLOCS.try_with(|n| n.set(n.get() + 1));
@@ -62,6 +64,7 @@ fn host_step_allocates_nothing() {
 
 #[test]
 fn rust_step_shim_allocates_nothing() {
+    // SAFETY: an empty NUL-terminated params string, no error buffer (null, length 0).
     let inst: *mut c_void =
         unsafe { __export::create::<StateFeedback>(c"".as_ptr(), std::ptr::null_mut(), 0) };
     assert!(!inst.is_null());
@@ -75,11 +78,14 @@ fn rust_step_shim_allocates_nothing() {
     let mut out = PoiseStepOutput::default();
     let before = allocs();
     for _ in 0..1000 {
+        // SAFETY: `inst` is live (created above, destroyed below); the other pointers are
+        // references to locals.
         let rc = unsafe { __export::step::<StateFeedback>(inst, &input, &g, &mut out) };
         assert_eq!(rc, POISE_OK);
     }
     assert_eq!(allocs() - before, 0);
     let want = StateFeedback::default().control(&K, &input.x, 0.0);
     assert_eq!((out.u_v, out.status), (want, POISE_STATUS_OK));
+    // SAFETY: `inst` came from `create` above and is destroyed once.
     unsafe { __export::destroy::<StateFeedback>(inst) };
 }

@@ -10,6 +10,9 @@
 //! computed). The reply carries the MRE against the model-based gain for the same poles,
 //! the closed-loop poles of the result on the model, and the excitation diagnostic.
 
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
 use poise_control::design::{DdMethod, dd_design};
 use poise_control::metrics::Window;
 use poise_control::poles::{PoleSpec, to_discrete};
@@ -37,6 +40,10 @@ fn err(e: impl std::fmt::Display) -> String {
 }
 
 /// `design` entry.
+///
+/// # Errors
+/// A message for a malformed request, an unknown or invalid parameter, a recording that
+/// cannot be read, or a design the data do not support.
 pub fn design_dd(request: &str) -> Result<String, String> {
     let req = DesignRequest::parse(request)?;
     let p = req.design_params();

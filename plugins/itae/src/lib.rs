@@ -2,6 +2,9 @@
 //! state-feedback law, with gains placing the ITAE pole set for a settling time t_s (scaled
 //! by 1/t_s) on (A, B), or exp(Δt·p) on the ZOH model with `discrete=true`.
 
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
 use poise_control::design::{Method, Spec, design_flat};
 use poise_control::poles::PoleTable;
 use poise_plugin::{DesignRequest, design_reply};
@@ -18,6 +21,10 @@ poise_plugin::state_feedback_plugin!(
 );
 
 /// `design` entry: settling time (default 1.0 s) → K.
+///
+/// # Errors
+/// A message for a malformed request, an unknown or invalid parameter, or a design that
+/// fails (see [`poise_control::ControlError`]).
 pub fn design_itae(request: &str) -> Result<String, String> {
     let req = DesignRequest::parse(request)?;
     let p = req.design_params();

@@ -2,6 +2,9 @@
 //! with gains designed offline by `K = lqr(A, B, diag(1,0,0,0), R²)` for a cost factor R
 //! (or `dlqr` on the ZOH model with `discrete=true`).
 
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
 use poise_control::design::{Method, Spec, design_flat};
 use poise_plugin::{DesignRequest, design_reply};
 
@@ -16,6 +19,10 @@ poise_plugin::state_feedback_plugin!(
 );
 
 /// `design` entry: cost factor (default 4, the daemon's default controller) → K.
+///
+/// # Errors
+/// A message for a malformed request, an unknown or invalid parameter, or a design that
+/// fails (see [`poise_control::ControlError`]).
 pub fn design_lqr(request: &str) -> Result<String, String> {
     let req = DesignRequest::parse(request)?;
     let p = req.design_params();
