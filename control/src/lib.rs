@@ -6,6 +6,28 @@
 //!
 //! Conventions (see DESIGN.md): state `x = [φ, θ, φ̇, θ̇]` in rad and rad/s, input the
 //! motor voltage, period 10 ms, control law `u = −K x` (K negative for this robot).
+//!
+//! # Example: an LQR gain and a Bessel gain for the Balboa
+//!
+//! ```
+//! use poise_control::{BalboaParams, PoleTable, lqr_cost_factor, place_continuous};
+//!
+//! // ẋ = A x + B u from the robot's masses, lengths and motor constants.
+//! let sys = BalboaParams::default().model();
+//!
+//! // LQR with the reference work's cost factor R = 4: Q = diag(1, 0, 0, 0), R² on u.
+//! let lqr = lqr_cost_factor(&sys, 4.0)?;
+//! assert!((lqr.k[0] + 0.25).abs() < 1e-9); // |K₁| = 1/R
+//! assert!(lqr.poles.iter().all(|p| p.re < 0.0));
+//!
+//! // The 4th-order Bessel pole set for a settling time of 1 s, placed on (A, B).
+//! let poles = PoleTable::Bessel.poles(4, 1.0)?;
+//! let k = place_continuous(&sys, &poles)?;
+//! // The reference work prints K = [−0.044, −2.5, −0.023, −0.2] for t_s = 1 s.
+//! assert!((k[0] + 0.044).abs() < 5e-4 && (k[1] + 2.5).abs() < 0.05);
+//! assert!(sys.closed_loop_poles(&k)?.iter().all(|p| p.re < 0.0));
+//! # Ok::<(), poise_control::ControlError>(())
+//! ```
 
 // The library has no `unsafe`; only the test build's counting allocator (sim/mod.rs,
 // `alloc_count`) implements `GlobalAlloc`, which cannot be written without it.

@@ -1,6 +1,44 @@
 //! poise-ipc: the `#[repr(C)]` shared-memory payloads of poise, their service names, and
 //! helpers to open each iceoryx2 port (iceoryx2 0.10, `ipc::Service`).
 //!
+//! # Example: subscribe to `state`
+//!
+//! A running `poised` publishes one [`StateSample`] per tick on `poise/<instance>/state`;
+//! a subscriber opens a node on the same configuration and reads them. Here the example
+//! publishes one sample itself, on a private iceoryx2 configuration (its own prefix and
+//! root in a temporary directory), so it runs anywhere without a daemon. Against a
+//! deployed daemon, use `IpcConfig::deployed("balboa")` instead and leave out the
+//! publisher.
+//!
+//! ```
+//! use poise_ipc::{IpcConfig, StateSample};
+//! use std::time::Duration;
+//!
+//! let root = tempfile::tempdir()?;
+//! let prefix = format!("doc{}_", std::process::id());
+//! let config = IpcConfig::isolated("doc", &prefix, root.path());
+//! {
+//!     // The daemon's side: it creates the service and publishes every tick.
+//!     let daemon = config.open_node("doc-daemon")?;
+//!     let publisher = daemon.state_publisher()?;
+//!
+//!     // The subscriber's side.
+//!     let node = config.open_node("doc-subscriber")?;
+//!     let state = node.state_subscriber()?;
+//!
+//!     let sample = StateSample { tick: 42, x: [0.0, 0.01, 0.0, 0.0], ..Default::default() };
+//!     publisher.publish(&sample)?;
+//!
+//!     // Sleep on the per-tick event instead of polling, then drain the buffer.
+//!     state.wait(Duration::from_secs(1))?;
+//!     let got = state.receive()?.expect("one sample");
+//!     println!("tick {} θ = {:.3} rad", got.tick, got.x[1]);
+//!     assert_eq!(got.tick, 42);
+//! } // every port and node closes here
+//! config.remove_private_shm()?; // a private prefix leaves one small segment behind
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
 //! * [`payload`]: [`StateSample`] (every tick), [`GainSet`] (current gains),
 //!   [`LoopStats`] (timing, about 1 Hz).
 //! * [`control`]: [`ControlRequest`] / [`ControlReply`] for request-response.

@@ -19,6 +19,7 @@ const PACKAGES: &[&str] = &[
     "poise-plugin-itae",
     "poise-plugin-dd",
     "poise-plugin-testkit",
+    "poise-example-subscriber",
 ];
 
 /// `target/<profile>/` with poised, poise and the plugins built and fresh.

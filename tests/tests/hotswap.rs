@@ -830,6 +830,7 @@ fn without_a_daemon_the_cli_says_so_and_exits_non_zero() {
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(pid, libc::SIGSTOP) };
     let out = w.poise().args(["--json", "status"]).output().unwrap();
+    // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(pid, libc::SIGCONT) };
     assert!(!out.status.success());
     let v = poise_tests::parse_json(&out);

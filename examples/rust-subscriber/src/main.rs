@@ -1,0 +1,93 @@
+//! Subscribe to `poise/<instance>/state` and print `--count` samples, one line each, then
+//! exit. The smallest reader of a running `poised`: open a node, open the `state`
+//! subscriber (with its per-tick event), sleep on the event, drain the buffer.
+//!
+//! Without `--ipc-prefix`/`--ipc-root` it uses iceoryx2's global configuration, as a
+//! deployed daemon does; a test daemon runs on a private prefix and root, passed here.
+
+#![forbid(unsafe_code)]
+
+use clap::Parser;
+use poise_ipc::{IpcConfig, IpcError, state_flags};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+/// Print samples of a running poised's `state` topic.
+#[derive(Parser)]
+struct Args {
+    /// Daemon instance (service names are poise/<instance>/<topic>).
+    #[arg(long, default_value = "default")]
+    instance: String,
+    /// Samples to print before exiting.
+    #[arg(long, default_value_t = 10)]
+    count: u64,
+    /// Give up after this long without the requested samples [s].
+    #[arg(long, default_value_t = 10.0)]
+    timeout_s: f64,
+    /// Private iceoryx2 prefix of a test daemon (needs --ipc-root too).
+    #[arg(long, requires = "ipc_root")]
+    ipc_prefix: Option<String>,
+    /// Private iceoryx2 root directory of a test daemon (needs --ipc-prefix too).
+    #[arg(long, requires = "ipc_prefix")]
+    ipc_root: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("poise-example-subscriber: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
+    let config = match (&args.ipc_prefix, &args.ipc_root) {
+        (Some(prefix), Some(root)) => IpcConfig::isolated(&args.instance, prefix, root),
+        _ => IpcConfig::deployed(&args.instance),
+    };
+    let node = config.open_node("example-subscriber")?;
+    let deadline = Instant::now() + Duration::from_secs_f64(args.timeout_s);
+    // The daemon creates the service; until it has, say so and retry.
+    let state = loop {
+        match node.state_subscriber() {
+            Ok(s) => break s,
+            Err(IpcError::NoPublisher { .. }) if Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    };
+    println!("tick,time_ns,phi_rad,theta_rad,u_v,gain_id,armed");
+    let mut printed = 0;
+    while printed < args.count {
+        if Instant::now() >= deadline {
+            return Err(format!(
+                "only {printed} of {} samples in {} s",
+                args.count, args.timeout_s
+            )
+            .into());
+        }
+        state.wait(Duration::from_millis(100))?;
+        while let Some(s) = state.receive()? {
+            println!(
+                "{},{},{:.6},{:.6},{:.4},{},{}",
+                s.tick,
+                s.time_ns,
+                s.x[0],
+                s.x[1],
+                s.u_v,
+                s.gain_id,
+                s.flags & state_flags::ARMED != 0
+            );
+            printed += 1;
+            if printed == args.count {
+                break;
+            }
+        }
+    }
+    Ok(())
+}
