@@ -62,13 +62,18 @@ pub fn balboa_log(file: &str) -> PathBuf {
 
 /// One test's private world: instance, iceoryx2 prefix and root, a scratch directory.
 pub struct World {
+    /// Scratch directory, removed on drop.
     pub dir: tempfile::TempDir,
+    /// Instance name, unique per test and process.
     pub instance: String,
+    /// Private iceoryx2 prefix.
     pub prefix: String,
+    /// Private iceoryx2 root directory (inside `dir`).
     pub root: PathBuf,
 }
 
 impl World {
+    /// A fresh world; `tag` names its directory and instance.
     pub fn new(tag: &str) -> World {
         static N: AtomicU32 = AtomicU32::new(0);
         let n = N.fetch_add(1, Ordering::Relaxed);
@@ -91,10 +96,12 @@ impl World {
         }
     }
 
+    /// This world's iceoryx2 configuration.
     pub fn ipc(&self) -> IpcConfig {
         IpcConfig::isolated(&self.instance, &self.prefix, &self.root)
     }
 
+    /// `name` inside the scratch directory.
     pub fn path(&self, name: &str) -> PathBuf {
         self.dir.path().join(name)
     }
@@ -113,6 +120,7 @@ impl World {
         p
     }
 
+    /// `poised --config <config> --quiet`, logging at INFO.
     pub fn poised(&self, config: &Path) -> Command {
         let mut c = Command::new(bin_dir().join("poised"));
         c.arg("--config")
@@ -188,6 +196,7 @@ impl World {
     }
 }
 
+/// A command's stdout as JSON; panics with stdout and stderr when it is not.
 pub fn parse_json(out: &Output) -> serde_json::Value {
     let text = String::from_utf8_lossy(&out.stdout);
     serde_json::from_str(text.trim()).unwrap_or_else(|e| {
@@ -206,11 +215,14 @@ impl Drop for World {
 
 /// A running `poised`, stopped (SIGTERM, then SIGKILL) when dropped.
 pub struct Daemon {
+    /// The process, `None` once reaped.
     pub child: Option<Child>,
+    /// Its stderr.
     pub log: PathBuf,
 }
 
 impl Daemon {
+    /// What the daemon has logged so far.
     pub fn log_text(&self) -> String {
         std::fs::read_to_string(&self.log).unwrap_or_default()
     }
@@ -241,6 +253,7 @@ impl Daemon {
         self.wait(Duration::from_secs(20))
     }
 
+    /// Whether the process has not exited yet.
     pub fn is_running(&mut self) -> bool {
         self.child
             .as_mut()
@@ -281,7 +294,7 @@ pub fn read_samples(path: &Path) -> Vec<StateSample> {
         .collect()
 }
 
-/// Largest |θ| [deg] over samples from `from` on.
+/// Largest |θ| \[deg\] over samples from `from` on.
 pub fn max_abs_theta_deg(s: &[StateSample], from: usize) -> f64 {
     s[from..]
         .iter()
@@ -400,10 +413,12 @@ impl Drop for Recorder {
 /// A control client of this world's daemon, speaking poise-ipc directly (no CLI).
 pub struct Client {
     _node: poise_ipc::IpcNode,
+    /// The client port.
     pub client: poise_ipc::ControlClient,
 }
 
 impl World {
+    /// A control client of this world's daemon.
     pub fn client(&self) -> Client {
         let node = self
             .ipc()

@@ -16,13 +16,13 @@ use std::time::{Duration, Instant};
 /// Print samples of a running poised's `state` topic.
 #[derive(Parser)]
 struct Args {
-    /// Daemon instance (service names are poise/<instance>/<topic>).
+    /// Daemon instance (service names are `poise/<instance>/<topic>`).
     #[arg(long, default_value = "default")]
     instance: String,
     /// Samples to print before exiting.
     #[arg(long, default_value_t = 10)]
     count: u64,
-    /// Give up after this long without the requested samples [s].
+    /// Give up after this many seconds without the requested samples.
     #[arg(long, default_value_t = 10.0)]
     timeout_s: f64,
     /// Private iceoryx2 prefix of a test daemon (needs --ipc-root too).

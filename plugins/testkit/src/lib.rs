@@ -9,6 +9,9 @@
 //! Its `design` echoes the request as `{"echo":"<request>"}`, fails on `fail` and panics
 //! on `panic`.
 
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
 use poise_plugin::{Controller, Gains, Params, StateFeedback, StepInput};
 
 const SCHEMA: &str = r#"[
@@ -29,6 +32,7 @@ enum PanicIn {
     Destroy,
 }
 
+/// The state-feedback law, panicking in `reset`, `step` or `destroy` when asked to.
 pub struct Testkit {
     law: StateFeedback,
     panic_in: PanicIn,
