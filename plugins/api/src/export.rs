@@ -306,6 +306,13 @@ pub const fn nul_terminated<const N: usize>(s: &str) -> [u8; N] {
 /// `name`, `description` and `schema` are `&'static str` constant expressions. Without
 /// `design = …`, the vtable's `design` is `T::design` if `T::HAS_DESIGN`, else null.
 /// Use it once per cdylib.
+///
+/// A plugin crate may `#![forbid(unsafe_code)]` (the four shipped plugins do): the
+/// expansion's one unsafe token is the `#[unsafe(no_mangle)]` a C entry point cannot do
+/// without, and rustc attributes it to this crate's macro, not to the plugin (as for any
+/// foreign macro); every `unsafe` block of the shims lives in this crate, with its
+/// `SAFETY` comment. The plugin's own code stays checked: an `unsafe` block written in it
+/// is still refused.
 #[macro_export]
 macro_rules! export_controller {
     ($ty:ty, $name:expr, $description:expr, $schema:expr $(,)?) => {
