@@ -6,6 +6,33 @@
 //!
 //! Conventions (see DESIGN.md): state `x = [φ, θ, φ̇, θ̇]` in rad and rad/s, input the
 //! motor voltage, period 10 ms, control law `u = −K x` (K negative for this robot).
+//!
+//! # Example: an LQR gain and a Bessel gain for the Balboa
+//!
+//! ```
+//! use poise_control::{BalboaParams, PoleTable, lqr_cost_factor, place_continuous};
+//!
+//! // ẋ = A x + B u from the robot's masses, lengths and motor constants.
+//! let sys = BalboaParams::default().model();
+//!
+//! // LQR with the reference work's cost factor R = 4: Q = diag(1, 0, 0, 0), R² on u.
+//! let lqr = lqr_cost_factor(&sys, 4.0)?;
+//! assert!((lqr.k[0] + 0.25).abs() < 1e-9); // |K₁| = 1/R
+//! assert!(lqr.poles.iter().all(|p| p.re < 0.0));
+//!
+//! // The 4th-order Bessel pole set for a settling time of 1 s, placed on (A, B).
+//! let poles = PoleTable::Bessel.poles(4, 1.0)?;
+//! let k = place_continuous(&sys, &poles)?;
+//! // The reference work prints K = [−0.044, −2.5, −0.023, −0.2] for t_s = 1 s.
+//! assert!((k[0] + 0.044).abs() < 5e-4 && (k[1] + 2.5).abs() < 0.05);
+//! assert!(sys.closed_loop_poles(&k)?.iter().all(|p| p.re < 0.0));
+//! # Ok::<(), poise_control::ControlError>(())
+//! ```
+
+// The library has no `unsafe`; only the test build's counting allocator (sim/mod.rs,
+// `alloc_count`) implements `GlobalAlloc`, which cannot be written without it.
+#![cfg_attr(not(test), forbid(unsafe_code))]
+#![deny(missing_docs)]
 
 pub mod c2d;
 pub mod dd;
@@ -13,6 +40,8 @@ pub mod design;
 pub mod error;
 pub mod estimator;
 pub mod integral;
+// Documented by the helper that owns the firmware log reader (issue 11).
+#[allow(missing_docs)]
 pub mod log;
 pub mod lqr;
 pub mod metrics;
@@ -20,6 +49,8 @@ pub mod model;
 pub mod place;
 pub mod poles;
 pub mod reference;
+// Documented by the helper that owns the plant simulation (issue 11).
+#[allow(missing_docs)]
 pub mod sim;
 
 pub use c2d::{c2d, expm};
@@ -45,5 +76,5 @@ pub use sim::{
     SensorReading, Sensors, SimConfig, SimulatedRobot,
 };
 
-/// The loop period of the reference work and of poised [s].
+/// The loop period of the reference work and of poised \[s\].
 pub const DT_S: f64 = 0.01;
