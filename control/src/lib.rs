@@ -23,7 +23,7 @@ pub mod sim;
 pub use c2d::{c2d, expm};
 pub use dd::{DataSet, DdResult, Excitation, Prefilter, dd_place, dd_sysid, excitation, mre};
 pub use error::{ControlError, Result};
-pub use log::{FirmwareLog, LogError, parse_log, read_log};
+pub use log::{FirmwareLog, LogError, LogErrorKind, parse_log, read_log};
 pub use lqr::{Lqr, Riccati, care, dare, dlqr, dlqr_cost_factor, lqr, lqr_cost_factor};
 pub use metrics::{Metrics, Window, metrics};
 pub use model::{BalboaParams, DiscreteStateSpace, StateSpace, balboa_reference};

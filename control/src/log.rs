@@ -3,7 +3,6 @@
 //! (see `data/balboa/README.md`). The logs end with the robot falling over; the
 //! reader keeps every line, choosing the window is the caller's business.
 
-use std::fmt;
 use std::io::BufRead;
 use std::path::Path;
 
@@ -59,24 +58,69 @@ impl FirmwareLog {
 
 /// A parse failure at `file:line` (1-based; 0 when no line applies, e.g. the file could
 /// not be opened).
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, thiserror::Error)]
+#[error("{}{}: {}", .file, at_line(*.line), .kind)]
 pub struct LogError {
+    /// The file name (or the name given to [`parse_log`]).
     pub file: String,
+    /// The 1-based line, 0 when the failure is not on a line.
     pub line: usize,
-    pub message: String,
+    /// What is wrong there.
+    pub kind: LogErrorKind,
 }
 
-impl fmt::Display for LogError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.line == 0 {
-            write!(f, "{}: {}", self.file, self.message)
-        } else {
-            write!(f, "{}:{}: {}", self.file, self.line, self.message)
-        }
+fn at_line(line: usize) -> String {
+    if line == 0 {
+        String::new()
+    } else {
+        format!(":{line}")
     }
 }
 
-impl std::error::Error for LogError {}
+/// What is wrong with a firmware log, at the place a [`LogError`] names.
+#[derive(Debug, thiserror::Error)]
+pub enum LogErrorKind {
+    /// The file could not be opened.
+    #[error("cannot open: {0}")]
+    Open(#[source] std::io::Error),
+    /// Reading a line failed.
+    #[error("read error: {0}")]
+    Read(#[source] std::io::Error),
+    /// A blank line with data after it.
+    #[error("blank line inside the data (more data follows on line {next})")]
+    BlankInside {
+        /// The line where data follows.
+        next: usize,
+    },
+    /// Not the 8 fields of the format.
+    #[error("expected {} comma-separated fields ({}), found {found}", FIELDS.len(), FIELDS.join(", "))]
+    FieldCount {
+        /// How many fields the line has.
+        found: usize,
+    },
+    /// `millis` is not a non-negative integer.
+    #[error("field millis is not a non-negative integer: '{0}'")]
+    Millis(String),
+    /// A float field is not a finite number.
+    #[error("field {field} is not a finite number: '{value}'")]
+    NotFinite {
+        /// The field's name (one of [`FIELDS`]).
+        field: &'static str,
+        /// The text found.
+        value: String,
+    },
+    /// The clock went backwards or stood still.
+    #[error("millis {millis} does not increase (previous sample: {previous})")]
+    NotIncreasing {
+        /// This line's millis.
+        millis: u64,
+        /// The previous line's.
+        previous: u64,
+    },
+    /// No sample at all.
+    #[error("empty log: no samples")]
+    Empty,
+}
 
 /// Read a firmware log from a file.
 pub fn read_log(path: &Path) -> Result<FirmwareLog, LogError> {
@@ -84,7 +128,7 @@ pub fn read_log(path: &Path) -> Result<FirmwareLog, LogError> {
     let file = std::fs::File::open(path).map_err(|e| LogError {
         file: name.clone(),
         line: 0,
-        message: format!("cannot open: {e}"),
+        kind: LogErrorKind::Open(e),
     })?;
     parse_log(std::io::BufReader::new(file), &name)
 }
@@ -92,10 +136,10 @@ pub fn read_log(path: &Path) -> Result<FirmwareLog, LogError> {
 /// Parse a firmware log; `name` is used in error messages. Blank lines are accepted only
 /// at the end of the input.
 pub fn parse_log(reader: impl BufRead, name: &str) -> Result<FirmwareLog, LogError> {
-    let err = |line: usize, message: String| LogError {
+    let err = |line: usize, kind: LogErrorKind| LogError {
         file: name.to_string(),
         line,
-        message,
+        kind,
     };
     let mut log = FirmwareLog {
         name: name.to_string(),
@@ -108,7 +152,7 @@ pub fn parse_log(reader: impl BufRead, name: &str) -> Result<FirmwareLog, LogErr
     let mut first_blank: Option<usize> = None;
     for (i, line) in reader.lines().enumerate() {
         let lineno = i + 1;
-        let line = line.map_err(|e| err(lineno, format!("read error: {e}")))?;
+        let line = line.map_err(|e| err(lineno, LogErrorKind::Read(e)))?;
         // Tolerate a CR from a log that went through a Windows tool.
         let line = line.trim_end_matches('\r');
         if line.trim().is_empty() {
@@ -116,32 +160,20 @@ pub fn parse_log(reader: impl BufRead, name: &str) -> Result<FirmwareLog, LogErr
             continue;
         }
         if let Some(blank) = first_blank {
-            return Err(err(
-                blank,
-                format!("blank line inside the data (more data follows on line {lineno})"),
-            ));
+            return Err(err(blank, LogErrorKind::BlankInside { next: lineno }));
         }
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         if fields.len() != FIELDS.len() {
             return Err(err(
                 lineno,
-                format!(
-                    "expected {} comma-separated fields ({}), found {}",
-                    FIELDS.len(),
-                    FIELDS.join(", "),
-                    fields.len()
-                ),
+                LogErrorKind::FieldCount {
+                    found: fields.len(),
+                },
             ));
         }
-        let millis: u64 = fields[0].parse().map_err(|_| {
-            err(
-                lineno,
-                format!(
-                    "field millis is not a non-negative integer: '{}'",
-                    fields[0]
-                ),
-            )
-        })?;
+        let millis: u64 = fields[0]
+            .parse()
+            .map_err(|_| err(lineno, LogErrorKind::Millis(fields[0].to_string())))?;
         let mut v = [0.0; 8];
         for j in 1..FIELDS.len() {
             v[j] = fields[j]
@@ -151,10 +183,10 @@ pub fn parse_log(reader: impl BufRead, name: &str) -> Result<FirmwareLog, LogErr
                 .ok_or_else(|| {
                     err(
                         lineno,
-                        format!(
-                            "field {} is not a finite number: '{}'",
-                            FIELDS[j], fields[j]
-                        ),
+                        LogErrorKind::NotFinite {
+                            field: FIELDS[j],
+                            value: fields[j].to_string(),
+                        },
                     )
                 })?;
         }
@@ -163,7 +195,10 @@ pub fn parse_log(reader: impl BufRead, name: &str) -> Result<FirmwareLog, LogErr
         {
             return Err(err(
                 lineno,
-                format!("millis {millis} does not increase (previous sample: {prev})"),
+                LogErrorKind::NotIncreasing {
+                    millis,
+                    previous: prev,
+                },
             ));
         }
         log.millis.push(millis);
@@ -173,7 +208,7 @@ pub fn parse_log(reader: impl BufRead, name: &str) -> Result<FirmwareLog, LogErr
         log.tag.push(v[7]);
     }
     if log.is_empty() {
-        return Err(err(1, "empty log: no samples".into()));
+        return Err(err(1, LogErrorKind::Empty));
     }
     Ok(log)
 }
@@ -238,7 +273,7 @@ mod tests {
         let e = parse("10,0,0,0,0,0,0,1\n20,0,0,0,0,0,0\n").unwrap_err();
         assert_eq!((e.line, e.file.as_str()), (2, "t.txt"));
         assert!(e.to_string().starts_with("t.txt:2: expected 8"), "{e}");
-        assert!(e.message.contains("found 7"), "{e}");
+        assert!(e.kind.to_string().contains("found 7"), "{e}");
 
         let e = parse("10,0,0,0,0,0,0,1\n20,0,0,0,0,1.2.3,0,1\n").unwrap_err();
         assert_eq!(
@@ -257,16 +292,16 @@ mod tests {
 
         let e = parse("10,0,0,0,0,0,0,1\n30,0,0,0,0,0,0,1\n30,0,0,0,0,0,0,1\n").unwrap_err();
         assert_eq!(e.line, 3);
-        assert!(e.message.contains("does not increase"), "{e}");
+        assert!(e.kind.to_string().contains("does not increase"), "{e}");
 
         let e = parse("").unwrap_err();
         assert_eq!(e.to_string(), "t.txt:1: empty log: no samples");
         let e = parse("\n\n").unwrap_err();
-        assert!(e.message.contains("empty"), "{e}");
+        assert!(e.kind.to_string().contains("empty"), "{e}");
 
         let e = parse("10,0,0,0,0,0,0,1\n\n20,0,0,0,0,0,0,1\n").unwrap_err();
         assert_eq!(e.line, 2);
-        assert!(e.message.contains("blank line"), "{e}");
+        assert!(e.kind.to_string().contains("blank line"), "{e}");
 
         let e = read_log(Path::new("/nonexistent/poise.txt")).unwrap_err();
         assert_eq!(e.line, 0);

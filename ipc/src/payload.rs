@@ -56,6 +56,23 @@ pub mod state_flags {
         (CONTROLLER_CHANGED, "CONTROLLER_CHANGED"),
         (OVERRUN, "OVERRUN"),
     ];
+
+    /// The names of the flags set in `flags`, `|`-separated in bit order (empty when none
+    /// is set): what `poise watch` prints and what a recording's `flag_names` holds.
+    ///
+    /// ```
+    /// use poise_ipc::state_flags::{self, ARMED, SATURATED};
+    /// assert_eq!(state_flags::names(ARMED | SATURATED), "ARMED|SATURATED");
+    /// assert_eq!(state_flags::names(0), "");
+    /// ```
+    pub fn names(flags: u32) -> String {
+        let set: Vec<&str> = ALL
+            .iter()
+            .filter(|(bit, _)| flags & bit != 0)
+            .map(|(_, name)| *name)
+            .collect();
+        set.join("|")
+    }
 }
 
 /// One tick of the loop, published on `poise/<instance>/state`.

@@ -3,7 +3,7 @@
 //! running-controller case on an unexcited lockstep run, recovery of the model gain from an
 //! excited one, `poise report` on the real tracking log (figures and plots), and a sweep.
 
-use poise_tests::{World, parse_json, balboa_log};
+use poise_tests::{World, balboa_log, parse_json};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,32 +1,78 @@
 //! Create parameters: the "key=value" lines a host passes to `create`, with typed getters
-//! whose errors name the key.
+//! whose errors name the key. [`split_pair`] is the one `key=value` reader of poise: the
+//! lines here, the daemon's config and control requests, and the CLI's `--param` use it.
 
 use std::fmt;
 
 use thiserror::Error;
 
+/// Why parameters were refused; every message names the key, the line or the text.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ParamError {
+    /// One item is not `key=value` (no `=`, or an empty key).
+    #[error("expected `key=value`, got `{0}`")]
+    NotAPair(String),
+    /// A line of [`Params::parse`] is not `key=value`.
     #[error("parameter line {line}: expected `key=value`, got `{text}`")]
-    Syntax { line: usize, text: String },
+    Syntax {
+        /// 1-based line number.
+        line: usize,
+        /// The line, trimmed.
+        text: String,
+    },
+    /// A key appears twice.
     #[error("parameter `{0}` is given twice")]
     Duplicate(String),
+    /// A required key is absent.
     #[error("parameter `{0}` is required")]
     Missing(String),
+    /// A value does not parse as its type.
     #[error("parameter `{key}`: expected {expected}, got `{value}`")]
     Invalid {
+        /// The key.
         key: String,
+        /// The value given.
         value: String,
+        /// What was expected, e.g. "a finite number".
         expected: &'static str,
     },
+    /// A value is not one of the allowed choices.
     #[error("parameter `{key}`: expected one of {choices}, got `{value}`")]
     NotAChoice {
+        /// The key.
         key: String,
+        /// The value given.
         value: String,
+        /// The allowed values, comma-separated.
         choices: String,
     },
+    /// A key the plugin does not know.
     #[error("unknown parameter `{key}` (known: {known})")]
-    Unknown { key: String, known: String },
+    Unknown {
+        /// The key given.
+        key: String,
+        /// The keys the plugin knows, comma-separated.
+        known: String,
+    },
+}
+
+/// Split one `key=value` item at its first `=`: key and value trimmed, the key non-empty;
+/// the value may be empty or hold further `=`.
+///
+/// ```
+/// use poise_plugin::params::{ParamError, split_pair};
+/// assert_eq!(split_pair(" ts = 0.6 "), Ok(("ts", "0.6")));
+/// assert_eq!(split_pair("expr=a=b"), Ok(("expr", "a=b")));
+/// assert_eq!(split_pair("=1"), Err(ParamError::NotAPair("=1".into())));
+/// ```
+///
+/// # Errors
+/// [`ParamError::NotAPair`] when there is no `=` or the key is empty.
+pub fn split_pair(item: &str) -> Result<(&str, &str), ParamError> {
+    match item.split_once('=') {
+        Some((key, value)) if !key.trim().is_empty() => Ok((key.trim(), value.trim())),
+        _ => Err(ParamError::NotAPair(item.to_owned())),
+    }
 }
 
 /// Parsed create parameters, in the order given.
@@ -45,23 +91,14 @@ impl Params {
             if line.is_empty() || line.starts_with('#') {
                 continue;
             }
-            let Some((key, value)) = line.split_once('=') else {
-                return Err(ParamError::Syntax {
-                    line: i + 1,
-                    text: line.to_owned(),
-                });
-            };
-            let key = key.trim();
-            if key.is_empty() {
-                return Err(ParamError::Syntax {
-                    line: i + 1,
-                    text: line.to_owned(),
-                });
-            }
+            let (key, value) = split_pair(line).map_err(|_| ParamError::Syntax {
+                line: i + 1,
+                text: line.to_owned(),
+            })?;
             if entries.iter().any(|(k, _)| k == key) {
                 return Err(ParamError::Duplicate(key.to_owned()));
             }
-            entries.push((key.to_owned(), value.trim().to_owned()));
+            entries.push((key.to_owned(), value.to_owned()));
         }
         Ok(Self { entries })
     }
@@ -78,10 +115,12 @@ impl Params {
         }
     }
 
+    /// True when no parameter is given.
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
     }
 
+    /// The keys in the order given.
     pub fn keys(&self) -> impl Iterator<Item = &str> {
         self.entries.iter().map(|(k, _)| k.as_str())
     }
@@ -91,6 +130,7 @@ impl Params {
         self.entries.iter().map(|(k, v)| (k.as_str(), v.as_str()))
     }
 
+    /// The value of `key`, if given.
     pub fn get(&self, key: &str) -> Option<&str> {
         self.entries
             .iter()
@@ -205,6 +245,24 @@ mod tests {
         assert_eq!(p.f64_or("absent", 1.5).unwrap(), 1.5);
         assert_eq!(p.keys().collect::<Vec<_>>(), ["friction_b", "name", "flag"]);
         assert_eq!(Params::parse(&p.to_string()).unwrap(), p);
+    }
+
+    #[test]
+    fn pairs_split_at_the_first_equals_sign() {
+        assert_eq!(split_pair("k=v"), Ok(("k", "v")));
+        assert_eq!(split_pair("k="), Ok(("k", "")));
+        assert_eq!(split_pair(" k = a=b "), Ok(("k", "a=b")));
+        for bad in ["", "k", " =v", "=", "  "] {
+            assert_eq!(
+                split_pair(bad),
+                Err(ParamError::NotAPair(bad.into())),
+                "{bad:?}"
+            );
+        }
+        assert_eq!(
+            split_pair("ts").unwrap_err().to_string(),
+            "expected `key=value`, got `ts`"
+        );
     }
 
     #[test]

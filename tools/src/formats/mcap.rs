@@ -10,9 +10,105 @@ use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
+/// The channel of every tick's sample.
 pub const STATE_TOPIC: &str = "/poise/state";
+/// The channel of the gain sets, each as it took effect.
 pub const GAINS_TOPIC: &str = "/poise/gains";
+/// The channel of the loop statistics.
 pub const STATS_TOPIC: &str = "/poise/stats";
+
+/// Why an MCAP recording could not be written or read; a reader's message names the file
+/// and the message.
+#[derive(Debug, thiserror::Error)]
+pub enum McapError {
+    /// The MCAP writer failed.
+    #[error("MCAP: {0}")]
+    Write(#[source] mcap::McapError),
+    /// The file is not an MCAP file.
+    #[error("{file}: {source}")]
+    Open {
+        /// The file.
+        file: String,
+        /// What the MCAP reader said.
+        #[source]
+        source: mcap::McapError,
+    },
+    /// A message could not be read.
+    #[error("{file}: message {index}: {source}")]
+    Message {
+        /// The file.
+        file: String,
+        /// The message's index in the file.
+        index: usize,
+        /// What the MCAP reader said.
+        #[source]
+        source: mcap::McapError,
+    },
+    /// A message is not JSON.
+    #[error("{what}: {source}")]
+    Json {
+        /// `file: topic message i`.
+        what: String,
+        /// What the JSON parser said.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A message lacks a field or has one of the wrong type.
+    #[error("{what}: {problem}")]
+    Field {
+        /// `file: topic message i`.
+        what: String,
+        /// Which field and what is wrong with it.
+        problem: FieldProblem,
+    },
+    /// No `/poise/state` message at all.
+    #[error("{file}: no {STATE_TOPIC} messages")]
+    NoState {
+        /// The file.
+        file: String,
+    },
+}
+
+/// What is wrong with a field of a message.
+#[derive(Debug, thiserror::Error)]
+pub enum FieldProblem {
+    /// The field is absent.
+    #[error("no field {0:?}")]
+    Missing(String),
+    /// A field that must be a number (or null) is not.
+    #[error("field {key:?} is not a number: {value}")]
+    NotANumber {
+        /// The field.
+        key: String,
+        /// Its JSON.
+        value: Value,
+    },
+    /// A field that must be a non-negative integer is not.
+    #[error("field {key:?} is not a non-negative integer: {value}")]
+    NotUnsigned {
+        /// The field.
+        key: String,
+        /// Its JSON.
+        value: Value,
+    },
+    /// A field that must be an integer is not.
+    #[error("field {key:?} is not an integer: {value}")]
+    NotAnInteger {
+        /// The field.
+        key: String,
+        /// Its JSON.
+        value: Value,
+    },
+    /// An integer beyond u32.
+    #[error("field {0:?} exceeds u32")]
+    ExceedsU32(String),
+    /// `values` of a gains message is not an array.
+    #[error("values is not an array")]
+    ValuesNotAnArray,
+    /// A gain value is not a number.
+    #[error("a gain value is not a number: {0}")]
+    GainNotANumber(Value),
+}
 
 fn num_schema(desc: &str) -> Value {
     json!({"type": "number", "description": desc})
@@ -111,6 +207,7 @@ fn opt(v: f64) -> Value {
     if v.is_finite() { json!(v) } else { Value::Null }
 }
 
+/// A `/poise/state` message.
 pub fn state_json(s: &StateSample) -> Value {
     json!({
         "tick": s.tick, "time_ns": s.time_ns,
@@ -119,11 +216,12 @@ pub fn state_json(s: &StateSample) -> Value {
         "phi_dot_true_radps": opt(s.x_true[2]), "theta_dot_true_radps": opt(s.x_true[3]),
         "r_rad": s.r_rad, "u_v": s.u_v, "u_raw_v": opt(s.u_raw_v), "excitation_v": s.excitation_v,
         "gain_id": s.gain_id, "controller_id": s.controller_id, "flags": s.flags,
-        "flag_names": crate::watch::flag_names(s.flags),
+        "flag_names": poise_ipc::state_flags::names(s.flags),
         "wake_latency_ns": s.wake_latency_ns, "compute_ns": s.compute_ns,
     })
 }
 
+/// The name of a gain set's source (`GainSet::source`), as the messages and the CLI say it.
 pub fn source_name(source: u32) -> &'static str {
     match source {
         0 => "config",
@@ -136,6 +234,7 @@ pub fn source_name(source: u32) -> &'static str {
     }
 }
 
+/// A `/poise/gains` message.
 pub fn gains_json(g: &GainSet) -> Value {
     let values = g.values().unwrap_or(&[]);
     json!({
@@ -153,6 +252,7 @@ fn window_json(w: &LoopWindow) -> Value {
     })
 }
 
+/// A `/poise/stats` message.
 pub fn stats_json(s: &LoopStats) -> Value {
     json!({
         "tick": s.tick, "time_ns": s.time_ns, "period_ns": s.period_ns,
@@ -169,19 +269,23 @@ pub struct McapOut<W: Write + Seek> {
     seq: u32,
 }
 
-fn err(e: mcap::McapError) -> String {
-    format!("MCAP: {e}")
+fn err(e: mcap::McapError) -> McapError {
+    McapError::Write(e)
 }
 
 impl<W: Write + Seek> McapOut<W> {
-    pub fn new(w: W) -> Result<Self, String> {
+    /// Start a file: the header, the three schemas and channels.
+    ///
+    /// # Errors
+    /// [`McapError::Write`] when the writer fails.
+    pub fn new(w: W) -> Result<Self, McapError> {
         let mut writer = mcap::WriteOptions::new()
             .compression(None)
             .profile("")
             .create(w)
             .map_err(err)?;
         let meta = BTreeMap::new();
-        let mut channel = |topic: &str, name: &str, schema: Value| -> Result<u16, String> {
+        let mut channel = |topic: &str, name: &str, schema: Value| -> Result<u16, McapError> {
             let id = writer
                 .add_schema(name, "jsonschema", schema.to_string().as_bytes())
                 .map_err(err)?;
@@ -199,7 +303,7 @@ impl<W: Write + Seek> McapOut<W> {
         })
     }
 
-    fn put(&mut self, channel_id: u16, time_ns: u64, v: &Value) -> Result<(), String> {
+    fn put(&mut self, channel_id: u16, time_ns: u64, v: &Value) -> Result<(), McapError> {
         self.seq = self.seq.wrapping_add(1);
         let header = mcap::records::MessageHeader {
             channel_id,
@@ -212,21 +316,35 @@ impl<W: Write + Seek> McapOut<W> {
             .map_err(err)
     }
 
-    pub fn state(&mut self, s: &StateSample) -> Result<(), String> {
+    /// Write one sample, at its sample time.
+    ///
+    /// # Errors
+    /// [`McapError::Write`] when the writer fails.
+    pub fn state(&mut self, s: &StateSample) -> Result<(), McapError> {
         self.put(self.state, s.time_ns, &state_json(s))
     }
 
     /// A gain set, stamped with the sample time of the tick it took effect at.
-    pub fn gains(&mut self, g: &GainSet, time_ns: u64) -> Result<(), String> {
+    ///
+    /// # Errors
+    /// [`McapError::Write`] when the writer fails.
+    pub fn gains(&mut self, g: &GainSet, time_ns: u64) -> Result<(), McapError> {
         self.put(self.gains, time_ns, &gains_json(g))
     }
 
-    pub fn stats(&mut self, s: &LoopStats) -> Result<(), String> {
+    /// Write one statistics message, at its publication time.
+    ///
+    /// # Errors
+    /// [`McapError::Write`] when the writer fails.
+    pub fn stats(&mut self, s: &LoopStats) -> Result<(), McapError> {
         self.put(self.stats, s.time_ns, &stats_json(s))
     }
 
     /// Write the summary and footer: the file is complete.
-    pub fn finish(mut self) -> Result<W, String> {
+    ///
+    /// # Errors
+    /// [`McapError::Write`] when the writer fails.
+    pub fn finish(mut self) -> Result<W, McapError> {
         self.writer.finish().map_err(err)?;
         Ok(self.writer.into_inner())
     }
@@ -235,49 +353,89 @@ impl<W: Write + Seek> McapOut<W> {
 /// A gain set as a recording knows it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GainInfo {
+    /// The gain set's id.
     pub gain_id: u64,
+    /// The tick it took effect at.
     pub applied_tick: u64,
+    /// Who set it (`config`, `cli`, …; empty when the file does not say).
     pub source: String,
+    /// The controller plugin (empty when the file does not say).
     pub controller: String,
+    /// K, then the controller's extra parameters.
     pub values: Vec<f64>,
 }
 
 /// What an MCAP recording holds.
 pub struct McapRecording {
+    /// Every `/poise/state` sample, in file order.
     pub samples: Vec<StateSample>,
+    /// Every `/poise/gains` message, in file order.
     pub gains: Vec<GainInfo>,
+    /// How many `/poise/stats` messages there are.
     pub stats: usize,
     /// (topic, schema name, schema encoding, message encoding) per channel seen.
     pub channels: Vec<(String, String, String, String)>,
 }
 
-fn field<'a>(v: &'a Value, key: &str, what: &str) -> Result<&'a Value, String> {
-    v.get(key)
-        .ok_or_else(|| format!("{what}: no field {key:?}"))
+fn bad(what: &str, problem: FieldProblem) -> McapError {
+    McapError::Field {
+        what: what.to_string(),
+        problem,
+    }
 }
-fn f64_of(v: &Value, key: &str, what: &str) -> Result<f64, String> {
+fn field<'a>(v: &'a Value, key: &str, what: &str) -> Result<&'a Value, McapError> {
+    v.get(key)
+        .ok_or_else(|| bad(what, FieldProblem::Missing(key.to_string())))
+}
+fn f64_of(v: &Value, key: &str, what: &str) -> Result<f64, McapError> {
     let x = field(v, key, what)?;
     if x.is_null() {
         return Ok(f64::NAN);
     }
-    x.as_f64()
-        .ok_or_else(|| format!("{what}: field {key:?} is not a number: {x}"))
+    x.as_f64().ok_or_else(|| {
+        bad(
+            what,
+            FieldProblem::NotANumber {
+                key: key.to_string(),
+                value: x.clone(),
+            },
+        )
+    })
 }
-fn u64_of(v: &Value, key: &str, what: &str) -> Result<u64, String> {
+fn u64_of(v: &Value, key: &str, what: &str) -> Result<u64, McapError> {
     let x = field(v, key, what)?;
-    x.as_u64()
-        .ok_or_else(|| format!("{what}: field {key:?} is not a non-negative integer: {x}"))
+    x.as_u64().ok_or_else(|| {
+        bad(
+            what,
+            FieldProblem::NotUnsigned {
+                key: key.to_string(),
+                value: x.clone(),
+            },
+        )
+    })
 }
-fn i64_of(v: &Value, key: &str, what: &str) -> Result<i64, String> {
+fn i64_of(v: &Value, key: &str, what: &str) -> Result<i64, McapError> {
     let x = field(v, key, what)?;
-    x.as_i64()
-        .ok_or_else(|| format!("{what}: field {key:?} is not an integer: {x}"))
+    x.as_i64().ok_or_else(|| {
+        bad(
+            what,
+            FieldProblem::NotAnInteger {
+                key: key.to_string(),
+                value: x.clone(),
+            },
+        )
+    })
 }
-fn u32_of(v: &Value, key: &str, what: &str) -> Result<u32, String> {
-    u32::try_from(u64_of(v, key, what)?).map_err(|_| format!("{what}: field {key:?} exceeds u32"))
+fn u32_of(v: &Value, key: &str, what: &str) -> Result<u32, McapError> {
+    u32::try_from(u64_of(v, key, what)?)
+        .map_err(|_| bad(what, FieldProblem::ExceedsU32(key.to_string())))
 }
 
-pub fn state_from_json(v: &Value, what: &str) -> Result<StateSample, String> {
+/// A sample from a `/poise/state` message; `what` names the message in errors.
+///
+/// # Errors
+/// [`McapError::Field`] for a missing or mistyped field.
+pub fn state_from_json(v: &Value, what: &str) -> Result<StateSample, McapError> {
     Ok(StateSample {
         tick: u64_of(v, "tick", what)?,
         time_ns: u64_of(v, "time_ns", what)?,
@@ -306,16 +464,16 @@ pub fn state_from_json(v: &Value, what: &str) -> Result<StateSample, String> {
     })
 }
 
-fn gains_from_json(v: &Value, what: &str) -> Result<GainInfo, String> {
+fn gains_from_json(v: &Value, what: &str) -> Result<GainInfo, McapError> {
     let values = field(v, "values", what)?
         .as_array()
-        .ok_or_else(|| format!("{what}: values is not an array"))?
+        .ok_or_else(|| bad(what, FieldProblem::ValuesNotAnArray))?
         .iter()
         .map(|x| {
             x.as_f64()
-                .ok_or_else(|| format!("{what}: a gain value is not a number: {x}"))
+                .ok_or_else(|| bad(what, FieldProblem::GainNotANumber(x.clone())))
         })
-        .collect::<Result<Vec<f64>, String>>()?;
+        .collect::<Result<Vec<f64>, McapError>>()?;
     let text = |k: &str| v.get(k).and_then(Value::as_str).unwrap_or("").to_string();
     Ok(GainInfo {
         gain_id: u64_of(v, "gain_id", what)?,
@@ -327,16 +485,26 @@ fn gains_from_json(v: &Value, what: &str) -> Result<GainInfo, String> {
 }
 
 /// Read an MCAP recording written by `poise record` (messages in file order).
-pub fn parse(bytes: &[u8], name: &str) -> Result<McapRecording, String> {
+///
+/// # Errors
+/// A [`McapError`] naming the file and the message.
+pub fn parse(bytes: &[u8], name: &str) -> Result<McapRecording, McapError> {
     let mut rec = McapRecording {
         samples: Vec::new(),
         gains: Vec::new(),
         stats: 0,
         channels: Vec::new(),
     };
-    let stream = mcap::MessageStream::new(bytes).map_err(|e| format!("{name}: {e}"))?;
+    let stream = mcap::MessageStream::new(bytes).map_err(|source| McapError::Open {
+        file: name.to_string(),
+        source,
+    })?;
     for (i, m) in stream.enumerate() {
-        let m = m.map_err(|e| format!("{name}: message {i}: {e}"))?;
+        let m = m.map_err(|source| McapError::Message {
+            file: name.to_string(),
+            index: i,
+            source,
+        })?;
         let ch = &m.channel;
         if !rec.channels.iter().any(|c| c.0 == ch.topic) {
             let (sname, senc) = ch
@@ -352,7 +520,10 @@ pub fn parse(bytes: &[u8], name: &str) -> Result<McapRecording, String> {
             continue;
         }
         let what = format!("{name}: {} message {i}", ch.topic);
-        let v: Value = serde_json::from_slice(&m.data).map_err(|e| format!("{what}: {e}"))?;
+        let v: Value = serde_json::from_slice(&m.data).map_err(|source| McapError::Json {
+            what: what.clone(),
+            source,
+        })?;
         match ch.topic.as_str() {
             STATE_TOPIC => rec.samples.push(state_from_json(&v, &what)?),
             GAINS_TOPIC => rec.gains.push(gains_from_json(&v, &what)?),
@@ -361,7 +532,9 @@ pub fn parse(bytes: &[u8], name: &str) -> Result<McapRecording, String> {
         }
     }
     if rec.samples.is_empty() {
-        return Err(format!("{name}: no {STATE_TOPIC} messages"));
+        return Err(McapError::NoState {
+            file: name.to_string(),
+        });
     }
     Ok(rec)
 }
@@ -416,7 +589,7 @@ mod tests {
                 .iter()
                 .all(|c| c.2 == "jsonschema" && c.3 == "json")
         );
-        let e = parse(b"not an mcap", "x.mcap").err().unwrap();
+        let e = parse(b"not an mcap", "x.mcap").err().unwrap().to_string();
         assert!(e.starts_with("x.mcap: "), "{e}");
     }
 }

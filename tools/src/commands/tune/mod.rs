@@ -1,14 +1,20 @@
 //! `poise tune`: model-based gain design (LQR, Bessel, ITAE), printing K and its closed-loop
-//! poles, and optionally applying K to the running daemon.
+//! poles, and optionally applying K to the running daemon; `poise tune dd` ([`dd`]) designs
+//! from data.
+
+pub mod dd;
+pub mod model;
 
 use crate::client::{Control, Target};
+use crate::error::CliError;
 use clap::{Args, Subcommand};
+use model::Model;
 use poise_control::design::{Method, Spec, design};
 use poise_control::poles::PoleTable;
-use poise_control::{BalboaParams, StateSpace, balboa_reference};
 use poise_ipc::ControlRequest;
 use serde_json::json;
 
+/// The options every model-based design takes.
 #[derive(Args, Debug, Clone)]
 pub struct Common {
     /// Design on the ZOH-discretized model (placing exp(Δt·p)) and report discrete poles.
@@ -18,51 +24,52 @@ pub struct Common {
     #[arg(long)]
     pub apply: bool,
     /// Model: `reference` (the reference work's rounded A, B) or `physical`.
-    #[arg(long, default_value = "physical")]
-    pub model: String,
+    #[arg(long, value_enum, default_value_t = Model::Physical)]
+    pub model: Model,
     /// Sample time of the discrete design [s].
     #[arg(long, default_value_t = poise_control::DT_S)]
     pub dt: f64,
 }
 
+/// `poise tune …`
 #[derive(Subcommand, Debug)]
 pub enum TuneCmd {
     /// LQR with Q = diag(1,0,0,0), R = (cost factor)².
     Lqr {
+        /// The cost factor R.
         #[arg(long = "r")]
         r: f64,
+        /// Model, discretization, apply.
         #[command(flatten)]
         common: Common,
     },
     /// Bessel poles for settling time TS [s].
     Bessel {
+        /// Settling time [s].
         #[arg(long)]
         ts: f64,
+        /// Model, discretization, apply.
         #[command(flatten)]
         common: Common,
     },
     /// ITAE poles for settling time TS [s].
     Itae {
+        /// Settling time [s].
         #[arg(long)]
         ts: f64,
+        /// Model, discretization, apply.
         #[command(flatten)]
         common: Common,
     },
     /// Data-driven design from a recording (ours or the reference firmware's log).
-    Dd(crate::tune_dd::DdArgs),
+    Dd(dd::DdArgs),
 }
 
-pub fn model_named(name: &str) -> Result<StateSpace, String> {
-    match name {
-        "reference" => Ok(balboa_reference()),
-        "physical" => Ok(BalboaParams::default().model()),
-        other => Err(format!(
-            "--model {other}: expected `reference` or `physical`"
-        )),
-    }
-}
-
-pub fn run(t: &Target, json_out: bool, cmd: TuneCmd) -> Result<(), String> {
+/// Design, print K and its poles, and apply K if asked.
+///
+/// # Errors
+/// A design that fails, or a daemon that is absent or refuses.
+pub fn run(t: &Target, json_out: bool, cmd: TuneCmd) -> Result<(), CliError> {
     let (method, common) = match cmd {
         TuneCmd::Lqr { r, common } => (Method::Lqr { cost_factor: r }, common),
         TuneCmd::Bessel { ts, common } => (
@@ -79,9 +86,9 @@ pub fn run(t: &Target, json_out: bool, cmd: TuneCmd) -> Result<(), String> {
             },
             common,
         ),
-        TuneCmd::Dd(a) => return crate::tune_dd::run(t, json_out, a),
+        TuneCmd::Dd(a) => return dd::run(t, json_out, a),
     };
-    let sys = model_named(&common.model)?;
+    let sys = common.model.state_space();
     let d = design(
         &sys,
         &Spec {
@@ -131,14 +138,14 @@ pub fn run(t: &Target, json_out: bool, cmd: TuneCmd) -> Result<(), String> {
     Ok(())
 }
 
-fn apply(t: &Target, k: &[f64]) -> Result<serde_json::Value, String> {
+fn apply(t: &Target, k: &[f64]) -> Result<serde_json::Value, CliError> {
     let c = Control::connect(t)?;
-    let reply = c.request(&ControlRequest::set_gains(k, 0, false).map_err(|e| e.to_string())?)?;
+    let reply = c.request(&ControlRequest::set_gains(k, 0, false)?)?;
     if !reply.is_ok() {
-        return Err(format!(
+        return Err(CliError::Message(format!(
             "the daemon refused the gains: {}",
             reply.error().unwrap_or("?")
-        ));
+        )));
     }
     Ok(json!({"gain_id": reply.gain_id, "applied_tick": reply.applied_tick}))
 }

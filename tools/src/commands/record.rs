@@ -4,9 +4,10 @@
 //! line, and on SIGINT/SIGTERM finishes the file so a stopped recording is complete.
 
 use crate::client::Target;
-use crate::csvrec;
-use crate::mcaprec::{McapOut, source_name};
-use clap::Args;
+use crate::error::CliError;
+use crate::formats::csv as csvrec;
+use crate::formats::mcap::{McapOut, source_name};
+use clap::{Args, ValueEnum};
 use poise_ipc::{GainSet, GainsSubscriber, IpcNode, StateSample, StateSubscriber, StatsSubscriber};
 use serde_json::json;
 use std::collections::{HashMap, VecDeque};
@@ -15,14 +16,15 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+/// `poise record --out FILE [--format csv|mcap] [--duration S | --ticks N]`.
 #[derive(Args, Debug)]
 pub struct RecordArgs {
     /// File to write.
     #[arg(long)]
     pub out: PathBuf,
     /// csv or mcap (default: from the file extension, else csv).
-    #[arg(long)]
-    pub format: Option<String>,
+    #[arg(long, value_enum)]
+    pub format: Option<OutFormat>,
     /// Stop after this much loop time [s]: duration / period samples.
     #[arg(long, conflicts_with = "ticks")]
     pub duration: Option<f64>,
@@ -37,19 +39,21 @@ pub struct RecordArgs {
     pub idle_timeout: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The file format of a recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum OutFormat {
+    /// Our CSV, the firmware's columns first.
     Csv,
+    /// MCAP with JSON messages (Foxglove, PlotJuggler).
     Mcap,
 }
 
-pub fn out_format(a: &RecordArgs) -> Result<OutFormat, String> {
-    match a.format.as_deref() {
-        Some("csv") => Ok(OutFormat::Csv),
-        Some("mcap") => Ok(OutFormat::Mcap),
-        Some(other) => Err(format!("--format {other}: expected csv or mcap")),
-        None if a.out.extension().is_some_and(|e| e == "mcap") => Ok(OutFormat::Mcap),
-        None => Ok(OutFormat::Csv),
+/// The format asked for, or the one the file extension names (`.mcap`), else CSV.
+pub fn out_format(a: &RecordArgs) -> OutFormat {
+    match a.format {
+        Some(f) => f,
+        None if a.out.extension().is_some_and(|e| e == "mcap") => OutFormat::Mcap,
+        None => OutFormat::Csv,
     }
 }
 
@@ -75,7 +79,7 @@ struct Subs {
     stats: StatsSubscriber,
 }
 
-fn subscribe(t: &Target, timeout_s: f64) -> Result<Subs, String> {
+fn subscribe(t: &Target, timeout_s: f64) -> Result<Subs, CliError> {
     let t0 = Instant::now();
     let name = format!("poise-record-{}", std::process::id());
     loop {
@@ -95,10 +99,10 @@ fn subscribe(t: &Target, timeout_s: f64) -> Result<Subs, String> {
                 });
             }
             Err(e) if t0.elapsed().as_secs_f64() >= timeout_s => {
-                return Err(format!(
+                return Err(CliError::Message(format!(
                     "cannot subscribe to poise/{}/{{state,gains,stats}} within {timeout_s} s: {e} (is poised running with instance `{}`?)",
                     t.instance, t.instance
-                ));
+                )));
             }
             Err(_) => std::thread::sleep(Duration::from_millis(50)),
         }
@@ -114,34 +118,46 @@ enum Sink {
 }
 
 impl Sink {
-    fn state(&mut self, s: &StateSample, k: &[f64; 4]) -> Result<(), String> {
+    fn state(&mut self, s: &StateSample, k: &[f64; 4]) -> Result<(), CliError> {
         match self {
-            Sink::Csv(w) => csvrec::write_row(w, s, k).map_err(|e| e.to_string()),
-            Sink::Mcap(m) => m.state(s),
+            Sink::Csv(w) => csvrec::write_row(w, s, k)?,
+            Sink::Mcap(m) => m.state(s)?,
         }
+        Ok(())
     }
 }
 
 /// A gain change seen in the sample stream.
 #[derive(Debug, Clone)]
 pub struct GainChange {
+    /// The first tick with the new gain set.
     pub tick: u64,
+    /// The new gain set.
     pub gain_id: u64,
+    /// Whether that tick's sample carries `GAINS_CHANGED`.
     pub flagged: bool,
+    /// Its values, once the gains topic named them.
     pub k: Option<Vec<f64>>,
+    /// Who set it, once the gains topic named it.
     pub source: Option<&'static str>,
 }
 
 /// What a recording saw.
 #[derive(Debug, Default)]
 pub struct Tally {
+    /// Samples written.
     pub samples: u64,
+    /// The first tick written.
     pub first_tick: Option<u64>,
+    /// The last tick written.
     pub last_tick: Option<u64>,
     /// (last tick before, first tick after) of each gap.
     pub gaps: Vec<(u64, u64)>,
+    /// Ticks missing in all gaps together.
     pub lost_ticks: u64,
+    /// The gain set of the first sample, then every change.
     pub changes: Vec<GainChange>,
+    /// Stats messages received.
     pub stats_messages: u64,
 }
 
@@ -181,14 +197,18 @@ fn median(v: &[u64]) -> Option<u64> {
 /// daemon publishes a new set on its service thread a few ms after the tick that applied it.
 const GAIN_WAIT_SAMPLES: usize = 200;
 
-pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), String> {
-    let format = out_format(&a)?;
+/// Record until the limit, a signal or an idle stream, then print the summary.
+///
+/// # Errors
+/// Bad limits, an uncreatable file, no daemon, or a write that fails.
+pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
+    let format = out_format(&a);
     if let Some(d) = a.duration
         && !(d.is_finite() && d > 0.0)
     {
-        return Err(format!(
+        return Err(CliError::Message(format!(
             "--duration {d}: must be a positive number of seconds"
-        ));
+        )));
     }
     if a.ticks == Some(0) {
         return Err("--ticks 0: record at least one sample".into());
@@ -199,7 +219,7 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), String> {
     let mut sink = match format {
         OutFormat::Csv => {
             let mut w = BufWriter::new(file);
-            writeln!(w, "{}", csvrec::header()).map_err(|e| e.to_string())?;
+            writeln!(w, "{}", csvrec::header())?;
             Sink::Csv(w)
         }
         OutFormat::Mcap => Sink::Mcap(Box::new(McapOut::new(BufWriter::new(file))?)),
@@ -230,14 +250,14 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), String> {
             if STOP.load(Ordering::Acquire) {
                 break;
             }
-            return Err(e.to_string());
+            return Err(e.into());
         }
-        while let Some(g) = subs.gains.receive().map_err(|e| e.to_string())? {
+        while let Some(g) = subs.gains.receive()? {
             if gains.insert(g.gain_id, g).is_none() {
                 gains_to_write.push(g);
             }
         }
-        while let Some(s) = subs.stats.receive().map_err(|e| e.to_string())? {
+        while let Some(s) = subs.stats.receive()? {
             tally.stats_messages += 1;
             if s.period_ns > 0 {
                 period_ns = Some(s.period_ns);
@@ -246,7 +266,7 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), String> {
                 m.stats(&s)?;
             }
         }
-        while let Some(s) = subs.state.receive().map_err(|e| e.to_string())? {
+        while let Some(s) = subs.state.receive()? {
             last_rx = Instant::now();
             tally.sample(&s, prev_gain);
             prev_gain = Some(s.gain_id);
@@ -272,7 +292,7 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), String> {
         write_ready(&mut sink, &mut pending, &gains, &mut gains_to_write, false)?;
         if last_flush.elapsed() > Duration::from_secs(1) {
             if let Sink::Csv(w) = &mut sink {
-                w.flush().map_err(|e| e.to_string())?;
+                w.flush()?;
             }
             last_flush = Instant::now();
         }
@@ -283,10 +303,10 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), String> {
         }
         if last_rx.elapsed().as_secs_f64() > a.idle_timeout {
             if tally.samples == 0 {
-                return Err(format!(
+                return Err(CliError::Message(format!(
                     "no sample on poise/{}/state for {} s (is poised running, or waiting for --wait-subscribers?)",
                     t.instance, a.idle_timeout
-                ));
+                )));
             }
             ended_by = "idle";
             break;
@@ -301,10 +321,10 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), String> {
     }
     write_ready(&mut sink, &mut pending, &gains, &mut gains_to_write, true)?;
     match sink {
-        Sink::Csv(mut w) => w.flush().map_err(|e| e.to_string())?,
+        Sink::Csv(mut w) => w.flush()?,
         Sink::Mcap(m) => {
             let mut w = m.finish()?;
-            w.flush().map_err(|e| e.to_string())?;
+            w.flush()?;
         }
     }
     if progress_tty {
@@ -328,7 +348,7 @@ fn write_ready(
     gains: &HashMap<u64, GainSet>,
     gains_to_write: &mut Vec<GainSet>,
     all: bool,
-) -> Result<(), String> {
+) -> Result<(), CliError> {
     while let Some(s) = pending.front() {
         let known = gains.get(&s.gain_id);
         if known.is_none() && !all && pending.len() < GAIN_WAIT_SAMPLES {

@@ -7,10 +7,14 @@
 //! daemon: switches its controller, starts the scenario and records it in real time; the
 //! daemon's own config then decides noise, excitation and seed.
 
+use crate::analysis::metrics::{metrics_json, print_metrics, recording_metrics};
 use crate::client::{Control, Target};
-use crate::recording::{Format, Recording};
-use crate::report::{metrics_json, print_metrics, recording_metrics};
-use clap::Args;
+use crate::commands::watch::subscribe_state;
+use crate::error::CliError;
+use crate::formats::csv as csvrec;
+use crate::formats::mcap::{GainInfo, McapOut};
+use crate::formats::recording::{Format, Recording};
+use clap::{Args, ValueEnum};
 use poise_control::Window;
 use poise_daemon::config::{Config, EstimateKind, ParamValue, PlantKind};
 use poise_ipc::{
@@ -21,6 +25,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
+/// The options of one experiment (also the base of every run of a sweep).
 #[derive(Args, Debug, Clone)]
 pub struct ExperimentArgs {
     /// Controller plugin: lqr, bessel, itae, dd, …
@@ -30,19 +35,19 @@ pub struct ExperimentArgs {
     #[arg(long = "param", value_name = "KEY=VALUE")]
     pub params: Vec<String>,
     /// `thesis-tracking` (40 s) or `hold` (r = 0).
-    #[arg(long, default_value = "thesis-tracking")]
-    pub scenario: String,
+    #[arg(long, value_enum, default_value_t = Scenario::ThesisTracking)]
+    pub scenario: Scenario,
     /// Length of the run [s] (default 40, the thesis-tracking scenario).
     #[arg(long, default_value_t = 40.0)]
     pub duration: f64,
     /// Plant: `linear` (x⁺ = A_d x + B_d u + w) or `nonlinear`. Default: linear.
-    #[arg(long)]
-    pub plant: Option<String>,
+    #[arg(long, value_enum)]
+    pub plant: Option<Plant>,
     /// The controller's state estimate: `sensors` (encoders and gyro, as on the robot) or
     /// `ideal` (the true state, as a model simulation with full state measurement).
     /// Default: sensors.
-    #[arg(long)]
-    pub estimate: Option<String>,
+    #[arg(long, value_enum)]
+    pub estimate: Option<Estimate>,
     /// σ of white Gaussian measurement noise on the state the controller reads [deg on
     /// angles, deg/s on rates] (default: the config's 0). The noise of the sweeps.
     #[arg(long)]
@@ -69,11 +74,42 @@ pub struct ExperimentArgs {
     pub out: Option<PathBuf>,
 }
 
+/// The reference scenario of an experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Scenario {
+    /// The reference work's 40 s tracking scenario.
+    ThesisTracking,
+    /// r = 0 throughout.
+    Hold,
+}
+
+/// The simulated plant of a lockstep experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Plant {
+    /// x⁺ = A_d x + B_d u + w.
+    Linear,
+    /// The nonlinear rigid-body model.
+    Nonlinear,
+}
+
+/// What the controller of a lockstep experiment reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Estimate {
+    /// Encoders and gyro, as on the robot.
+    Sensors,
+    /// The true state.
+    Ideal,
+}
+
 /// What an experiment gives.
 pub struct Outcome {
+    /// The reference work's metrics over the run.
     pub metrics: poise_control::Metrics,
+    /// Whether the robot fell (or the state went non-finite).
     pub fell: bool,
+    /// Every sample of the run.
     pub samples: Vec<StateSample>,
+    /// The controller's gains.
     pub k: Vec<f64>,
 }
 
@@ -89,21 +125,27 @@ fn param_value(text: &str) -> ParamValue {
     }
 }
 
-/// `KEY=VALUE` strings into pairs; the error names the bad one.
-pub fn parse_params(params: &[String]) -> Result<Vec<(String, String)>, String> {
+/// `KEY=VALUE` strings into pairs (the shared `key=value` reader; an empty value is
+/// refused too); the error names the bad one.
+pub fn parse_params(params: &[String]) -> Result<Vec<(String, String)>, CliError> {
     params
         .iter()
-        .map(|p| match p.split_once('=') {
-            Some((k, v)) if !k.trim().is_empty() && !v.trim().is_empty() => {
-                Ok((k.trim().to_string(), v.trim().to_string()))
+        .map(|p| {
+            let bad = |source| CliError::Param {
+                item: p.clone(),
+                source,
+            };
+            match poise_plugin::split_pair(p) {
+                Ok((_, "")) => Err(bad(poise_plugin::ParamError::NotAPair(p.clone()))),
+                Ok((k, v)) => Ok((k.to_string(), v.to_string())),
+                Err(e) => Err(bad(e)),
             }
-            _ => Err(format!("--param {p:?}: expected KEY=VALUE, e.g. ts=0.6")),
         })
         .collect()
 }
 
 /// The embedded daemon's configuration for these arguments.
-pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, String> {
+pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, CliError> {
     static N: AtomicU32 = AtomicU32::new(0);
     let n = N.fetch_add(1, Ordering::Relaxed);
     let mut cfg = Config::default();
@@ -112,15 +154,13 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
     cfg.ipc.prefix = format!("pe{pid}x{n}_");
     cfg.ipc.root = scratch.join("iox2").display().to_string();
     cfg.loop_.status_line = false;
-    cfg.sim.plant = match a.plant.as_deref().unwrap_or("linear") {
-        "linear" => PlantKind::Linear,
-        "nonlinear" => PlantKind::Nonlinear,
-        other => return Err(format!("--plant {other}: expected linear or nonlinear")),
+    cfg.sim.plant = match a.plant.unwrap_or(Plant::Linear) {
+        Plant::Linear => PlantKind::Linear,
+        Plant::Nonlinear => PlantKind::Nonlinear,
     };
-    cfg.sim.estimate = match a.estimate.as_deref().unwrap_or("sensors") {
-        "sensors" => EstimateKind::Sensors,
-        "ideal" => EstimateKind::Ideal,
-        other => return Err(format!("--estimate {other}: expected sensors or ideal")),
+    cfg.sim.estimate = match a.estimate.unwrap_or(Estimate::Sensors) {
+        Estimate::Sensors => EstimateKind::Sensors,
+        Estimate::Ideal => EstimateKind::Ideal,
     };
     if let Some(s) = a.noise_deg {
         cfg.sim.measurement_noise_deg = s;
@@ -149,14 +189,9 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
         .map(|(k, v)| (k, param_value(&v)))
         .collect();
     cfg.controller.gains = None;
-    cfg.reference.mode = match a.scenario.as_str() {
-        "thesis-tracking" => poise_daemon::config::ReferenceKind::ThesisTracking,
-        "hold" => poise_daemon::config::ReferenceKind::Hold,
-        other => {
-            return Err(format!(
-                "--scenario {other}: expected thesis-tracking or hold"
-            ));
-        }
+    cfg.reference.mode = match a.scenario {
+        Scenario::ThesisTracking => poise_daemon::config::ReferenceKind::ThesisTracking,
+        Scenario::Hold => poise_daemon::config::ReferenceKind::Hold,
     };
     cfg.reference.value_rad = 0.0;
     cfg.safety.arm_at_start = true;
@@ -171,13 +206,13 @@ pub fn lockstep_config(a: &ExperimentArgs, scratch: &Path) -> Result<Config, Str
     // validation, so a bad offset is named as such.)
     cfg.safety.arm_max_deg += cfg.sim.pitch_offset_deg.abs();
     if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 3600.0) {
-        return Err(format!("--duration {}: must be in (0, 3600] s", a.duration));
+        return Err(format!("--duration {}: must be in (0, 3600] s", a.duration).into());
     }
     Ok(cfg)
 }
 
 /// Run the experiment on an embedded lockstep daemon.
-pub fn run_lockstep(a: &ExperimentArgs) -> Result<Outcome, String> {
+pub fn run_lockstep(a: &ExperimentArgs) -> Result<Outcome, CliError> {
     let scratch = tempfile::Builder::new()
         .prefix("poise-exp-")
         .tempdir()
@@ -234,14 +269,14 @@ pub fn read_samples(path: &Path) -> Result<Vec<StateSample>, String> {
         .collect())
 }
 
-fn finish(a: &ExperimentArgs, samples: Vec<StateSample>, k: Vec<f64>) -> Result<Outcome, String> {
+fn finish(a: &ExperimentArgs, samples: Vec<StateSample>, k: Vec<f64>) -> Result<Outcome, CliError> {
     if samples.is_empty() {
         return Err("the run produced no samples".into());
     }
     let fell = samples
         .iter()
         .any(|s| s.has(poise_ipc::state_flags::FELL) || !s.x.iter().all(|v| v.is_finite()));
-    let gains = vec![crate::mcaprec::GainInfo {
+    let gains = vec![GainInfo {
         gain_id: samples[0].gain_id,
         applied_tick: samples[0].tick,
         source: "config".into(),
@@ -249,7 +284,8 @@ fn finish(a: &ExperimentArgs, samples: Vec<StateSample>, k: Vec<f64>) -> Result<
         values: k.clone(),
     }];
     let rec = Recording::from_samples("experiment".into(), Format::Csv, samples, gains);
-    let w = Window::new(0.0, a.duration).map_err(|e| e.to_string())?;
+    let w =
+        Window::new(0.0, a.duration).map_err(crate::analysis::metrics::MetricsError::WholeRun)?;
     let metrics = recording_metrics(&rec, w)?;
     let samples = rec.samples.expect("from samples");
     Ok(Outcome {
@@ -267,7 +303,7 @@ pub fn write_recording(
     samples: &[StateSample],
     controller: &str,
     k: &[f64],
-) -> Result<(), String> {
+) -> Result<(), CliError> {
     use std::io::Write;
     let file = std::fs::File::create(path)
         .map_err(|e| format!("--out {}: cannot create: {e}", path.display()))?;
@@ -277,15 +313,14 @@ pub fn write_recording(
         *d = *v;
     }
     if path.extension().is_some_and(|e| e == "mcap") {
-        let mut m = crate::mcaprec::McapOut::new(w)?;
+        let mut m = McapOut::new(w)?;
         let g = GainSet::new(
             samples.first().map_or(1, |s| s.gain_id),
             0,
             GainSource::Config,
             controller,
             k,
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         if let Some(s) = samples.first() {
             m.gains(&g, s.time_ns)?;
         }
@@ -294,16 +329,17 @@ pub fn write_recording(
         }
         w = m.finish()?;
     } else {
-        writeln!(w, "{}", crate::csvrec::header()).map_err(|e| e.to_string())?;
+        writeln!(w, "{}", csvrec::header())?;
         for s in samples {
-            crate::csvrec::write_row(&mut w, s, &k4).map_err(|e| e.to_string())?;
+            csvrec::write_row(&mut w, s, &k4)?;
         }
     }
-    w.flush().map_err(|e| format!("{}: {e}", path.display()))
+    w.flush()
+        .map_err(|e| format!("{}: {e}", path.display()).into())
 }
 
 /// Run against the daemon of `t`: switch the controller, start the scenario, record.
-fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, String> {
+fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, CliError> {
     for (given, flag) in [
         (a.noise_deg.is_some(), "--noise-deg"),
         (a.process_noise_deg.is_some(), "--process-noise-deg"),
@@ -316,31 +352,26 @@ fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, String> {
         if given {
             return Err(format!(
                 "{flag} needs --lockstep: a running daemon's simulation is set by its config"
-            ));
+            )
+            .into());
         }
     }
-    let scenario = match a.scenario.as_str() {
-        "thesis-tracking" | "hold" => a.scenario.as_str(),
-        other => {
-            return Err(format!(
-                "--scenario {other}: expected thesis-tracking or hold"
-            ));
-        }
+    let scenario = match a.scenario {
+        Scenario::ThesisTracking => "thesis-tracking",
+        Scenario::Hold => "hold",
     };
     let pairs = parse_params(&a.params)?;
     let params: String = pairs.iter().map(|(k, v)| format!("{k}={v}\n")).collect();
-    let (_node, sub) =
-        crate::watch::subscribe_state(t, &format!("poise-exp-{}", std::process::id()), 5.0)?;
+    let (_node, sub) = subscribe_state(t, &format!("poise-exp-{}", std::process::id()), 5.0)?;
     let c = Control::connect(t)?;
-    let reply = c.request(
-        &ControlRequest::switch_controller(&a.controller, &params).map_err(|e| e.to_string())?,
-    )?;
+    let reply = c.request(&ControlRequest::switch_controller(&a.controller, &params)?)?;
     if !reply.is_ok() {
         return Err(format!(
             "the daemon refused controller {}: {}",
             a.controller,
             reply.error().unwrap_or("?")
-        ));
+        )
+        .into());
     }
     let k = reply.status.k().map(<[f64]>::to_vec).unwrap_or_default();
     let cmd = ReferenceCommand {
@@ -354,24 +385,24 @@ fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, String> {
         amplitude_rad: 0.0,
         period_s: 0.0,
     };
-    let reply = c.request(
-        &ControlRequest::set_reference(cmd, if scenario == "hold" { "" } else { scenario })
-            .map_err(|e| e.to_string())?,
-    )?;
+    let reply = c.request(&ControlRequest::set_reference(
+        cmd,
+        if scenario == "hold" { "" } else { scenario },
+    )?)?;
     if !reply.is_ok() {
         return Err(format!(
             "the daemon refused the reference: {}",
             reply.error().unwrap_or("?")
-        ));
+        )
+        .into());
     }
     let start_tick = reply.applied_tick;
     let mut samples: Vec<StateSample> = Vec::new();
     let t0 = Instant::now();
     let wall_limit = a.duration * 2.0 + 10.0;
     loop {
-        sub.wait(Duration::from_millis(100))
-            .map_err(|e| e.to_string())?;
-        while let Some(s) = sub.receive().map_err(|e| e.to_string())? {
+        sub.wait(Duration::from_millis(100))?;
+        while let Some(s) = sub.receive()? {
             if s.tick >= start_tick {
                 samples.push(s);
             }
@@ -385,13 +416,19 @@ fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, String> {
             return Err(format!(
                 "only {} samples in {wall_limit:.0} s: is the daemon running in real time?",
                 samples.len()
-            ));
+            )
+            .into());
         }
     }
     finish(a, samples, k)
 }
 
-pub fn run(t: &Target, json_out: bool, a: ExperimentArgs) -> Result<(), String> {
+/// Run the experiment (lockstep, or against the running daemon), record it if asked, and
+/// print its metrics.
+///
+/// # Errors
+/// Bad arguments, a controller that does not load, no daemon, or an unwritable recording.
+pub fn run(t: &Target, json_out: bool, a: ExperimentArgs) -> Result<(), CliError> {
     let o = if a.lockstep {
         run_lockstep(&a)?
     } else {
@@ -412,7 +449,10 @@ pub fn run(t: &Target, json_out: bool, a: ExperimentArgs) -> Result<(), String> 
         a.controller,
         a.params.join(" "),
         if a.lockstep {
-            a.plant.as_deref().unwrap_or("linear")
+            match a.plant.unwrap_or(Plant::Linear) {
+                Plant::Linear => "linear",
+                Plant::Nonlinear => "nonlinear",
+            }
         } else {
             "daemon's"
         },

@@ -1,192 +1,100 @@
-//! `poise sweep`: one lockstep experiment per value of a parameter (a plugin parameter such
-//! as the Bessel/ITAE settling time `ts` or the LQR `cost_factor`, or the noise level
-//! `noise_deg`, `process_noise_deg`), on all cores, with a progress bar on stderr; the results go to a CSV that
-//! `poise report` reads back (table, metric curves).
+//! The table of a sweep (`poise sweep`): one row per run, written to and read from a CSV
+//! that `poise report` recognises by its first columns; the means over the repeats of each
+//! value, the balanced optimum, and the metric curves.
 
-use crate::experiment::{ExperimentArgs, run_lockstep};
-use crate::plot::{self, Line, Panels};
-use clap::Args;
+use crate::analysis::metrics::metrics_json;
+use crate::analysis::plot::{self, Line, Panels};
 use poise_control::Metrics;
 use serde_json::{Value, json};
-use std::io::{IsTerminal, Write};
-use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::path::Path;
 
 /// How a sweep CSV starts (what `poise report` recognises).
 pub const HEADER_START: &str = "param,value,seed,";
-const HEADER: &str =
+/// The header line of a sweep CSV.
+pub const HEADER: &str =
     "param,value,seed,samples,u_mean_abs_v,phi_err_mean_abs_deg,phi_std_deg,theta_rms_deg,fell";
 
-#[derive(Args, Debug)]
-pub struct SweepArgs {
-    /// NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10 (a plugin parameter, or noise_deg, process_noise_deg, excite_v).
-    #[arg(long)]
-    pub vary: String,
-    /// Runs per value, with seeds seed, seed+1, …
-    #[arg(long, default_value_t = 1)]
-    pub repeats: u32,
-    /// Parallel runs (default: the number of cores).
-    #[arg(long)]
-    pub jobs: Option<usize>,
-    /// The sweep's CSV.
-    #[arg(long)]
-    pub csv: PathBuf,
-    #[command(flatten)]
-    pub exp: ExperimentArgs,
+/// Why a sweep CSV could not be written or read; every message names the file (and line).
+#[derive(Debug, thiserror::Error)]
+pub enum SweepCsvError {
+    /// Writing `--csv` failed.
+    #[error("--csv {}: {source}", .path.display())]
+    Write {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        /// The file.
+        file: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The first line is not [`HEADER`].
+    #[error("{file}:1: not a sweep CSV (expected {HEADER})")]
+    Header {
+        /// The file.
+        file: String,
+    },
+    /// A row without the 9 fields.
+    #[error("{at}: {found} fields, expected 9")]
+    FieldCount {
+        /// `file:line`.
+        at: String,
+        /// Fields found.
+        found: usize,
+    },
+    /// A field that must be a number, an integer or true/false is not.
+    #[error("{at}: {field} is not {expected}: {value:?}")]
+    Field {
+        /// `file:line`.
+        at: String,
+        /// Which field ("field 4", "seed", …).
+        field: String,
+        /// What it must be.
+        expected: &'static str,
+        /// The text found.
+        value: String,
+    },
+    /// A header and nothing else.
+    #[error("{file}: no rows")]
+    NoRows {
+        /// The file.
+        file: String,
+    },
 }
 
+/// One run of a sweep.
 #[derive(Debug, Clone)]
 pub struct Row {
+    /// The swept parameter's value.
     pub value: f64,
+    /// The run's seed.
     pub seed: u64,
+    /// Its metrics.
     pub metrics: Metrics,
+    /// Whether the robot fell.
     pub fell: bool,
 }
 
+/// Every run of a sweep over one parameter.
 pub struct Table {
+    /// The swept parameter's name.
     pub param: String,
+    /// The runs, in order.
     pub rows: Vec<Row>,
 }
 
-/// Parse NAME=FROM:TO:COUNT into the name and the COUNT evenly spaced values.
-pub fn parse_vary(text: &str) -> Result<(String, Vec<f64>), String> {
-    let bad = || format!("--vary {text:?}: expected NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10");
-    let (name, range) = text.split_once('=').ok_or_else(bad)?;
-    let parts: Vec<&str> = range.split(':').collect();
-    if name.trim().is_empty() || parts.len() != 3 {
-        return Err(bad());
-    }
-    let from: f64 = parts[0].trim().parse().map_err(|_| bad())?;
-    let to: f64 = parts[1].trim().parse().map_err(|_| bad())?;
-    let count: usize = parts[2].trim().parse().map_err(|_| bad())?;
-    if !(from.is_finite() && to.is_finite()) || count == 0 || (count == 1 && from != to) {
-        return Err(format!(
-            "--vary {text:?}: FROM and TO must be finite and COUNT at least 1 (1 only when FROM = TO)"
-        ));
-    }
-    if count > 10_000 {
-        return Err(format!("--vary {text:?}: at most 10000 values"));
-    }
-    let values = (0..count)
-        .map(|i| {
-            if count == 1 {
-                from
-            } else {
-                from + (to - from) * i as f64 / (count - 1) as f64
-            }
-        })
-        .collect();
-    Ok((name.trim().to_string(), values))
-}
-
-/// The experiment for one value of the swept parameter.
-fn with_value(base: &ExperimentArgs, name: &str, value: f64, seed: u64) -> ExperimentArgs {
-    let mut a = base.clone();
-    a.lockstep = true;
-    a.out = None;
-    a.seed = Some(seed);
-    match name {
-        "noise_deg" => a.noise_deg = Some(value),
-        "process_noise_deg" => a.process_noise_deg = Some(value),
-        "pitch_offset_deg" => a.pitch_offset_deg = Some(value),
-        "excite_v" => a.excite_v = Some(value),
-        param => {
-            a.params
-                .retain(|p| p.split_once('=').is_none_or(|(k, _)| k.trim() != param));
-            a.params.push(format!("{param}={value}"));
-        }
-    }
-    a
-}
-
-pub fn run(json_out: bool, a: SweepArgs) -> Result<(), String> {
-    let (name, values) = parse_vary(&a.vary)?;
-    if a.repeats == 0 {
-        return Err("--repeats 0: at least one run per value".into());
-    }
-    let seed0 = a.exp.seed.unwrap_or(1);
-    let jobs: Vec<(f64, u64)> = values
-        .iter()
-        .flat_map(|&v| (0..a.repeats as u64).map(move |r| (v, seed0 + r)))
-        .collect();
-    // Check the arguments once before fanning out, so a typo fails at once.
-    crate::experiment::lockstep_config(
-        &with_value(&a.exp, &name, values[0], seed0),
-        Path::new("/nonexistent"),
-    )?;
-    let threads = a
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .clamp(1, jobs.len());
-    let next = AtomicUsize::new(0);
-    let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<Row, String>>>> = Mutex::new(vec![None; jobs.len()]);
-    let tty = std::io::stderr().is_terminal();
-    std::thread::scope(|s| {
-        for _ in 0..threads {
-            s.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(value, seed)) = jobs.get(i) else {
-                        break;
-                    };
-                    let r = run_lockstep(&with_value(&a.exp, &name, value, seed)).map(|o| Row {
-                        value,
-                        seed,
-                        metrics: o.metrics,
-                        fell: o.fell,
-                    });
-                    results.lock().expect("no panics hold it")[i] = Some(r);
-                    let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-                    progress(n, jobs.len(), tty);
-                }
-            });
-        }
-    });
-    if tty {
-        eprintln!();
-    }
-    let mut rows = Vec::with_capacity(jobs.len());
-    for (r, &(value, seed)) in results
-        .into_inner()
-        .expect("threads joined")
-        .into_iter()
-        .zip(&jobs)
-    {
-        match r.expect("every job ran") {
-            Ok(row) => rows.push(row),
-            Err(e) => return Err(format!("{name} = {value}, seed {seed}: {e}")),
-        }
-    }
-    let table = Table { param: name, rows };
-    write_csv(&a.csv, &table)?;
-    if json_out {
-        println!("{}", table_json(&table));
-    } else {
-        print_table(&table);
-        println!("sweep written to {}", a.csv.display());
-    }
-    Ok(())
-}
-
-fn progress(done: usize, total: usize, tty: bool) {
-    const WIDTH: usize = 30;
-    let filled = done * WIDTH / total.max(1);
-    let bar = format!(
-        "[{}{}] {done}/{total} runs",
-        "#".repeat(filled),
-        ".".repeat(WIDTH - filled)
-    );
-    if tty {
-        eprint!("\r\x1b[2Kpoise sweep {bar}");
-    } else {
-        eprintln!("poise sweep {bar}");
-    }
-    let _ = std::io::stderr().flush();
-}
-
-pub fn write_csv(path: &Path, t: &Table) -> Result<(), String> {
+/// Write the table as a sweep CSV.
+///
+/// # Errors
+/// [`SweepCsvError::Write`], naming the file.
+pub fn write_csv(path: &Path, t: &Table) -> Result<(), SweepCsvError> {
     let mut text = format!("{HEADER}\n");
     for r in &t.rows {
         let m = &r.metrics;
@@ -203,15 +111,25 @@ pub fn write_csv(path: &Path, t: &Table) -> Result<(), String> {
             r.fell
         ));
     }
-    std::fs::write(path, text).map_err(|e| format!("--csv {}: {e}", path.display()))
+    std::fs::write(path, text).map_err(|source| SweepCsvError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
-pub fn read_csv(path: &Path) -> Result<Table, String> {
-    let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{name}: cannot read: {e}"))?;
+/// Read a sweep CSV back.
+///
+/// # Errors
+/// A [`SweepCsvError`] naming the file and line.
+pub fn read_csv(path: &Path) -> Result<Table, SweepCsvError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| SweepCsvError::Read {
+        file: file.clone(),
+        source,
+    })?;
     let mut lines = text.lines();
     if lines.next() != Some(HEADER) {
-        return Err(format!("{name}:1: not a sweep CSV (expected {HEADER})"));
+        return Err(SweepCsvError::Header { file });
     }
     let mut param = String::new();
     let mut rows = Vec::new();
@@ -220,24 +138,30 @@ pub fn read_csv(path: &Path) -> Result<Table, String> {
             continue;
         }
         let f: Vec<&str> = line.split(',').collect();
-        let at = format!("{name}:{}", i + 2);
+        let at = format!("{file}:{}", i + 2);
         if f.len() != 9 {
-            return Err(format!("{at}: {} fields, expected 9", f.len()));
+            return Err(SweepCsvError::FieldCount { at, found: f.len() });
         }
-        let num = |j: usize| -> Result<f64, String> {
+        let bad = |field: String, expected: &'static str, j: usize| SweepCsvError::Field {
+            at: at.clone(),
+            field,
+            expected,
+            value: f[j].to_string(),
+        };
+        let num = |j: usize| -> Result<f64, SweepCsvError> {
             f[j].parse()
-                .map_err(|_| format!("{at}: field {j} is not a number: {:?}", f[j]))
+                .map_err(|_| bad(format!("field {j}"), "a number", j))
         };
         param = f[0].to_string();
         rows.push(Row {
             value: num(1)?,
             seed: f[2]
                 .parse()
-                .map_err(|_| format!("{at}: seed is not an integer: {:?}", f[2]))?,
+                .map_err(|_| bad("seed".into(), "an integer", 2))?,
             metrics: Metrics {
                 samples: f[3]
                     .parse()
-                    .map_err(|_| format!("{at}: samples is not an integer: {:?}", f[3]))?,
+                    .map_err(|_| bad("samples".into(), "an integer", 3))?,
                 u_mean_abs_v: num(4)?,
                 phi_err_mean_abs_deg: num(5)?,
                 phi_std_deg: num(6)?,
@@ -245,11 +169,11 @@ pub fn read_csv(path: &Path) -> Result<Table, String> {
             },
             fell: f[8]
                 .parse()
-                .map_err(|_| format!("{at}: fell is not true/false: {:?}", f[8]))?,
+                .map_err(|_| bad("fell".into(), "true/false", 8))?,
         });
     }
     if rows.is_empty() {
-        return Err(format!("{name}: no rows"));
+        return Err(SweepCsvError::NoRows { file });
     }
     Ok(Table { param, rows })
 }
@@ -258,12 +182,17 @@ pub fn read_csv(path: &Path) -> Result<Table, String> {
 /// them when every run fell), how many runs there were and how many fell.
 #[derive(Debug, Clone, Copy)]
 pub struct Point {
+    /// The swept value.
     pub value: f64,
+    /// The mean metrics.
     pub metrics: Metrics,
+    /// Runs at this value.
     pub runs: usize,
+    /// Of which fell.
     pub fell: usize,
 }
 
+/// The mean metrics per swept value, in increasing order of the value.
 pub fn means(t: &Table) -> Vec<Point> {
     let mut values: Vec<f64> = Vec::new();
     for r in &t.rows {
@@ -329,11 +258,12 @@ pub fn optimum(t: &Table) -> Option<Point> {
         .map(|(p, _)| *p)
 }
 
+/// The table as JSON: `{"param", "rows": [means with value, runs, fell], "optimum"}`.
 pub fn table_json(t: &Table) -> Value {
     let rows: Vec<Value> = means(t)
         .iter()
         .map(|p| {
-            let mut j = crate::report::metrics_json(&p.metrics);
+            let mut j = metrics_json(&p.metrics);
             j["value"] = json!(p.value);
             j["runs"] = json!(p.runs);
             j["fell"] = json!(p.fell);
@@ -343,6 +273,7 @@ pub fn table_json(t: &Table) -> Value {
     json!({"param": t.param, "rows": rows, "optimum": optimum(t).map(|p| p.value)})
 }
 
+/// The table for people: the means per value and the optimum.
 pub fn print_table(t: &Table) {
     println!(
         "{:>10} {:>5} {:>9} {:>11} {:>9} {:>9} {:>5}",
@@ -447,19 +378,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn vary_parses_and_rejects() {
-        let (n, v) = parse_vary("ts=0.3:1.2:10").unwrap();
-        assert_eq!(n, "ts");
-        assert_eq!(v.len(), 10);
-        assert!((v[0] - 0.3).abs() < 1e-12 && (v[9] - 1.2).abs() < 1e-12);
-        assert!((v[1] - 0.4).abs() < 1e-12);
-        assert_eq!(parse_vary("noise_deg=0.5:0.5:1").unwrap().1, vec![0.5]);
-        for bad in ["ts", "ts=1:2", "=1:2:3", "ts=a:2:3", "ts=1:2:0", "ts=1:2:1"] {
-            assert!(parse_vary(bad).is_err(), "{bad}");
-        }
-    }
-
-    #[test]
     fn csv_round_trip_means_and_optimum() {
         let m = |u, s| Metrics {
             samples: 4000,
@@ -522,6 +440,12 @@ mod tests {
                 .all(|l| l.points.iter().all(|(x, _)| *x != 1.2))
         }));
         std::fs::write(&p, "param,value\n").unwrap();
-        assert!(read_csv(&p).err().unwrap().contains("not a sweep CSV"));
+        assert!(
+            read_csv(&p)
+                .err()
+                .unwrap()
+                .to_string()
+                .contains("not a sweep CSV")
+        );
     }
 }

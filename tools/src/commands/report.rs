@@ -3,13 +3,17 @@
 //! r, θ, u over time for a run; the metric curves of a sweep CSV; the pole map of a saved
 //! `poise tune dd --json` result.
 
-use crate::plot::{self, Line, Panels, PoleMap};
-use crate::recording::Recording;
+use crate::analysis::metrics::{metrics_json, print_metrics, recording_metrics, window_of};
+use crate::analysis::plot::{self, Line, Panels, PoleMap};
+use crate::analysis::sweep_table;
+use crate::error::CliError;
+use crate::formats::recording::Recording;
 use clap::Args;
-use poise_control::{Metrics, Window, metrics};
+use poise_control::Window;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 
+/// `poise report FILE [--window START:END] [--plot OUT]`.
 #[derive(Args, Debug)]
 pub struct ReportArgs {
     /// A recording (poise CSV or MCAP, or a firmware log), a sweep CSV, or a saved
@@ -23,76 +27,13 @@ pub struct ReportArgs {
     pub plot: Option<PathBuf>,
 }
 
-/// The JSON every tool reads: `{"samples", "u_mean_abs_v", "phi_err_mean_abs_deg",
-/// "phi_std_deg", "theta_rms_deg"}`.
-pub fn metrics_json(m: &Metrics) -> Value {
-    json!({
-        "samples": m.samples,
-        "u_mean_abs_v": m.u_mean_abs_v,
-        "phi_err_mean_abs_deg": m.phi_err_mean_abs_deg,
-        "phi_std_deg": m.phi_std_deg,
-        "theta_rms_deg": m.theta_rms_deg,
-    })
-}
-
-/// Round to 2 significant digits, as the reference work reports.
-pub fn sig2(v: f64) -> f64 {
-    if v == 0.0 || !v.is_finite() {
-        return v;
-    }
-    let p = 10f64.powi(1 - v.abs().log10().floor() as i32);
-    (v * p).round() / p
-}
-
-pub fn print_metrics(m: &Metrics) {
-    println!(
-        "  ū     = mean|u|        {:>8} V    ({:.4})",
-        sig2(m.u_mean_abs_v),
-        m.u_mean_abs_v
-    );
-    println!(
-        "  |ε_φ| = |mean(φ − r)|  {:>8} °    ({:.4})",
-        if m.phi_err_mean_abs_deg >= 100.0 {
-            m.phi_err_mean_abs_deg.round()
-        } else {
-            sig2(m.phi_err_mean_abs_deg)
-        },
-        m.phi_err_mean_abs_deg
-    );
-    println!(
-        "  σ_φ   = std(φ − r)     {:>8} °    ({:.4})",
-        sig2(m.phi_std_deg),
-        m.phi_std_deg
-    );
-    println!(
-        "  σ_θ   = rms(θ)         {:>8} °    ({:.4})",
-        sig2(m.theta_rms_deg),
-        m.theta_rms_deg
-    );
-}
-
-/// The window a recording is judged over: the one given, or all of it.
-pub fn window_of(rec: &Recording, text: Option<&str>) -> Result<Window, String> {
-    match text {
-        Some(t) => t.parse::<Window>().map_err(|e| format!("--window: {e}")),
-        None => {
-            let end = rec.t_s.last().copied().unwrap_or(0.0);
-            Window::new(0.0, end + 1e-6).map_err(|e| e.to_string())
-        }
-    }
-}
-
-pub fn recording_metrics(rec: &Recording, w: Window) -> Result<Metrics, String> {
-    metrics(&rec.t_s, &rec.x, &rec.u_v, &rec.r_rad, w).map_err(|e| format!("{}: {e}", rec.name))
-}
-
 enum Kind {
     Recording,
     Sweep,
     DdResult(Value),
 }
 
-fn kind_of(path: &Path) -> Result<Kind, String> {
+fn kind_of(path: &Path) -> Result<Kind, CliError> {
     let bytes = std::fs::read(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
     let text_start = String::from_utf8_lossy(&bytes[..bytes.len().min(64)]).to_string();
     if text_start.trim_start().starts_with('{') {
@@ -101,18 +42,22 @@ fn kind_of(path: &Path) -> Result<Kind, String> {
         if v.get("k").is_some() && v.get("poles").is_some() {
             return Ok(Kind::DdResult(v));
         }
-        return Err(format!(
+        return Err(CliError::Message(format!(
             "{}: JSON without \"k\" and \"poles\": not a `poise tune dd --json` result",
             path.display()
-        ));
+        )));
     }
-    if text_start.starts_with(crate::sweep::HEADER_START) {
+    if text_start.starts_with(sweep_table::HEADER_START) {
         return Ok(Kind::Sweep);
     }
     Ok(Kind::Recording)
 }
 
-pub fn run(json_out: bool, a: ReportArgs) -> Result<(), String> {
+/// Report on a recording, a sweep CSV or a `poise tune dd --json` result.
+///
+/// # Errors
+/// An unreadable or unrecognised file, a bad window, or a plot that cannot be written.
+pub fn run(json_out: bool, a: ReportArgs) -> Result<(), CliError> {
     match kind_of(&a.file)? {
         Kind::Recording => report_recording(json_out, &a),
         Kind::Sweep => report_sweep(json_out, &a),
@@ -120,7 +65,7 @@ pub fn run(json_out: bool, a: ReportArgs) -> Result<(), String> {
     }
 }
 
-fn report_recording(json_out: bool, a: &ReportArgs) -> Result<(), String> {
+fn report_recording(json_out: bool, a: &ReportArgs) -> Result<(), CliError> {
     let rec = Recording::load(&a.file)?;
     let w = window_of(&rec, a.window.as_deref())?;
     let m = recording_metrics(&rec, w)?;
@@ -185,30 +130,30 @@ pub fn run_figure(rec: &Recording, w: Window) -> Panels {
     }
 }
 
-fn report_sweep(json_out: bool, a: &ReportArgs) -> Result<(), String> {
+fn report_sweep(json_out: bool, a: &ReportArgs) -> Result<(), CliError> {
     if a.window.is_some() {
         return Err("--window applies to a recording, not to a sweep CSV".into());
     }
-    let table = crate::sweep::read_csv(&a.file)?;
+    let table = sweep_table::read_csv(&a.file)?;
     if let Some(out) = &a.plot {
-        plot::render(&crate::sweep::figure(&table), out)?;
+        plot::render(&sweep_table::figure(&table), out)?;
     }
     if json_out {
-        println!("{}", crate::sweep::table_json(&table));
+        println!("{}", sweep_table::table_json(&table));
         return Ok(());
     }
-    crate::sweep::print_table(&table);
+    sweep_table::print_table(&table);
     if let Some(out) = &a.plot {
         println!("plot: {}", out.display());
     }
     Ok(())
 }
 
-fn pairs(v: &Value, key: &str) -> Result<Vec<(f64, f64)>, String> {
+fn pairs(v: &Value, key: &str) -> Result<Vec<(f64, f64)>, CliError> {
     let arr = v
         .get(key)
         .and_then(Value::as_array)
-        .ok_or_else(|| format!("the result has no array {key:?}"))?;
+        .ok_or_else(|| CliError::Message(format!("the result has no array {key:?}")))?;
     arr.iter()
         .map(|p| {
             match (
@@ -216,13 +161,13 @@ fn pairs(v: &Value, key: &str) -> Result<Vec<(f64, f64)>, String> {
                 p.get(1).and_then(Value::as_f64),
             ) {
                 (Some(re), Some(im)) => Ok((re, im)),
-                _ => Err(format!("{key}: {p} is not [re, im]")),
+                _ => Err(CliError::Message(format!("{key}: {p} is not [re, im]"))),
             }
         })
         .collect()
 }
 
-fn report_dd(json_out: bool, a: &ReportArgs, v: &Value) -> Result<(), String> {
+fn report_dd(json_out: bool, a: &ReportArgs, v: &Value) -> Result<(), CliError> {
     if a.window.is_some() {
         return Err("--window applies to a recording, not to a tune dd result".into());
     }

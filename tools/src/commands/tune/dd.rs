@@ -6,9 +6,12 @@
 //! the model calls unstable, and not a gain from data that only show the running
 //! controller unless `--force` is given.
 
+use super::model::Model;
+use crate::analysis::metrics::window_of;
 use crate::client::{Control, Target};
-use crate::recording::{Format, Recording};
-use clap::Args;
+use crate::error::CliError;
+use crate::formats::recording::{Format, Recording};
+use clap::{Args, ValueEnum};
 use num_complex::Complex64;
 use poise_control::dd::{DataSet, Prefilter};
 use poise_control::design::{DdMethod, DdReport, dd_design};
@@ -17,14 +20,15 @@ use poise_ipc::ControlRequest;
 use serde_json::{Value, json};
 use std::path::PathBuf;
 
+/// `poise tune dd --data FILE --method place|sysid --poles SPEC …`
 #[derive(Args, Debug)]
 pub struct DdArgs {
     /// Recording: poise CSV or MCAP, or a reference firmware log.
     #[arg(long)]
     pub data: PathBuf,
     /// `place` (null-space columns per pole) or `sysid` (least-squares model, then place).
-    #[arg(long)]
-    pub method: String,
+    #[arg(long, value_enum)]
+    pub method: DdMethodArg,
     /// `bessel:T`, `itae:T` (settling time T [s]) or a list `p1,p2,…` of continuous poles
     /// (all Re < 0) or of discrete poles z (otherwise; all |z| < 1).
     #[arg(long)]
@@ -40,12 +44,12 @@ pub struct DdArgs {
     #[arg(long)]
     pub prefilter: Option<String>,
     /// Model the result is judged on: `physical` or `reference`.
-    #[arg(long, default_value = "physical")]
-    pub model: String,
+    #[arg(long, value_enum, default_value_t = Model::Physical)]
+    pub model: Model,
     /// Our simulated recordings: design from the `estimate` the controller saw, or the
     /// plant's `true` state.
-    #[arg(long, default_value = "estimate")]
-    pub state: String,
+    #[arg(long, value_enum, default_value_t = StateSource::Estimate)]
+    pub state: StateSource,
     /// Sample time of the data [s].
     #[arg(long, default_value_t = poise_control::DT_S)]
     pub dt: f64,
@@ -60,16 +64,55 @@ pub struct DdArgs {
     pub force: bool,
 }
 
-/// Parse `--prefilter`.
-pub fn parse_prefilter(text: &str) -> Result<Prefilter, String> {
+/// `--method`: the data-driven design method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DdMethodArg {
+    /// Null-space columns per pole.
+    Place,
+    /// Least-squares model, then place.
+    Sysid,
+}
+
+impl DdMethodArg {
+    /// The method of `poise-control`.
+    pub fn method(self) -> DdMethod {
+        match self {
+            DdMethodArg::Place => DdMethod::Place,
+            DdMethodArg::Sysid => DdMethod::Sysid,
+        }
+    }
+
+    /// The name as given on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            DdMethodArg::Place => "place",
+            DdMethodArg::Sysid => "sysid",
+        }
+    }
+}
+
+/// `--state`: which state of our simulated recordings the design uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum StateSource {
+    /// The estimate the controller saw.
+    Estimate,
+    /// The plant's true state.
+    True,
+}
+
+/// Parse `--prefilter` (everything but `compensated`). Not a `ValueEnum`: `motor` and
+/// `coulomb` take their constants after a colon.
+pub fn parse_prefilter(text: &str) -> Result<Prefilter, CliError> {
     let p = BalboaParams::default();
     let parts: Vec<&str> = text.split(':').map(str::trim).collect();
-    let num = |s: &str, what: &str| -> Result<f64, String> {
+    let num = |s: &str, what: &str| -> Result<f64, CliError> {
         s.parse::<f64>()
             .ok()
             .filter(|v| v.is_finite() && *v >= 0.0)
             .ok_or_else(|| {
-                format!("--prefilter {text:?}: {what} {s:?} is not a non-negative number")
+                CliError::Message(format!(
+                    "--prefilter {text:?}: {what} {s:?} is not a non-negative number"
+                ))
             })
     };
     match parts.as_slice() {
@@ -81,12 +124,13 @@ pub fn parse_prefilter(text: &str) -> Result<Prefilter, String> {
         }),
         ["coulomb"] => Ok(Prefilter::coulomb_on_input(&p)),
         ["coulomb", c] => Ok(Prefilter::CoulombOnInput { c_v: num(c, "c")? }),
-        _ => Err(format!(
+        _ => Err(CliError::Message(format!(
             "--prefilter {text:?}: expected none, motor, motor:B:C, coulomb or coulomb:C"
-        )),
+        ))),
     }
 }
 
+/// How a prefilter is named in the output.
 pub fn prefilter_name(p: &Prefilter) -> String {
     match p {
         Prefilter::None => "none".into(),
@@ -98,7 +142,10 @@ pub fn prefilter_name(p: &Prefilter) -> String {
 }
 
 /// The desired discrete poles, and how the spec was read.
-pub fn desired_poles(spec: &str, dt_s: f64) -> Result<(Vec<Complex64>, &'static str), String> {
+///
+/// # Errors
+/// A `--poles` that does not parse, or a list neither all continuous nor all discrete.
+pub fn desired_poles(spec: &str, dt_s: f64) -> Result<(Vec<Complex64>, &'static str), CliError> {
     let spec: PoleSpec = spec.parse().map_err(|e| format!("--poles: {e}"))?;
     let p = spec.resolve(4).map_err(|e| format!("--poles: {e}"))?;
     match spec {
@@ -119,10 +166,15 @@ pub fn desired_poles(spec: &str, dt_s: f64) -> Result<(Vec<Complex64>, &'static 
 
 /// Everything `poise tune dd` computes.
 pub struct DdOutcome {
+    /// The design and its diagnostics.
     pub report: DdReport,
+    /// The desired discrete poles.
     pub poles_desired: Vec<Complex64>,
+    /// Transitions (x_k, u_k) → x_{k+1} used.
     pub transitions: usize,
+    /// The window of the recording used.
     pub window: Window,
+    /// The recording's format.
     pub format: Format,
     /// How u was turned into the model input.
     pub prefilter: String,
@@ -135,28 +187,28 @@ const COMPENSATED: &str =
 /// (its friction compensation), i.e. −K·(x − x_ref) + excitation, clipped like u. This
 /// takes the compensation out exactly, where the `motor` prefilter can only estimate the
 /// plant's friction from a quantised wheel speed.
-fn compensated_input(rec: &Recording, range: std::ops::Range<usize>) -> Result<Vec<f64>, String> {
+fn compensated_input(rec: &Recording, range: std::ops::Range<usize>) -> Result<Vec<f64>, CliError> {
     let Some(samples) = &rec.samples else {
-        return Err(format!(
+        return Err(CliError::Message(format!(
             "{}: --prefilter compensated needs one of our recordings (u_raw and K), not a {}",
             rec.name,
             rec.format.name()
-        ));
+        )));
     };
     samples[range]
         .iter()
         .map(|s| {
             let g = rec.gain(s.gain_id).ok_or_else(|| {
-                format!(
+                CliError::Message(format!(
                     "{}: the gains of gain set {} (tick {}) are not in the recording: use --prefilter motor",
                     rec.name, s.gain_id, s.tick
-                )
+                ))
             })?;
             if g.values.len() < 4 || !s.u_raw_v.is_finite() {
-                return Err(format!(
+                return Err(CliError::Message(format!(
                     "{}: tick {} has no controller output or no K: use --prefilter motor",
                     rec.name, s.tick
-                ));
+                )));
             }
             let e = [s.x[0] - s.r_rad, s.x[1], s.x[2], s.x[3]];
             let linear: f64 = -(0..4).map(|i| g.values[i] * e[i]).sum::<f64>();
@@ -165,61 +217,65 @@ fn compensated_input(rec: &Recording, range: std::ops::Range<usize>) -> Result<V
         .collect()
 }
 
-pub fn compute(a: &DdArgs) -> Result<DdOutcome, String> {
-    let method: DdMethod = a.method.parse().map_err(|e| format!("--method: {e}"))?;
+/// Load the recording and make the design.
+///
+/// # Errors
+/// A bad option, an unreadable recording, a window that cannot be used, or a design that
+/// fails.
+pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
+    let method = a.method.method();
     if !(a.dt.is_finite() && a.dt > 0.0) {
-        return Err(format!(
+        return Err(CliError::Message(format!(
             "--dt {}: must be a positive number of seconds",
             a.dt
-        ));
+        )));
     }
     let (poles_d, _) = desired_poles(&a.poles, a.dt)?;
     let rec = Recording::load(&a.data)?;
-    let window = crate::report::window_of(&rec, a.window.as_deref())?;
+    let window = window_of(&rec, a.window.as_deref())?;
     let range = window.range(&rec.t_s);
     if range.len() < 6 {
-        return Err(format!(
+        return Err(CliError::Message(format!(
             "{}: {} samples in [{}, {}) s; the design needs at least 6",
             rec.name,
             range.len(),
             window.start_s,
             window.end_s
-        ));
+        )));
     }
-    let x: Vec<[f64; 4]> = match (a.state.as_str(), &rec.samples) {
-        ("estimate", _) => rec.x[range.clone()].to_vec(),
-        ("true", Some(s)) => {
+    let x: Vec<[f64; 4]> = match (a.state, &rec.samples) {
+        (StateSource::Estimate, _) => rec.x[range.clone()].to_vec(),
+        (StateSource::True, Some(s)) => {
             let x: Vec<[f64; 4]> = s[range.clone()].iter().map(|s| s.x_true).collect();
             if x.iter().flatten().any(|v| !v.is_finite()) {
-                return Err(format!(
+                return Err(CliError::Message(format!(
                     "{}: --state true needs the plant truth, which this recording does not have (hardware?)",
                     rec.name
-                ));
+                )));
             }
             x
         }
-        ("true", None) => {
-            return Err(format!(
+        (StateSource::True, None) => {
+            return Err(CliError::Message(format!(
                 "{}: --state true needs one of our simulated recordings, not a {}",
                 rec.name,
                 rec.format.name()
-            ));
+            )));
         }
-        (other, _) => return Err(format!("--state {other}: expected estimate or true")),
     };
     if let Some(s) = &rec.samples {
         let s = &s[range.clone()];
         if let Some(w) = s.windows(2).find(|w| w[1].tick != w[0].tick + 1) {
-            return Err(format!(
+            return Err(CliError::Message(format!(
                 "{}: the window has a gap (tick {} is followed by {}): X1 would not follow X0",
                 rec.name, w[0].tick, w[1].tick
-            ));
+            )));
         }
         if let Some(f) = s.iter().find(|s| s.has(poise_ipc::state_flags::FELL)) {
-            return Err(format!(
+            return Err(CliError::Message(format!(
                 "{}: the robot fell at tick {} inside the window: choose a window before it",
                 rec.name, f.tick
-            ));
+            )));
         }
     }
     let choice = match a.prefilter.as_deref() {
@@ -230,7 +286,9 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, String> {
         }
         // The plant truth obeys the motor model; the estimate is what the controller's
         // own law acted on.
-        None if a.state == "true" => Some(Prefilter::motor_model(&BalboaParams::default())),
+        None if a.state == StateSource::True => {
+            Some(Prefilter::motor_model(&BalboaParams::default()))
+        }
         None => None,
     };
     let (u, prefilter, prefilter_label) = match choice {
@@ -244,8 +302,8 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, String> {
     let data = DataSet::from_trajectory(&x, &u)
         .and_then(|d| d.with_prefilter(prefilter))
         .map_err(|e| format!("{}: {e}", rec.name))?;
-    let sys = crate::tune::model_named(&a.model)?;
-    let model_d = c2d(&sys, a.dt).map_err(|e| e.to_string())?;
+    let sys = a.model.state_space();
+    let model_d = c2d(&sys, a.dt)?;
     let report =
         dd_design(&data, method, &poles_d, &model_d).map_err(|e| format!("design failed: {e}"))?;
     Ok(DdOutcome {
@@ -266,6 +324,7 @@ fn finite_or_null(v: f64) -> Value {
     if v.is_finite() { json!(v) } else { Value::Null }
 }
 
+/// The result as `poise tune dd --json` prints it (and `poise report` reads it back).
 pub fn outcome_json(o: &DdOutcome, a: &DdArgs) -> Value {
     let r = &o.report;
     let ex = &r.excitation;
@@ -284,9 +343,9 @@ pub fn outcome_json(o: &DdOutcome, a: &DdArgs) -> Value {
         "k_model": r.k_model.iter().collect::<Vec<_>>(),
         "spectral_radius": r.spectral_radius,
         "stable_on_model": r.spectral_radius < 1.0,
-        "method": a.method,
+        "method": a.method.name(),
         "prefilter": o.prefilter,
-        "model": a.model,
+        "model": a.model.name(),
         "transitions": o.transitions,
         "window_s": [o.window.start_s, o.window.end_s],
         "data": a.data.display().to_string(),
@@ -323,12 +382,19 @@ pub fn refusal(o: &DdOutcome, force: bool) -> Option<String> {
     None
 }
 
-pub fn run(t: &Target, json_out: bool, a: DdArgs) -> Result<(), String> {
+/// Design, print, and apply if asked and allowed.
+///
+/// # Errors
+/// Whatever [`compute`] refuses, a refused apply (see [`refusal`]), or a daemon that is
+/// absent or refuses.
+pub fn run(t: &Target, json_out: bool, a: DdArgs) -> Result<(), CliError> {
     let (_, poles_how) = desired_poles(&a.poles, a.dt)?;
     if let Some(s) = a.trial
         && !(s.is_finite() && s > 0.0 && s * 1000.0 <= u32::MAX as f64)
     {
-        return Err(format!("--trial {s}: must be a positive number of seconds"));
+        return Err(CliError::Message(format!(
+            "--trial {s}: must be a positive number of seconds"
+        )));
     }
     let o = compute(&a)?;
     let r = &o.report;
@@ -356,14 +422,14 @@ pub fn run(t: &Target, json_out: bool, a: DdArgs) -> Result<(), String> {
             o.window.start_s,
             o.window.end_s,
             o.transitions,
-            a.method,
+            a.method.name(),
             o.prefilter
         );
         println!("K           = [{}]", fmt_k(r.k.iter().copied()));
         println!(
             "K (model)   = [{}]   ({} model, same poles)",
             fmt_k(r.k_model.iter().copied()),
-            a.model
+            a.model.name()
         );
         println!("MRE         = {:.6}", r.mre);
         println!(
@@ -402,19 +468,19 @@ pub fn run(t: &Target, json_out: bool, a: DdArgs) -> Result<(), String> {
             v["refused"] = json!(why);
             println!("{v}");
         }
-        return Err(why);
+        return Err(CliError::Message(why));
     }
     if wants_apply {
         let k: Vec<f64> = r.k.iter().copied().collect();
         let trial_ms = a.trial.map_or(0, |s| (s * 1000.0).round() as u32);
         let c = Control::connect(t)?;
-        let req = ControlRequest::set_gains(&k, trial_ms, false).map_err(|e| e.to_string())?;
+        let req = ControlRequest::set_gains(&k, trial_ms, false)?;
         let reply = c.request(&req)?;
         if !reply.is_ok() {
-            return Err(format!(
+            return Err(CliError::Message(format!(
                 "the daemon refused the gains: {}",
                 reply.error().unwrap_or("?")
-            ));
+            )));
         }
         v["applied"] = json!({"gain_id": reply.gain_id, "applied_tick": reply.applied_tick, "trial_s": a.trial});
         if !json_out {

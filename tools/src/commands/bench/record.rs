@@ -4,23 +4,27 @@
 //! process (`poise record`) against a real `poised`, as in use; its CPU time comes from
 //! `wait4`'s resource usage of that child.
 
-use crate::experiment::{ExperimentArgs, run_lockstep};
+use crate::commands::experiment::{ExperimentArgs, Plant, Scenario, run_lockstep};
+use crate::error::CliError;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Time `runs` lockstep experiments of `seconds` robot time each.
-pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), String> {
+///
+/// # Errors
+/// Non-positive arguments, or a run that fails or gives the wrong number of samples.
+pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), CliError> {
     if runs == 0 || !(seconds.is_finite() && seconds > 0.0) {
         return Err("--runs and --seconds must be positive".into());
     }
     let a = ExperimentArgs {
         controller: "bessel".into(),
         params: vec!["ts=0.6".into()],
-        scenario: "thesis-tracking".into(),
+        scenario: Scenario::ThesisTracking,
         duration: seconds,
-        plant: Some("linear".into()),
+        plant: Some(Plant::Linear),
         estimate: None,
         noise_deg: Some(0.5),
         process_noise_deg: None,
@@ -39,7 +43,7 @@ pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), String>
         })?;
         wall_s.push(t0.elapsed().as_secs_f64());
         if o.samples.len() as f64 != (seconds / poise_control::DT_S).round() {
-            return Err(format!("run {i}: {} samples", o.samples.len()));
+            return Err(format!("run {i}: {} samples", o.samples.len()).into());
         }
     }
     wall_s.sort_by(f64::total_cmp);
@@ -64,8 +68,8 @@ pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), String>
 }
 
 /// The poised executable next to this one.
-fn poised_path() -> Result<PathBuf, String> {
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+fn poised_path() -> Result<PathBuf, CliError> {
+    let exe = std::env::current_exe()?;
     let p = exe
         .parent()
         .map(|d| d.join("poised"))
@@ -73,16 +77,13 @@ fn poised_path() -> Result<PathBuf, String> {
     if p.exists() {
         Ok(p)
     } else {
-        Err(format!(
-            "{}: poised is not next to poise (build both)",
-            p.display()
-        ))
+        Err(format!("{}: poised is not next to poise (build both)", p.display()).into())
     }
 }
 
 /// One recorder run at `rate_hz` for `seconds`: (cpu fraction of one core, lost ticks,
 /// samples, daemon overruns).
-fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, String> {
+fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, CliError> {
     let tag = format!("{}", rate_hz.round() as u64);
     let instance = format!("bench-rec-{}-{tag}", std::process::id());
     let prefix = format!("br{}x{tag}_", std::process::id());
@@ -94,8 +95,7 @@ fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, String> {
             "instance = \"{instance}\"\n[loop]\nrate_hz = {rate_hz}\nstatus_line = false\n[ipc]\nprefix = \"{prefix}\"\nroot = \"{}\"\n",
             root.display()
         ),
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     let ticks = (rate_hz * seconds).round() as u64;
     let mut daemon = Command::new(poised_path()?)
         .arg("--config")
@@ -107,7 +107,7 @@ fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, String> {
         .spawn()
         .map_err(|e| format!("cannot start poised: {e}"))?;
     let out = dir.join(format!("rec-{tag}.csv"));
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let exe = std::env::current_exe()?;
     let rec = Command::new(exe)
         .args([
             "--json",
@@ -152,7 +152,8 @@ fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, String> {
         return Err(format!(
             "poise record at {rate_hz} Hz failed: {}",
             stderr.lines().last().unwrap_or("")
-        ));
+        )
+        .into());
     }
     let v: Value = serde_json::from_str(stdout.trim())
         .map_err(|e| format!("poise record at {rate_hz} Hz: {e}: {stdout}"))?;
@@ -169,18 +170,20 @@ fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, String> {
 }
 
 /// The recorder at each rate; the answer names the highest rate with no tick lost.
-pub fn record(json_out: bool, seconds: f64, rates: &[f64]) -> Result<(), String> {
+///
+/// # Errors
+/// Bad arguments, or a recorder run that fails.
+pub fn record(json_out: bool, seconds: f64, rates: &[f64]) -> Result<(), CliError> {
     if !(seconds.is_finite() && seconds > 0.0) || rates.is_empty() {
         return Err("--seconds must be positive and --rates non-empty".into());
     }
     let dir = tempfile::Builder::new()
         .prefix("poise-bench-rec-")
-        .tempdir()
-        .map_err(|e| e.to_string())?;
+        .tempdir()?;
     let mut rows = Vec::new();
     for &rate in rates {
         if !(1.0..=10_000.0).contains(&rate) {
-            return Err(format!("--rates {rate}: poised runs at 1 to 10000 Hz"));
+            return Err(format!("--rates {rate}: poised runs at 1 to 10000 Hz").into());
         }
         let row = one_rate(dir.path(), rate, seconds)?;
         if !json_out {

@@ -1,10 +1,13 @@
-//! Commands that talk to the daemon's `control` service.
+//! Commands that talk to the daemon's `control` service: status, gains, controller, arm and
+//! disarm, reference.
 
 use crate::client::{Control, Target};
+use crate::error::CliError;
 use clap::Subcommand;
 use poise_ipc::{ControlKind, ControlReply, ControlRequest, ReferenceCommand, ReferenceMode};
 use serde_json::{Value, json};
 
+/// `poise gains …`
 #[derive(Subcommand, Debug)]
 pub enum GainsCmd {
     /// The active gain set.
@@ -23,51 +26,65 @@ pub enum GainsCmd {
         trial: Option<f64>,
     },
     /// Back to the previous gain set, or to gain set ID.
-    Revert { id: Option<u64> },
+    Revert {
+        /// The gain set to go back to (default: the previous one).
+        id: Option<u64>,
+    },
     /// Every gain set applied since start, newest first.
     History,
 }
 
+/// `poise controller …`
 #[derive(Subcommand, Debug)]
 pub enum ControllerCmd {
     /// The plugins in the daemon's plugin directory.
     List,
     /// Load plugin NAME, design its gains, and hand it to the loop (bumpless).
     Switch {
+        /// The plugin's name.
         name: String,
         /// Plugin parameters.
         #[arg(long = "param", value_name = "KEY=VALUE")]
         params: Vec<String>,
+        /// Take over even if the model's closed-loop poles object.
         #[arg(long)]
         force: bool,
     },
 }
 
+/// `poise reference …`
 #[derive(Subcommand, Debug)]
 pub enum ReferenceCmd {
     /// Hold r at VALUE [rad].
     Hold {
+        /// r [rad].
         #[arg(allow_negative_numbers = true)]
         value: f64,
     },
     /// Step r to VALUE [rad] now.
     Step {
+        /// r [rad].
         #[arg(allow_negative_numbers = true)]
         value: f64,
     },
     /// Ramp r from where it is to TO [rad] at RATE [rad/s].
     Ramp {
+        /// The end value [rad].
         #[arg(allow_negative_numbers = true)]
         to: f64,
+        /// The slope [rad/s].
         #[arg(long)]
         rate: f64,
     },
     /// r = OFFSET + AMPLITUDE·sin(2πt/PERIOD).
     Sine {
+        /// OFFSET [rad].
         #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         offset: f64,
+        /// AMPLITUDE [rad].
         #[arg(long)]
         amplitude: f64,
+        /// PERIOD [s].
         #[arg(long)]
         period: f64,
     },
@@ -87,7 +104,7 @@ fn print_reply(
     json_out: bool,
     reply: &ControlReply,
     human: impl FnOnce(&ControlReply) -> String,
-) -> Result<(), String> {
+) -> Result<(), CliError> {
     let ok = reply.is_ok();
     if json_out {
         let v = if ok {
@@ -102,8 +119,8 @@ fn print_reply(
     match (ok, json_out) {
         (true, _) => Ok(()),
         // The JSON already carries the error; exit non-zero without repeating it.
-        (false, true) => Err(String::new()),
-        (false, false) => Err(error_of(reply)),
+        (false, true) => Err(CliError::Printed(error_of(reply))),
+        (false, false) => Err(CliError::Message(error_of(reply))),
     }
 }
 
@@ -127,6 +144,7 @@ fn reply_json(reply: &ControlReply) -> Value {
     })
 }
 
+/// A status reply as `poise status --json` prints it.
 pub fn status_json(reply: &ControlReply) -> Value {
     let s = &reply.status;
     let mut v = json!({
@@ -182,7 +200,11 @@ fn format_poles(reply: &ControlReply) -> String {
         .join(", ")
 }
 
-pub fn status(t: &Target, json_out: bool) -> Result<(), String> {
+/// `poise status`.
+///
+/// # Errors
+/// No daemon answers.
+pub fn status(t: &Target, json_out: bool) -> Result<(), CliError> {
     let c = Control::connect(t)?;
     let reply = c.request(&ControlRequest::new(ControlKind::Status))?;
     let s = &reply.status;
@@ -228,7 +250,11 @@ pub fn status(t: &Target, json_out: bool) -> Result<(), String> {
     Ok(())
 }
 
-pub fn gains(t: &Target, json_out: bool, cmd: GainsCmd) -> Result<(), String> {
+/// `poise gains …`.
+///
+/// # Errors
+/// No daemon answers, or it refuses.
+pub fn gains(t: &Target, json_out: bool, cmd: GainsCmd) -> Result<(), CliError> {
     let c = Control::connect(t)?;
     match cmd {
         GainsCmd::Show => {
@@ -252,12 +278,14 @@ pub fn gains(t: &Target, json_out: bool, cmd: GainsCmd) -> Result<(), String> {
         GainsCmd::Set { k, force, trial } => {
             let trial_ms = match trial {
                 Some(s) if !(s.is_finite() && s > 0.0 && s <= 3600.0) => {
-                    return Err(format!("--trial {s}: must be a duration in (0, 3600] s"));
+                    return Err(CliError::Message(format!(
+                        "--trial {s}: must be a duration in (0, 3600] s"
+                    )));
                 }
                 Some(s) => (s * 1000.0).round() as u32,
                 None => 0,
             };
-            let req = ControlRequest::set_gains(&k, trial_ms, force).map_err(|e| e.to_string())?;
+            let req = ControlRequest::set_gains(&k, trial_ms, force)?;
             let reply = c.request(&req)?;
             print_reply(json_out, &reply, |r| {
                 format!(
@@ -307,7 +335,11 @@ pub fn gains(t: &Target, json_out: bool, cmd: GainsCmd) -> Result<(), String> {
     }
 }
 
-pub fn controller(t: &Target, json_out: bool, cmd: ControllerCmd) -> Result<(), String> {
+/// `poise controller …`.
+///
+/// # Errors
+/// No daemon answers, a `--param` is not `KEY=VALUE`, or the daemon refuses.
+pub fn controller(t: &Target, json_out: bool, cmd: ControllerCmd) -> Result<(), CliError> {
     let c = Control::connect(t)?;
     match cmd {
         ControllerCmd::List => {
@@ -332,12 +364,12 @@ pub fn controller(t: &Target, json_out: bool, cmd: ControllerCmd) -> Result<(), 
             force,
         } => {
             for p in &params {
-                if !p.contains('=') {
-                    return Err(format!("--param {p}: expected KEY=VALUE"));
-                }
+                poise_plugin::split_pair(p).map_err(|source| CliError::Param {
+                    item: p.clone(),
+                    source,
+                })?;
             }
-            let mut req = ControlRequest::switch_controller(&name, &params.join(";"))
-                .map_err(|e| e.to_string())?;
+            let mut req = ControlRequest::switch_controller(&name, &params.join(";"))?;
             if force {
                 req.flags |= poise_ipc::request_flags::FORCE;
             }
@@ -374,7 +406,11 @@ pub fn controller(t: &Target, json_out: bool, cmd: ControllerCmd) -> Result<(), 
     }
 }
 
-pub fn arm(t: &Target, json_out: bool, arm: bool) -> Result<(), String> {
+/// `poise arm` (`arm`) or `poise disarm`.
+///
+/// # Errors
+/// No daemon answers, or it refuses (not near upright).
+pub fn arm(t: &Target, json_out: bool, arm: bool) -> Result<(), CliError> {
     let c = Control::connect(t)?;
     let kind = if arm {
         ControlKind::Arm
@@ -398,7 +434,11 @@ pub fn arm(t: &Target, json_out: bool, arm: bool) -> Result<(), String> {
     })
 }
 
-pub fn reference(t: &Target, json_out: bool, cmd: ReferenceCmd) -> Result<(), String> {
+/// `poise reference …`.
+///
+/// # Errors
+/// No daemon answers, or it refuses the reference.
+pub fn reference(t: &Target, json_out: bool, cmd: ReferenceCmd) -> Result<(), CliError> {
     let base = ReferenceCommand {
         mode: ReferenceMode::Hold,
         value_rad: 0.0,
@@ -446,7 +486,7 @@ pub fn reference(t: &Target, json_out: bool, cmd: ReferenceCmd) -> Result<(), St
         ),
     };
     let c = Control::connect(t)?;
-    let req = ControlRequest::set_reference(cmd, scenario).map_err(|e| e.to_string())?;
+    let req = ControlRequest::set_reference(cmd, scenario)?;
     let reply = c.request(&req)?;
     if json_out && reply.is_ok() {
         println!(

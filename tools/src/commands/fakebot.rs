@@ -14,6 +14,7 @@
 //! a pulled cable), `reopen` (a new pty, relinked), `upright` (put the robot back at rest),
 //! `quit`.
 
+use crate::error::CliError;
 use poise_control::sim::{SimConfig, SimulatedRobot};
 use poise_protocol::{
     Command, Deframer, Frame, Hello, MAX_ENCODED, Payload, Sensor, SeqCheck, SeqTracker, cmd_flags,
@@ -180,7 +181,11 @@ fn sat_i16(v: f64) -> i16 {
     v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
 }
 
-pub fn run(args: FakebotArgs) -> Result<(), String> {
+/// Run the fake robot until its control input closes (or `--seconds`).
+///
+/// # Errors
+/// Bad options, or a pseudo-terminal that cannot be opened.
+pub fn run(args: FakebotArgs) -> Result<(), CliError> {
     let cfg = SimConfig {
         seed: args.seed,
         theta0_deg: args.theta0_deg,
@@ -197,7 +202,7 @@ pub fn run(args: FakebotArgs) -> Result<(), String> {
         ("--corrupt-prob", args.corrupt_prob),
     ] {
         if !(0.0..=1.0).contains(&p) {
-            return Err(format!("{name} = {p}: must be a probability in [0, 1]"));
+            return Err(format!("{name} = {p}: must be a probability in [0, 1]").into());
         }
     }
     let mut truth = match &args.truth {

@@ -2,12 +2,14 @@
 //! table refreshed in place on a terminal, or one JSON object per sample with `--json`.
 
 use crate::client::Target;
+use crate::error::CliError;
 use clap::Args;
 use poise_ipc::{StateSample, state_flags};
 use serde_json::json;
 use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};
 
+/// `poise watch [--ticks N] [--seconds S]`.
 #[derive(Args, Debug)]
 pub struct WatchArgs {
     /// Stop after this many samples.
@@ -21,15 +23,7 @@ pub struct WatchArgs {
     pub idle_timeout: f64,
 }
 
-pub fn flag_names(flags: u32) -> String {
-    let names: Vec<&str> = state_flags::ALL
-        .iter()
-        .filter(|(b, _)| flags & b != 0)
-        .map(|(_, n)| *n)
-        .collect();
-    names.join("|")
-}
-
+/// A sample as `poise watch --json` prints it (NaN as null).
 pub fn sample_json(s: &StateSample) -> serde_json::Value {
     json!({
         "tick": s.tick, "time_ns": s.time_ns, "x": s.x, "x_true": s.x_true.map(|v| if v.is_finite() { Some(v) } else { None }),
@@ -44,24 +38,28 @@ pub fn subscribe_state(
     t: &Target,
     name: &str,
     timeout_s: f64,
-) -> Result<(poise_ipc::IpcNode, poise_ipc::StateSubscriber), String> {
+) -> Result<(poise_ipc::IpcNode, poise_ipc::StateSubscriber), CliError> {
     let t0 = Instant::now();
     loop {
         let node = t.node(name)?;
         match node.state_subscriber() {
             Ok(s) => return Ok((node, s)),
             Err(e) if t0.elapsed().as_secs_f64() >= timeout_s => {
-                return Err(format!(
+                return Err(CliError::Message(format!(
                     "cannot subscribe to poise/{}/state: {e}",
                     t.instance
-                ));
+                )));
             }
             Err(_) => std::thread::sleep(Duration::from_millis(50)),
         }
     }
 }
 
-pub fn run(t: &Target, json_out: bool, a: WatchArgs) -> Result<(), String> {
+/// Show the state stream until the limit, or fail when it goes quiet.
+///
+/// # Errors
+/// No daemon, or no sample for `--idle-timeout` seconds.
+pub fn run(t: &Target, json_out: bool, a: WatchArgs) -> Result<(), CliError> {
     let (_node, sub) = subscribe_state(
         t,
         &format!("poise-watch-{}", std::process::id()),
@@ -78,9 +76,8 @@ pub fn run(t: &Target, json_out: bool, a: WatchArgs) -> Result<(), String> {
     let mut prev_tick: Option<u64> = None;
     let mut drawn = false;
     loop {
-        sub.wait(Duration::from_millis(100))
-            .map_err(|e| e.to_string())?;
-        while let Some(s) = sub.receive().map_err(|e| e.to_string())? {
+        sub.wait(Duration::from_millis(100))?;
+        while let Some(s) = sub.receive()? {
             last_rx = Instant::now();
             if let Some(p) = prev_tick
                 && s.tick != p + 1
@@ -90,7 +87,7 @@ pub fn run(t: &Target, json_out: bool, a: WatchArgs) -> Result<(), String> {
             prev_tick = Some(s.tick);
             n += 1;
             if json_out {
-                writeln!(out, "{}", sample_json(&s)).map_err(|e| e.to_string())?;
+                writeln!(out, "{}", sample_json(&s))?;
             } else if !table {
                 writeln!(
                     out,
@@ -103,9 +100,8 @@ pub fn run(t: &Target, json_out: bool, a: WatchArgs) -> Result<(), String> {
                     s.r_rad,
                     s.u_v,
                     s.gain_id,
-                    flag_names(s.flags)
-                )
-                .map_err(|e| e.to_string())?;
+                    state_flags::names(s.flags)
+                )?;
             }
             latest = Some(s);
             if a.ticks.is_some_and(|m| n >= m) {
@@ -116,7 +112,7 @@ pub fn run(t: &Target, json_out: bool, a: WatchArgs) -> Result<(), String> {
             && let Some(s) = latest
             && last_draw.elapsed() > Duration::from_millis(100)
         {
-            draw(&mut out, &mut drawn, &t.instance, &s, n, gaps).map_err(|e| e.to_string())?;
+            draw(&mut out, &mut drawn, &t.instance, &s, n, gaps)?;
             last_draw = Instant::now();
         }
         if a.ticks.is_some_and(|m| n >= m)
@@ -126,13 +122,13 @@ pub fn run(t: &Target, json_out: bool, a: WatchArgs) -> Result<(), String> {
             break;
         }
         if last_rx.elapsed().as_secs_f64() > a.idle_timeout {
-            return Err(format!(
+            return Err(CliError::Message(format!(
                 "no sample on poise/{}/state for {} s (is poised running?)",
                 t.instance, a.idle_timeout
-            ));
+            )));
         }
     }
-    out.flush().map_err(|e| e.to_string())?;
+    out.flush()?;
     if gaps > 0 {
         eprintln!("poise watch: {gaps} gap(s) in the tick numbers");
     }
@@ -178,7 +174,7 @@ fn draw(
             s.wake_latency_ns as f64 / 1e3,
             s.compute_ns as f64 / 1e3
         ),
-        format!("  flags {}", flag_names(s.flags)),
+        format!("  flags {}", state_flags::names(s.flags)),
     ];
     for r in rows {
         writeln!(out, "\x1b[2K{r}")?;

@@ -6,7 +6,7 @@
 //! full CLI round trip (spawning `poise gains set … --json` and waiting for it to exit).
 //! Requests go out at a random phase of the tick, so the figures cover every phase.
 
-use crate::bench::{Figures, percentiles};
+use super::latency::{Figures, percentiles};
 use crate::client::Target;
 use poise_control::BalboaParams;
 use poise_control::design::{Method, Spec, design};

@@ -2,20 +2,48 @@
 //! file it came from: our CSV, our MCAP, or the reference firmware's log (read with
 //! `poise_control::read_log`). The format is recognised from the file's first bytes.
 
-use crate::mcaprec::GainInfo;
+use crate::formats::csv::{self as csvrec, CsvError};
+use crate::formats::mcap::{self as mcaprec, GainInfo, McapError};
+use poise_control::LogError;
 use poise_ipc::StateSample;
 use std::path::Path;
+
+/// Why a recording could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// The file could not be read at all.
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        /// The file.
+        file: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An MCAP file that is not a poise recording.
+    #[error(transparent)]
+    Mcap(#[from] McapError),
+    /// A broken poise CSV.
+    #[error(transparent)]
+    Csv(#[from] CsvError),
+    /// No format fits: what the firmware-log reader said, the last one tried.
+    #[error("{0} (not a poise CSV, not an MCAP file, and not a firmware log either)")]
+    Unrecognised(#[source] LogError),
+}
 
 /// Where a recording came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
     /// The reference firmware's 8-column log (no header).
     Firmware,
+    /// Our CSV (`poise record`).
     Csv,
+    /// Our MCAP (`poise record`).
     Mcap,
 }
 
 impl Format {
+    /// The format's name as messages say it.
     pub fn name(self) -> &'static str {
         match self {
             Format::Firmware => "firmware log",
@@ -27,7 +55,9 @@ impl Format {
 
 /// A run, column by column, on a time axis starting at 0 with its first sample.
 pub struct Recording {
+    /// The file name (or a label), for messages.
     pub name: String,
+    /// Where it came from.
     pub format: Format,
     /// Time since the first sample [s] (the firmware's millis clock, or our sample clock).
     pub t_s: Vec<f64>,
@@ -49,16 +79,22 @@ const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 impl Recording {
     /// Read any of the three formats.
-    pub fn load(path: &Path) -> Result<Recording, String> {
+    ///
+    /// # Errors
+    /// A [`RecordingError`] naming the file (and the line, message or column).
+    pub fn load(path: &Path) -> Result<Recording, RecordingError> {
         let name = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|e| format!("{name}: cannot read: {e}"))?;
+        let bytes = std::fs::read(path).map_err(|source| RecordingError::Read {
+            file: name.clone(),
+            source,
+        })?;
         if bytes.starts_with(MCAP_MAGIC) {
-            let m = crate::mcaprec::parse(&bytes, &name)?;
+            let m = mcaprec::parse(&bytes, &name)?;
             return Ok(Self::from_samples(name, Format::Mcap, m.samples, m.gains));
         }
         let first_line = bytes.split(|&b| b == b'\n').next().unwrap_or(&[]);
-        if crate::csvrec::is_ours(&String::from_utf8_lossy(first_line)) {
-            let c = crate::csvrec::parse(bytes.as_slice(), &name)?;
+        if csvrec::is_ours(&String::from_utf8_lossy(first_line)) {
+            let c = csvrec::parse(bytes.as_slice(), &name)?;
             let mut gains: Vec<GainInfo> = Vec::new();
             for (s, k) in c.samples.iter().zip(&c.k) {
                 if k.iter().all(|v| v.is_finite()) && !gains.iter().any(|g| g.gain_id == s.gain_id)
@@ -74,9 +110,8 @@ impl Recording {
             }
             return Ok(Self::from_samples(name, Format::Csv, c.samples, gains));
         }
-        let log = poise_control::parse_log(bytes.as_slice(), &name).map_err(|e| {
-            format!("{e} (not a poise CSV, not an MCAP file, and not a firmware log either)")
-        })?;
+        let log = poise_control::parse_log(bytes.as_slice(), &name)
+            .map_err(RecordingError::Unrecognised)?;
         Ok(Recording {
             t_s: log.t_s(),
             x: log.x,
@@ -89,6 +124,7 @@ impl Recording {
         })
     }
 
+    /// A recording of published samples (our formats, or an experiment just run).
     pub fn from_samples(
         name: String,
         format: Format,
@@ -143,10 +179,10 @@ mod tests {
             })
             .collect();
         let csv = dir.path().join("a.csv");
-        let mut text = format!("{}\n", crate::csvrec::header());
+        let mut text = format!("{}\n", csvrec::header());
         for x in &s {
             let mut row = Vec::new();
-            crate::csvrec::write_row(&mut row, x, &[-1.0, -2.0, -3.0, -4.0]).unwrap();
+            csvrec::write_row(&mut row, x, &[-1.0, -2.0, -3.0, -4.0]).unwrap();
             text.push_str(std::str::from_utf8(&row).unwrap());
         }
         std::fs::write(&csv, text).unwrap();
@@ -156,7 +192,7 @@ mod tests {
         assert_eq!(r.gain(1).unwrap().values, vec![-1.0, -2.0, -3.0, -4.0]);
 
         let mcap = dir.path().join("a.mcap");
-        let mut out = crate::mcaprec::McapOut::new(std::io::BufWriter::new(
+        let mut out = mcaprec::McapOut::new(std::io::BufWriter::new(
             std::fs::File::create(&mcap).unwrap(),
         ))
         .unwrap();
@@ -169,12 +205,15 @@ mod tests {
 
         let bad = dir.path().join("bad.txt");
         std::fs::write(&bad, "hello\n").unwrap();
-        let e = Recording::load(&bad).err().unwrap();
+        let e = Recording::load(&bad).err().unwrap().to_string();
         assert!(
             e.contains("bad.txt:1") && e.contains("not a poise CSV"),
             "{e}"
         );
-        let e = Recording::load(&dir.path().join("missing")).err().unwrap();
+        let e = Recording::load(&dir.path().join("missing"))
+            .err()
+            .unwrap()
+            .to_string();
         assert!(e.contains("cannot read"), "{e}");
     }
 }

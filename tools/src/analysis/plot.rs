@@ -17,39 +17,79 @@ const FONT_PATHS: &[&str] = &[
     "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
 ];
 
-fn register_font() -> Result<(), String> {
-    static DONE: OnceLock<Result<(), String>> = OnceLock::new();
+/// Why a plot could not be drawn.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum PlotError {
+    /// No font for the text.
+    #[error(
+        "plots need a TTF font for their text: none at {searched} (install fonts-dejavu-core, or set POISE_FONT to a .ttf file)"
+    )]
+    NoFont {
+        /// The paths looked at, comma-separated.
+        searched: String,
+    },
+    /// A font file that plotters cannot use.
+    #[error("{path}: not a usable TTF font")]
+    BadFont {
+        /// The font file.
+        path: String,
+    },
+    /// `--plot` names neither an SVG nor a PNG file.
+    #[error("--plot {}: the file must end in .svg or .png", .path.display())]
+    Extension {
+        /// The file given.
+        path: std::path::PathBuf,
+    },
+    /// Drawing or writing failed (plotters' own error, which is generic over the backend).
+    #[error("plot: {0}")]
+    Draw(String),
+}
+
+fn register_font() -> Result<(), PlotError> {
+    static DONE: OnceLock<Result<(), PlotError>> = OnceLock::new();
     DONE.get_or_init(|| {
         let env = std::env::var("POISE_FONT").ok();
-        let candidates = env.iter().map(String::as_str).chain(FONT_PATHS.iter().copied());
+        let candidates = env
+            .iter()
+            .map(String::as_str)
+            .chain(FONT_PATHS.iter().copied());
         for p in candidates {
             if let Ok(bytes) = std::fs::read(p) {
                 // Registered once per process and used until exit.
                 let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
                 return plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-                    .map_err(|_| format!("{p}: not a usable TTF font"));
+                    .map_err(|_| PlotError::BadFont {
+                        path: p.to_string(),
+                    });
             }
         }
-        Err(format!(
-            "plots need a TTF font for their text: none at {} (install fonts-dejavu-core, or set POISE_FONT to a .ttf file)",
-            FONT_PATHS.join(", ")
-        ))
+        Err(PlotError::NoFont {
+            searched: FONT_PATHS.join(", "),
+        })
     })
     .clone()
 }
 
 /// Something that draws itself on any plotters backend.
 pub trait Figure {
+    /// Width and height [px].
     fn size(&self) -> (u32, u32);
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String>;
+    /// Draw on `root`.
+    ///
+    /// # Errors
+    /// [`PlotError::Draw`] when the backend fails.
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), PlotError>;
 }
 
-fn e<E: std::fmt::Debug>(err: E) -> String {
-    format!("plot: {err:?}")
+fn e<E: std::fmt::Debug>(err: E) -> PlotError {
+    PlotError::Draw(format!("{err:?}"))
 }
 
 /// Draw `fig` to `out`: `.svg` or `.png`.
-pub fn render(fig: &impl Figure, out: &Path) -> Result<(), String> {
+///
+/// # Errors
+/// No font, another extension, or a drawing that fails.
+pub fn render(fig: &impl Figure, out: &Path) -> Result<(), PlotError> {
     register_font()?;
     let ext = out
         .extension()
@@ -66,10 +106,9 @@ pub fn render(fig: &impl Figure, out: &Path) -> Result<(), String> {
             fig.draw(&root)?;
             root.present().map_err(e)
         }
-        _ => Err(format!(
-            "--plot {}: the file must end in .svg or .png",
-            out.display()
-        )),
+        _ => Err(PlotError::Extension {
+            path: out.to_path_buf(),
+        }),
     }
 }
 
@@ -88,8 +127,11 @@ fn span(values: impl Iterator<Item = f64>) -> (f64, f64) {
 
 /// One line of a panel.
 pub struct Line {
+    /// The legend's text.
     pub label: String,
+    /// Its colour.
     pub color: RGBColor,
+    /// (x, y) points in order.
     pub points: Vec<(f64, f64)>,
     /// Draw markers at the points (sweeps) instead of a plain line.
     pub markers: bool,
@@ -97,8 +139,11 @@ pub struct Line {
 
 /// A figure of panels stacked vertically, sharing the x axis.
 pub struct Panels {
+    /// The figure's title.
     pub title: String,
+    /// The shared x axis' title, with its unit.
     pub x_label: String,
+    /// Per panel: the y axis' title (with its unit) and its lines.
     pub panels: Vec<(String, Vec<Line>)>,
 }
 
@@ -107,7 +152,7 @@ impl Figure for Panels {
         (1000, 300 * self.panels.len() as u32 + 60)
     }
 
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), PlotError> {
         root.fill(&WHITE).map_err(e)?;
         let root = root.titled(&self.title, ("sans-serif", 26)).map_err(e)?;
         let areas = root.split_evenly((self.panels.len(), 1));
@@ -164,9 +209,13 @@ impl Figure for Panels {
 
 /// Desired and obtained discrete poles on the unit circle.
 pub struct PoleMap {
+    /// The figure's title.
     pub title: String,
+    /// The desired poles (re, im).
     pub desired: Vec<(f64, f64)>,
+    /// The obtained poles (re, im).
     pub obtained: Vec<(f64, f64)>,
+    /// The legend's text for the obtained poles.
     pub obtained_label: String,
 }
 
@@ -175,7 +224,7 @@ impl Figure for PoleMap {
         (800, 800)
     }
 
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), PlotError> {
         root.fill(&WHITE).map_err(e)?;
         let root = root.titled(&self.title, ("sans-serif", 24)).map_err(e)?;
         // Square axes that hold the unit circle and every pole.
@@ -244,7 +293,11 @@ impl Figure for PoleMap {
     }
 }
 
+/// The colours of the figures (matplotlib's first four).
 pub const BLUE: RGBColor = RGBColor(31, 119, 180);
+/// Orange.
 pub const ORANGE: RGBColor = RGBColor(255, 127, 14);
+/// Green.
 pub const GREEN: RGBColor = RGBColor(44, 160, 44);
+/// Red.
 pub const RED: RGBColor = RGBColor(214, 39, 40);

@@ -7,6 +7,89 @@
 use poise_ipc::StateSample;
 use std::io::{BufRead, Write};
 
+/// Why a CSV recording could not be read; every message names the file, and the line and
+/// column where there is one.
+#[derive(Debug, thiserror::Error)]
+pub enum CsvError {
+    /// No line at all.
+    #[error("{file}: empty file")]
+    Empty {
+        /// The file.
+        file: String,
+    },
+    /// Reading a line failed.
+    #[error("{file}:{line}: {source}")]
+    Read {
+        /// The file.
+        file: String,
+        /// The 1-based line.
+        line: usize,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The first line is not our header.
+    #[error("{file}:1: not a poise recording header (expected {})", header())]
+    Header {
+        /// The file.
+        file: String,
+    },
+    /// A row with another number of fields than the header.
+    #[error("{file}:{line}: {found} fields, the header has {header}")]
+    FieldCount {
+        /// The file.
+        file: String,
+        /// The 1-based line.
+        line: usize,
+        /// Fields in the row.
+        found: usize,
+        /// Fields in the header.
+        header: usize,
+    },
+    /// A column that must be a number is not.
+    #[error("{file}:{line}: column {column} is not a number: {value:?}")]
+    NotANumber {
+        /// The file.
+        file: String,
+        /// The 1-based line.
+        line: usize,
+        /// The column's name.
+        column: &'static str,
+        /// The text found.
+        value: String,
+    },
+    /// A column that must be an integer is not.
+    #[error("{file}:{line}: column {column} is not an integer: {value:?}")]
+    NotAnInteger {
+        /// The file.
+        file: String,
+        /// The 1-based line.
+        line: usize,
+        /// The column's name.
+        column: &'static str,
+        /// The text found.
+        value: String,
+    },
+    /// An integer outside its column's type.
+    #[error("{file}:{line}: column {column} = {value} is out of range")]
+    OutOfRange {
+        /// The file.
+        file: String,
+        /// The 1-based line.
+        line: usize,
+        /// The column's name.
+        column: &'static str,
+        /// The value found.
+        value: i128,
+    },
+    /// A header and nothing else.
+    #[error("{file}: a header but no samples")]
+    NoSamples {
+        /// The file.
+        file: String,
+    },
+}
+
 /// The header line's column names, in file order.
 pub const COLUMNS: [&str; 25] = [
     "millis",
@@ -79,7 +162,9 @@ pub fn write_row(out: &mut impl Write, s: &StateSample, k: &[f64; 4]) -> std::io
 
 /// A parsed CSV recording: the samples and, per sample, the K the file gives for it.
 pub struct CsvRecording {
+    /// Every sample, in file order.
     pub samples: Vec<StateSample>,
+    /// Per sample, the K columns (NaN where the recorder did not know K yet).
     pub k: Vec<[f64; 4]>,
 }
 
@@ -91,18 +176,23 @@ pub fn is_ours(first_line: &str) -> bool {
 }
 
 /// Parse a CSV recording; errors name the file, line and column.
-pub fn parse(reader: impl BufRead, name: &str) -> Result<CsvRecording, String> {
+///
+/// # Errors
+/// A [`CsvError`] naming the file, line and column.
+pub fn parse(reader: impl BufRead, name: &str) -> Result<CsvRecording, CsvError> {
+    let file = || name.to_string();
     let mut lines = reader.lines();
     let head = lines
         .next()
-        .ok_or_else(|| format!("{name}: empty file"))?
-        .map_err(|e| format!("{name}:1: {e}"))?;
+        .ok_or_else(|| CsvError::Empty { file: file() })?
+        .map_err(|source| CsvError::Read {
+            file: file(),
+            line: 1,
+            source,
+        })?;
     let cols: Vec<&str> = head.trim_end().split(',').collect();
     if cols.len() < COLUMNS.len() || cols[..COLUMNS.len()] != COLUMNS {
-        return Err(format!(
-            "{name}:1: not a poise recording header (expected {})",
-            header()
-        ));
+        return Err(CsvError::Header { file: file() });
     }
     let mut rec = CsvRecording {
         samples: Vec::new(),
@@ -110,43 +200,50 @@ pub fn parse(reader: impl BufRead, name: &str) -> Result<CsvRecording, String> {
     };
     for (i, line) in lines.enumerate() {
         let lineno = i + 2;
-        let line = line.map_err(|e| format!("{name}:{lineno}: {e}"))?;
+        let line = line.map_err(|source| CsvError::Read {
+            file: file(),
+            line: lineno,
+            source,
+        })?;
         if line.trim().is_empty() {
             continue;
         }
         let f: Vec<&str> = line.trim_end().split(',').collect();
         if f.len() != cols.len() {
-            return Err(format!(
-                "{name}:{lineno}: {} fields, the header has {}",
-                f.len(),
-                cols.len()
-            ));
+            return Err(CsvError::FieldCount {
+                file: file(),
+                line: lineno,
+                found: f.len(),
+                header: cols.len(),
+            });
         }
-        let float = |j: usize| -> Result<f64, String> {
-            f[j].parse::<f64>().map_err(|_| {
-                format!(
-                    "{name}:{lineno}: column {} is not a number: {:?}",
-                    COLUMNS[j], f[j]
-                )
+        let float = |j: usize| -> Result<f64, CsvError> {
+            f[j].parse::<f64>().map_err(|_| CsvError::NotANumber {
+                file: file(),
+                line: lineno,
+                column: COLUMNS[j],
+                value: f[j].to_string(),
             })
         };
-        let int = |j: usize| -> Result<i128, String> {
-            f[j].parse::<i128>().map_err(|_| {
-                format!(
-                    "{name}:{lineno}: column {} is not an integer: {:?}",
-                    COLUMNS[j], f[j]
-                )
+        let int = |j: usize| -> Result<i128, CsvError> {
+            f[j].parse::<i128>().map_err(|_| CsvError::NotAnInteger {
+                file: file(),
+                line: lineno,
+                column: COLUMNS[j],
+                value: f[j].to_string(),
             })
         };
-        let ranged = |j: usize, lo: i128, hi: i128| -> Result<i128, String> {
+        let ranged = |j: usize, lo: i128, hi: i128| -> Result<i128, CsvError> {
             let v = int(j)?;
             if (lo..=hi).contains(&v) {
                 Ok(v)
             } else {
-                Err(format!(
-                    "{name}:{lineno}: column {} = {v} is out of range",
-                    COLUMNS[j]
-                ))
+                Err(CsvError::OutOfRange {
+                    file: file(),
+                    line: lineno,
+                    column: COLUMNS[j],
+                    value: v,
+                })
             }
         };
         let s = StateSample {
@@ -169,7 +266,7 @@ pub fn parse(reader: impl BufRead, name: &str) -> Result<CsvRecording, String> {
         rec.k.push([float(21)?, float(22)?, float(23)?, float(24)?]);
     }
     if rec.samples.is_empty() {
-        return Err(format!("{name}: a header but no samples"));
+        return Err(CsvError::NoSamples { file: file() });
     }
     Ok(rec)
 }
@@ -243,20 +340,24 @@ mod tests {
 
     #[test]
     fn broken_files_name_line_and_column() {
-        let e = parse("a,b\n".as_bytes(), "t.csv").err().unwrap();
+        let e = parse("a,b\n".as_bytes(), "t.csv")
+            .err()
+            .unwrap()
+            .to_string();
         assert!(e.contains("t.csv:1: not a poise recording header"), "{e}");
         let mut text = format!("{}\n", header());
-        let e = parse(text.as_bytes(), "t.csv").err().unwrap();
+        let e = parse(text.as_bytes(), "t.csv").err().unwrap().to_string();
         assert!(e.contains("no samples"), "{e}");
         let mut row = Vec::new();
         write_row(&mut row, &sample(1), &[0.0; 4]).unwrap();
         let row = String::from_utf8(row).unwrap().replace(",12.5,", ",x,");
         text.push_str(&row);
-        let e = parse(text.as_bytes(), "t.csv").err().unwrap();
+        let e = parse(text.as_bytes(), "t.csv").err().unwrap().to_string();
         assert_eq!(e, "t.csv:2: column ref is not a number: \"x\"");
         let e = parse(format!("{}\n1,2\n", header()).as_bytes(), "t.csv")
             .err()
-            .unwrap();
+            .unwrap()
+            .to_string();
         assert!(e.contains("t.csv:2: 2 fields, the header has 25"), "{e}");
     }
 }

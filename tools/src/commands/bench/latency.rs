@@ -2,64 +2,11 @@
 //! default — simulated robot, LQR plugin, shared memory) run in real time for a while, its
 //! wake-up latency percentiles and overruns printed next to those of `cyclictest`
 //! (rt-tests) measured over the same seconds, when it is installed.
-//! `poise bench swap` (in `bench_swap.rs`): the latency of a gain swap.
 
-use clap::Subcommand;
 use poise_daemon::Config;
 use poise_daemon::daemon::{RunOptions, run as run_daemon};
 use serde_json::json;
 use std::process::{Command, Stdio};
-
-#[derive(Subcommand, Debug)]
-pub enum BenchCmd {
-    /// Wake-up latency of the real-time loop, next to cyclictest.
-    Loop {
-        /// Length of the run [s].
-        #[arg(long, default_value_t = 30.0)]
-        seconds: f64,
-        /// Loop rate [Hz].
-        #[arg(long, default_value_t = 100.0)]
-        rate: f64,
-        /// Do not run cyclictest alongside.
-        #[arg(long)]
-        no_cyclictest: bool,
-    },
-    /// Latency of a gain swap: request sent -> tick applied, and the CLI round trip.
-    /// Starts its own daemon (simulated robot, real time) unless --attach.
-    Swap {
-        /// Swaps over the control service.
-        #[arg(long, default_value_t = 1000)]
-        count: usize,
-        /// Swaps through the CLI (`poise gains set`, one process each); default: --count.
-        #[arg(long)]
-        cli_count: Option<usize>,
-        /// Swap the gains of the running daemon of --instance instead of starting one.
-        #[arg(long)]
-        attach: bool,
-    },
-    /// Wall time of lockstep experiments (embedded daemon, virtual clock).
-    Experiment {
-        /// Runs to time.
-        #[arg(long, default_value_t = 5)]
-        runs: u32,
-        /// Robot time per run [s].
-        #[arg(long, default_value_t = 40.0)]
-        seconds: f64,
-    },
-    /// CPU use of `poise record` against a real-time poised, and the loss-free rates.
-    Record {
-        /// Recording length per rate [s].
-        #[arg(long, default_value_t = 20.0)]
-        seconds: f64,
-        /// Loop rates to try [Hz].
-        #[arg(
-            long,
-            value_delimiter = ',',
-            default_value = "100,500,1000,2000,5000,10000"
-        )]
-        rates: Vec<f64>,
-    },
-}
 
 /// Latency figures of one run [µs].
 #[derive(Debug, Clone, Copy, serde::Serialize)]
@@ -126,35 +73,9 @@ pub fn parse_cyclictest(text: &str) -> Option<Figures> {
     Some(f)
 }
 
-pub fn run(t: &crate::client::Target, json_out: bool, cmd: BenchCmd) -> Result<(), String> {
-    let (seconds, rate, no_cyclictest) = match cmd {
-        BenchCmd::Loop {
-            seconds,
-            rate,
-            no_cyclictest,
-        } => (seconds, rate, no_cyclictest),
-        BenchCmd::Swap {
-            count,
-            cli_count,
-            attach,
-        } => {
-            return crate::bench_swap::run(
-                t,
-                json_out,
-                crate::bench_swap::SwapArgs {
-                    count,
-                    cli_count: cli_count.unwrap_or(count),
-                    attach,
-                },
-            );
-        }
-        BenchCmd::Experiment { runs, seconds } => {
-            return crate::bench_record::experiment(json_out, runs, seconds);
-        }
-        BenchCmd::Record { seconds, rates } => {
-            return crate::bench_record::record(json_out, seconds, &rates);
-        }
-    };
+/// `poise bench loop`: the loop's wake-up latency over `seconds` at `rate` Hz, next to
+/// cyclictest's unless `no_cyclictest`.
+pub fn run(json_out: bool, seconds: f64, rate: f64, no_cyclictest: bool) -> Result<(), String> {
     if !(seconds > 0.0 && rate > 0.0) {
         return Err("--seconds and --rate must be positive".into());
     }

@@ -1,0 +1,208 @@
+//! The argument grammar of `poise` and the dispatch of one command. Choice arguments are
+//! `clap::ValueEnum`s; a value outside the choices is reported as
+//! `--flag VALUE: expected a, b or c` with the ordinary failure status (1), like every other
+//! refusal, rather than clap's usage error (status 2).
+
+use crate::client::Target;
+use crate::commands::{bench, control, experiment, fakebot, record, report, sweep, tune, watch};
+use crate::error::CliError;
+use clap::error::{ContextKind, ContextValue, ErrorKind};
+use clap::{Parser, Subcommand};
+use std::ffi::OsString;
+
+/// `poise [--instance NAME] [--json] COMMAND …`
+#[derive(Parser, Debug)]
+#[command(
+    name = "poise",
+    version,
+    about = "Command line of the poise control daemon"
+)]
+pub struct Cli {
+    /// Daemon instance (service names are poise/<instance>/<topic>).
+    #[arg(long, global = true, default_value = "default")]
+    pub instance: String,
+    /// Machine-readable JSON output.
+    #[arg(long, global = true)]
+    pub json: bool,
+    /// The command.
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+/// The commands.
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// What the daemon runs with: armed, tick, controller, gains.
+    Status,
+    /// Show, set, revert or list the gains.
+    Gains {
+        /// What to do with the gains.
+        #[command(subcommand)]
+        cmd: control::GainsCmd,
+    },
+    /// List controller plugins or switch to one.
+    Controller {
+        /// What to do with the controller.
+        #[command(subcommand)]
+        cmd: control::ControllerCmd,
+    },
+    /// Let the supervisor drive the motors (only near upright).
+    Arm,
+    /// Motors off.
+    Disarm,
+    /// Set the wheel-angle reference r(t).
+    Reference {
+        /// The new reference.
+        #[command(subcommand)]
+        cmd: control::ReferenceCmd,
+    },
+    /// Live view of the state stream.
+    Watch(watch::WatchArgs),
+    /// Design gains from the model and print K with its closed-loop poles.
+    Tune {
+        /// The design method.
+        #[command(subcommand)]
+        cmd: tune::TuneCmd,
+    },
+    /// The Balboa emulated on a pseudo-terminal behind the wire protocol, with fault switches.
+    Fakebot(fakebot::FakebotArgs),
+    /// Record the state, gains and stats topics to CSV or MCAP.
+    Record(record::RecordArgs),
+    /// Run a scenario on the simulated robot, record it, print its metrics.
+    Experiment(experiment::ExperimentArgs),
+    /// Run an experiment over a parameter range on all cores; write a CSV.
+    Sweep(sweep::SweepArgs),
+    /// Metrics and plots of a recording, a sweep CSV or a tune dd result.
+    Report(report::ReportArgs),
+    /// Benchmarks.
+    Bench {
+        /// Which benchmark.
+        #[command(subcommand)]
+        cmd: bench::BenchCmd,
+    },
+}
+
+/// Why the arguments were not accepted.
+#[derive(Debug)]
+pub enum ParseFailure {
+    /// A choice argument got a value outside its choices: a refusal like any other
+    /// (exit status 1, and a JSON line with `--json`).
+    Choice {
+        /// `--flag VALUE: expected a, b or c`.
+        message: String,
+        /// `--json` was given.
+        json: bool,
+    },
+    /// Anything else (usage, `--help`, `--version`): clap prints it and exits.
+    Clap(clap::Error),
+}
+
+/// Options that only a lockstep experiment takes: a bad value names `--lockstep` too.
+const LOCKSTEP_ONLY: [&str; 2] = ["--plant", "--estimate"];
+
+/// Parse the command line.
+///
+/// # Errors
+/// [`ParseFailure::Choice`] for a value outside a choice argument's choices, otherwise
+/// clap's error.
+pub fn parse<I, T>(args: I) -> Result<Cli, ParseFailure>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
+    Cli::try_parse_from(&args).map_err(|e| match choice_message(&e) {
+        Some(message) => ParseFailure::Choice {
+            message,
+            json: args.iter().any(|a| a == "--json"),
+        },
+        None => ParseFailure::Clap(e),
+    })
+}
+
+/// `--flag VALUE: expected a, b or c` for a value outside a `ValueEnum`'s choices.
+fn choice_message(e: &clap::Error) -> Option<String> {
+    if e.kind() != ErrorKind::InvalidValue {
+        return None;
+    }
+    let flag = match e.get(ContextKind::InvalidArg)? {
+        // "--format <FORMAT>": the flag alone.
+        ContextValue::String(s) => s.split_whitespace().next()?.to_string(),
+        _ => return None,
+    };
+    let value = match e.get(ContextKind::InvalidValue)? {
+        ContextValue::String(s) => s.clone(),
+        _ => return None,
+    };
+    let choices = match e.get(ContextKind::ValidValue)? {
+        ContextValue::Strings(v) if !v.is_empty() => v.clone(),
+        _ => return None,
+    };
+    let expected = match choices.split_last() {
+        Some((last, [])) => last.clone(),
+        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+        None => return None,
+    };
+    let note = if LOCKSTEP_ONLY.contains(&flag.as_str()) {
+        " (a simulation setting of --lockstep)"
+    } else {
+        ""
+    };
+    Some(format!("{flag} {value}: expected {expected}{note}"))
+}
+
+/// Run one parsed command line.
+///
+/// # Errors
+/// Whatever the command refuses, with a message that names the flag, file or value.
+pub fn run(cli: Cli) -> Result<(), CliError> {
+    let target = Target::new(&cli.instance);
+    let json = cli.json;
+    match cli.cmd {
+        Cmd::Status => control::status(&target, json),
+        Cmd::Gains { cmd } => control::gains(&target, json, cmd),
+        Cmd::Controller { cmd } => control::controller(&target, json, cmd),
+        Cmd::Arm => control::arm(&target, json, true),
+        Cmd::Disarm => control::arm(&target, json, false),
+        Cmd::Reference { cmd } => control::reference(&target, json, cmd),
+        Cmd::Watch(a) => watch::run(&target, json, a),
+        Cmd::Tune { cmd } => tune::run(&target, json, cmd),
+        Cmd::Fakebot(a) => fakebot::run(a),
+        Cmd::Record(a) => record::run(&target, json, a),
+        Cmd::Experiment(a) => experiment::run(&target, json, a),
+        Cmd::Sweep(a) => sweep::run(json, a),
+        Cmd::Report(a) => report::run(json, a),
+        Cmd::Bench { cmd } => bench::run(&target, json, cmd),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refusal(args: &[&str]) -> String {
+        let mut all = vec!["poise"];
+        all.extend_from_slice(args);
+        match parse(all) {
+            Err(ParseFailure::Choice { message, .. }) => message,
+            other => panic!("{args:?}: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_bad_choice_is_named_with_its_flag_and_the_choices() {
+        assert_eq!(
+            refusal(&["record", "--out", "x.csv", "--format", "xml"]),
+            "--format xml: expected csv or mcap"
+        );
+        let m = refusal(&["experiment", "--controller", "lqr", "--plant", "1"]);
+        assert!(
+            m.starts_with("--plant 1: expected linear or nonlinear") && m.contains("--lockstep"),
+            "{m}"
+        );
+        assert!(matches!(
+            parse(["poise", "experiment", "--duration", "x"]),
+            Err(ParseFailure::Clap(_))
+        ));
+    }
+}

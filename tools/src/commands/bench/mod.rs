@@ -1,0 +1,93 @@
+//! `poise bench`: the benchmarks — wake-up latency of the loop next to cyclictest
+//! ([`latency`]), the latency of a gain swap ([`swap`]), and the wall time of lockstep
+//! experiments and the recorder's cost ([`record`]).
+
+pub mod latency;
+pub mod record;
+pub mod swap;
+
+use crate::client::Target;
+use crate::error::CliError;
+use clap::Subcommand;
+
+/// The benchmarks.
+#[derive(Subcommand, Debug)]
+pub enum BenchCmd {
+    /// Wake-up latency of the real-time loop, next to cyclictest.
+    Loop {
+        /// Length of the run [s].
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
+        /// Loop rate [Hz].
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+        /// Do not run cyclictest alongside.
+        #[arg(long)]
+        no_cyclictest: bool,
+    },
+    /// Latency of a gain swap: request sent -> tick applied, and the CLI round trip.
+    /// Starts its own daemon (simulated robot, real time) unless --attach.
+    Swap {
+        /// Swaps over the control service.
+        #[arg(long, default_value_t = 1000)]
+        count: usize,
+        /// Swaps through the CLI (`poise gains set`, one process each); default: --count.
+        #[arg(long)]
+        cli_count: Option<usize>,
+        /// Swap the gains of the running daemon of --instance instead of starting one.
+        #[arg(long)]
+        attach: bool,
+    },
+    /// Wall time of lockstep experiments (embedded daemon, virtual clock).
+    Experiment {
+        /// Runs to time.
+        #[arg(long, default_value_t = 5)]
+        runs: u32,
+        /// Robot time per run [s].
+        #[arg(long, default_value_t = 40.0)]
+        seconds: f64,
+    },
+    /// CPU use of `poise record` against a real-time poised, and the loss-free rates.
+    Record {
+        /// Recording length per rate [s].
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// Loop rates to try [Hz].
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "100,500,1000,2000,5000,10000"
+        )]
+        rates: Vec<f64>,
+    },
+}
+
+/// Run one benchmark.
+///
+/// # Errors
+/// Bad arguments, or a run that failed (its message says which).
+pub fn run(t: &Target, json_out: bool, cmd: BenchCmd) -> Result<(), CliError> {
+    match cmd {
+        BenchCmd::Loop {
+            seconds,
+            rate,
+            no_cyclictest,
+        } => latency::run(json_out, seconds, rate, no_cyclictest)?,
+        BenchCmd::Swap {
+            count,
+            cli_count,
+            attach,
+        } => swap::run(
+            t,
+            json_out,
+            swap::SwapArgs {
+                count,
+                cli_count: cli_count.unwrap_or(count),
+                attach,
+            },
+        )?,
+        BenchCmd::Experiment { runs, seconds } => record::experiment(json_out, runs, seconds)?,
+        BenchCmd::Record { seconds, rates } => record::record(json_out, seconds, &rates)?,
+    }
+    Ok(())
+}

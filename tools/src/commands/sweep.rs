@@ -1,0 +1,193 @@
+//! `poise sweep`: one lockstep experiment per value of a parameter (a plugin parameter such
+//! as the Bessel/ITAE settling time `ts` or the LQR `cost_factor`, or the noise level
+//! `noise_deg`, `process_noise_deg`), on all cores, with a progress bar on stderr; the results go to a CSV that
+//! `poise report` reads back (table, metric curves).
+
+use crate::analysis::sweep_table::{Row, Table, print_table, table_json, write_csv};
+use crate::commands::experiment::{ExperimentArgs, run_lockstep};
+use crate::error::CliError;
+use clap::Args;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// `poise sweep --vary NAME=FROM:TO:COUNT --csv FILE [experiment options]`.
+#[derive(Args, Debug)]
+pub struct SweepArgs {
+    /// NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10 (a plugin parameter, or noise_deg, process_noise_deg, excite_v).
+    #[arg(long)]
+    pub vary: String,
+    /// Runs per value, with seeds seed, seed+1, …
+    #[arg(long, default_value_t = 1)]
+    pub repeats: u32,
+    /// Parallel runs (default: the number of cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// The sweep's CSV.
+    #[arg(long)]
+    pub csv: PathBuf,
+    /// The experiment run at each value.
+    #[command(flatten)]
+    pub exp: ExperimentArgs,
+}
+
+/// Parse NAME=FROM:TO:COUNT into the name and the COUNT evenly spaced values.
+pub fn parse_vary(text: &str) -> Result<(String, Vec<f64>), String> {
+    let bad = || format!("--vary {text:?}: expected NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10");
+    let (name, range) = text.split_once('=').ok_or_else(bad)?;
+    let parts: Vec<&str> = range.split(':').collect();
+    if name.trim().is_empty() || parts.len() != 3 {
+        return Err(bad());
+    }
+    let from: f64 = parts[0].trim().parse().map_err(|_| bad())?;
+    let to: f64 = parts[1].trim().parse().map_err(|_| bad())?;
+    let count: usize = parts[2].trim().parse().map_err(|_| bad())?;
+    if !(from.is_finite() && to.is_finite()) || count == 0 || (count == 1 && from != to) {
+        return Err(format!(
+            "--vary {text:?}: FROM and TO must be finite and COUNT at least 1 (1 only when FROM = TO)"
+        ));
+    }
+    if count > 10_000 {
+        return Err(format!("--vary {text:?}: at most 10000 values"));
+    }
+    let values = (0..count)
+        .map(|i| {
+            if count == 1 {
+                from
+            } else {
+                from + (to - from) * i as f64 / (count - 1) as f64
+            }
+        })
+        .collect();
+    Ok((name.trim().to_string(), values))
+}
+
+/// The experiment for one value of the swept parameter.
+fn with_value(base: &ExperimentArgs, name: &str, value: f64, seed: u64) -> ExperimentArgs {
+    let mut a = base.clone();
+    a.lockstep = true;
+    a.out = None;
+    a.seed = Some(seed);
+    match name {
+        "noise_deg" => a.noise_deg = Some(value),
+        "process_noise_deg" => a.process_noise_deg = Some(value),
+        "pitch_offset_deg" => a.pitch_offset_deg = Some(value),
+        "excite_v" => a.excite_v = Some(value),
+        param => {
+            a.params
+                .retain(|p| p.split_once('=').is_none_or(|(k, _)| k.trim() != param));
+            a.params.push(format!("{param}={value}"));
+        }
+    }
+    a
+}
+
+/// Run the sweep, write its CSV and print its table.
+///
+/// # Errors
+/// Bad arguments, a failed run (named by its value and seed), or an unwritable CSV.
+pub fn run(json_out: bool, a: SweepArgs) -> Result<(), CliError> {
+    let (name, values) = parse_vary(&a.vary)?;
+    if a.repeats == 0 {
+        return Err("--repeats 0: at least one run per value".into());
+    }
+    let seed0 = a.exp.seed.unwrap_or(1);
+    let jobs: Vec<(f64, u64)> = values
+        .iter()
+        .flat_map(|&v| (0..a.repeats as u64).map(move |r| (v, seed0 + r)))
+        .collect();
+    // Check the arguments once before fanning out, so a typo fails at once.
+    crate::commands::experiment::lockstep_config(
+        &with_value(&a.exp, &name, values[0], seed0),
+        Path::new("/nonexistent"),
+    )?;
+    let threads = a
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .clamp(1, jobs.len());
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<Row, CliError>>>> =
+        Mutex::new((0..jobs.len()).map(|_| None).collect());
+    let tty = std::io::stderr().is_terminal();
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(value, seed)) = jobs.get(i) else {
+                        break;
+                    };
+                    let r = run_lockstep(&with_value(&a.exp, &name, value, seed)).map(|o| Row {
+                        value,
+                        seed,
+                        metrics: o.metrics,
+                        fell: o.fell,
+                    });
+                    results.lock().expect("no panics hold it")[i] = Some(r);
+                    let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+                    progress(n, jobs.len(), tty);
+                }
+            });
+        }
+    });
+    if tty {
+        eprintln!();
+    }
+    let mut rows = Vec::with_capacity(jobs.len());
+    for (r, &(value, seed)) in results
+        .into_inner()
+        .expect("threads joined")
+        .into_iter()
+        .zip(&jobs)
+    {
+        match r.expect("every job ran") {
+            Ok(row) => rows.push(row),
+            Err(e) => return Err(format!("{name} = {value}, seed {seed}: {e}").into()),
+        }
+    }
+    let table = Table { param: name, rows };
+    write_csv(&a.csv, &table)?;
+    if json_out {
+        println!("{}", table_json(&table));
+    } else {
+        print_table(&table);
+        println!("sweep written to {}", a.csv.display());
+    }
+    Ok(())
+}
+
+fn progress(done: usize, total: usize, tty: bool) {
+    const WIDTH: usize = 30;
+    let filled = done * WIDTH / total.max(1);
+    let bar = format!(
+        "[{}{}] {done}/{total} runs",
+        "#".repeat(filled),
+        ".".repeat(WIDTH - filled)
+    );
+    if tty {
+        eprint!("\r\x1b[2Kpoise sweep {bar}");
+    } else {
+        eprintln!("poise sweep {bar}");
+    }
+    let _ = std::io::stderr().flush();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vary_parses_and_rejects() {
+        let (n, v) = parse_vary("ts=0.3:1.2:10").unwrap();
+        assert_eq!(n, "ts");
+        assert_eq!(v.len(), 10);
+        assert!((v[0] - 0.3).abs() < 1e-12 && (v[9] - 1.2).abs() < 1e-12);
+        assert!((v[1] - 0.4).abs() < 1e-12);
+        assert_eq!(parse_vary("noise_deg=0.5:0.5:1").unwrap().1, vec![0.5]);
+        for bad in ["ts", "ts=1:2", "=1:2:3", "ts=a:2:3", "ts=1:2:0", "ts=1:2:1"] {
+            assert!(parse_vary(bad).is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,77 @@
+//! The one error type of the commands. The libraries below them (formats, analysis,
+//! `poise-control`, `poise-ipc`, `poise-plugin`) have their own typed errors; a command
+//! adds what it knows (which flag, which daemon) and hands one of these to `main`.
+
+use crate::analysis::metrics::MetricsError;
+use crate::analysis::plot::PlotError;
+use crate::analysis::sweep_table::SweepCsvError;
+use crate::formats::csv::CsvError;
+use crate::formats::mcap::McapError;
+use crate::formats::recording::RecordingError;
+use poise_plugin::ParamError;
+
+/// Why a command failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// A CSV recording could not be read.
+    #[error(transparent)]
+    Csv(#[from] CsvError),
+    /// An MCAP recording could not be written or read.
+    #[error(transparent)]
+    Mcap(#[from] McapError),
+    /// A recording of any format could not be read.
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
+    /// A sweep CSV could not be written or read.
+    #[error(transparent)]
+    Sweep(#[from] SweepCsvError),
+    /// Metrics could not be computed over the window.
+    #[error(transparent)]
+    Metrics(#[from] MetricsError),
+    /// A plot could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    /// A `--param KEY=VALUE` is not a pair.
+    #[error("--param {item:?}: expected KEY=VALUE, e.g. ts=0.6")]
+    Param {
+        /// The item as given.
+        item: String,
+        /// What the shared parser said.
+        #[source]
+        source: ParamError,
+    },
+    /// A computation of `poise-control` refused its input.
+    #[error(transparent)]
+    Control(#[from] poise_control::ControlError),
+    /// A request could not be built (a value the message format cannot carry).
+    #[error(transparent)]
+    Request(#[from] poise_ipc::IpcError),
+    /// Writing the output failed.
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    /// The daemon refused, and the refusal has already been printed as JSON on stdout.
+    #[error("{0}")]
+    Printed(String),
+    /// Any other refusal, said in full.
+    #[error("{0}")]
+    Message(String),
+}
+
+impl CliError {
+    /// True when the failure has already been printed (as JSON on stdout).
+    pub fn is_printed(&self) -> bool {
+        matches!(self, CliError::Printed(_))
+    }
+}
+
+impl From<String> for CliError {
+    fn from(message: String) -> Self {
+        CliError::Message(message)
+    }
+}
+
+impl From<&str> for CliError {
+    fn from(message: &str) -> Self {
+        CliError::Message(message.to_string())
+    }
+}

@@ -1,0 +1,23 @@
+//! `poise_tools`: everything the `poise` command line does, as a library, so the binary is
+//! a thin `main` and each piece can be tested and reused on its own. The CLI talks to a
+//! running daemon only through shared memory (`poise-ipc`): it never links the daemon.
+//!
+//! The modules form layers, each using only those below it:
+//! - [`cli`]: the argument grammar (clap) and the dispatch of one command;
+//! - [`commands`]: one module per command (status, gains, controller, arm, reference,
+//!   watch, record, tune, experiment, sweep, report, fakebot, bench);
+//! - [`analysis`]: the reference work's metrics tables, sweep tables and plots;
+//! - [`formats`]: the recording formats (our CSV and MCAP) and the reader that takes any
+//!   recording, the reference firmware's logs included;
+//! - [`client`]: which daemon instance and iceoryx2 configuration, and control requests;
+//! - [`error`]: the one error type the commands return.
+
+pub mod analysis;
+pub mod cli;
+pub mod client;
+pub mod commands;
+pub mod error;
+pub mod formats;
+
+pub use cli::Cli;
+pub use error::CliError;
