@@ -7,9 +7,12 @@ use std::time::Duration;
 /// How long a control request waits for its reply.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(3);
 
+/// The daemon a command talks to.
 #[derive(Debug, Clone)]
 pub struct Target {
+    /// Its instance name (service names are `poise/<instance>/<topic>`).
     pub instance: String,
+    /// The iceoryx2 configuration it runs under.
     pub ipc: IpcConfig,
 }
 
@@ -38,6 +41,7 @@ impl Target {
         }
     }
 
+    /// An iceoryx2 node named `name` under the target's configuration.
     pub fn node(&self, name: &str) -> Result<IpcNode, String> {
         self.ipc
             .open_node(name)
@@ -53,6 +57,7 @@ pub struct Control {
 }
 
 impl Control {
+    /// Connect to the control service of `t`, waiting up to 1.5 s for the daemon.
     pub fn connect(t: &Target) -> Result<Control, String> {
         let node = t.node(&format!("poise-cli-{}", std::process::id()))?;
         let client = node

@@ -12,6 +12,12 @@
 //! - [`client`]: which daemon instance and iceoryx2 configuration, and control requests;
 //! - [`error`]: the one error type the commands return.
 
+#![deny(missing_docs)]
+// The doc comments of the argument structs are also clap's `--help` text, where a unit in
+// brackets ("[s]", "[Hz]") and a placeholder ("poise/<instance>/<topic>") are what a reader
+// of `--help` expects; rustdoc would take them for a link and an HTML tag.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
+
 pub mod analysis;
 pub mod cli;
 pub mod client;

@@ -30,6 +30,7 @@ use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+/// `poise fakebot [--link PATH] [--truth FILE] …`
 #[derive(clap::Args, Debug)]
 pub struct FakebotArgs {
     /// Keep a symlink here pointing at the current pty.
@@ -65,8 +66,9 @@ pub struct FakebotArgs {
     duration: Option<f64>,
 }
 
-/// Raw LSB of the IMU fields (PROTOCOL.md): gyro 35 m°/s, accelerometer 0.061 mg.
+/// Raw LSB of the IMU's gyro field (PROTOCOL.md): 35 m°/s.
 pub const GYRO_DPS_PER_LSB: f64 = 0.035;
+/// Raw LSB of the IMU's accelerometer fields (PROTOCOL.md): 0.061 mg.
 pub const ACCEL_G_PER_LSB: f64 = 0.061e-3;
 const PERIOD: Duration = Duration::from_millis(10);
 const COMMAND_TIMEOUT: Duration = Duration::from_millis(50);

@@ -11,11 +11,17 @@ use std::process::{Command, Stdio};
 /// Latency figures of one run [µs].
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct Figures {
+    /// Latencies measured.
     pub samples: u64,
+    /// Median.
     pub p50_us: f64,
+    /// 99th percentile.
     pub p99_us: f64,
+    /// 99.9th percentile.
     pub p999_us: f64,
+    /// Worst.
     pub max_us: f64,
+    /// Missed deadlines, where known.
     pub overruns: Option<u64>,
 }
 

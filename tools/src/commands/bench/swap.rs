@@ -21,8 +21,11 @@ use std::time::{Duration, Instant};
 /// What to measure and against which daemon.
 #[derive(Debug, Clone)]
 pub struct SwapArgs {
+    /// Swaps over the control service.
     pub count: usize,
+    /// Swaps through the CLI.
     pub cli_count: usize,
+    /// Use the running daemon of the target instead of starting one.
     pub attach: bool,
 }
 
@@ -282,6 +285,7 @@ fn cli_round_trips(
     Ok(out)
 }
 
+/// Measure and print the swap latencies.
 pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), String> {
     if a.count == 0 {
         return Err("--count must be at least 1".into());
