@@ -100,9 +100,35 @@ pub enum StateSource {
     True,
 }
 
-/// Parse `--prefilter` (everything but `compensated`). Not a `ValueEnum`: `motor` and
-/// `coulomb` take their constants after a colon.
-pub fn parse_prefilter(text: &str) -> Result<Prefilter, CliError> {
+/// The kind of a `--prefilter`, the word before any `:` constants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PrefilterKind {
+    /// u as logged.
+    None,
+    /// u − b·φ̇ − c·sgn(φ̇), `motor[:B:C]`.
+    Motor,
+    /// u − c·sgn(u), `coulomb[:C]`.
+    Coulomb,
+    /// u − u_raw − K·(x − x_ref), from our recordings.
+    Compensated,
+}
+
+/// What `--prefilter` asks for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PrefilterChoice {
+    /// A prefilter of `poise-control`.
+    Filter(Prefilter),
+    /// The controller's own compensation, taken out sample by sample.
+    Compensated,
+}
+
+/// Parse `--prefilter`: a [`PrefilterKind`], with its constants after a colon for `motor`
+/// and `coulomb` (so not a plain `ValueEnum` argument).
+///
+/// # Errors
+/// An unknown kind, the wrong number of constants, or a constant that is not a
+/// non-negative number; the message names the text.
+pub fn parse_prefilter(text: &str) -> Result<PrefilterChoice, CliError> {
     let p = BalboaParams::default();
     let parts: Vec<&str> = text.split(':').map(str::trim).collect();
     let num = |s: &str, what: &str| -> Result<f64, CliError> {
@@ -115,19 +141,24 @@ pub fn parse_prefilter(text: &str) -> Result<Prefilter, CliError> {
                 ))
             })
     };
-    match parts.as_slice() {
-        ["none"] => Ok(Prefilter::None),
-        ["motor"] => Ok(Prefilter::motor_model(&p)),
-        ["motor", b, c] => Ok(Prefilter::MotorModel {
+    let kind = PrefilterKind::from_str(parts[0], false).ok();
+    let filter = match (kind, &parts[1..]) {
+        (Some(PrefilterKind::Compensated), []) => return Ok(PrefilterChoice::Compensated),
+        (Some(PrefilterKind::None), []) => Prefilter::None,
+        (Some(PrefilterKind::Motor), []) => Prefilter::motor_model(&p),
+        (Some(PrefilterKind::Motor), [b, c]) => Prefilter::MotorModel {
             b_v_per_radps: num(b, "b")?,
             c_v: num(c, "c")?,
-        }),
-        ["coulomb"] => Ok(Prefilter::coulomb_on_input(&p)),
-        ["coulomb", c] => Ok(Prefilter::CoulombOnInput { c_v: num(c, "c")? }),
-        _ => Err(CliError::Message(format!(
-            "--prefilter {text:?}: expected none, motor, motor:B:C, coulomb or coulomb:C"
-        ))),
-    }
+        },
+        (Some(PrefilterKind::Coulomb), []) => Prefilter::coulomb_on_input(&p),
+        (Some(PrefilterKind::Coulomb), [c]) => Prefilter::CoulombOnInput { c_v: num(c, "c")? },
+        _ => {
+            return Err(CliError::Message(format!(
+                "--prefilter {text:?}: expected none, motor, motor:B:C, coulomb or coulomb:C"
+            )));
+        }
+    };
+    Ok(PrefilterChoice::Filter(filter))
 }
 
 /// How a prefilter is named in the output.
@@ -279,8 +310,10 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
         }
     }
     let choice = match a.prefilter.as_deref() {
-        Some("compensated") => None,
-        Some(t) => Some(parse_prefilter(t)?),
+        Some(t) => match parse_prefilter(t)? {
+            PrefilterChoice::Filter(f) => Some(f),
+            PrefilterChoice::Compensated => None,
+        },
         None if rec.format == Format::Firmware => {
             Some(Prefilter::coulomb_on_input(&BalboaParams::default()))
         }
@@ -497,4 +530,41 @@ pub fn run(t: &Target, json_out: bool, a: DdArgs) -> Result<(), CliError> {
         println!("{v}");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prefilters_parse_with_their_constants_and_bad_ones_are_named() {
+        assert_eq!(
+            parse_prefilter("compensated").unwrap(),
+            PrefilterChoice::Compensated
+        );
+        assert_eq!(
+            parse_prefilter("none").unwrap(),
+            PrefilterChoice::Filter(Prefilter::None)
+        );
+        assert_eq!(
+            parse_prefilter("motor:0.2:0.5").unwrap(),
+            PrefilterChoice::Filter(Prefilter::MotorModel {
+                b_v_per_radps: 0.2,
+                c_v: 0.5
+            })
+        );
+        assert_eq!(
+            parse_prefilter("coulomb:0.4").unwrap(),
+            PrefilterChoice::Filter(Prefilter::CoulombOnInput { c_v: 0.4 })
+        );
+        for bad in ["magic", "motor:1", "coulomb:1:2", "compensated:1", "none:"] {
+            let e = parse_prefilter(bad).unwrap_err().to_string();
+            assert!(
+                e.starts_with(&format!("--prefilter {bad:?}: expected none")),
+                "{e}"
+            );
+        }
+        let e = parse_prefilter("coulomb:-1").unwrap_err().to_string();
+        assert!(e.contains("c \"-1\" is not a non-negative number"), "{e}");
+    }
 }
