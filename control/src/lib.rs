@@ -64,7 +64,7 @@ pub use integral::{
     augment_integral, augment_integral_discrete, c2d_integral, dlqi, lqi, place_integral,
     place_integral_discrete,
 };
-pub use log::{FirmwareLog, LogError, parse_log, read_log};
+pub use log::{FirmwareLog, LogError, LogErrorKind, parse_log, read_log};
 pub use lqr::{Lqr, Riccati, care, dare, dlqr, dlqr_cost_factor, lqr, lqr_cost_factor};
 pub use metrics::{Metrics, Window, metrics};
 pub use model::{BalboaParams, DiscreteStateSpace, StateSpace, balboa_reference};

@@ -2,72 +2,25 @@
 //! simulated robot, LQR plugin, shared memory) run in real time for a while, its
 //! wake-up latency percentiles and overruns printed next to those of `cyclictest`
 //! (rt-tests) measured over the same seconds, when it is installed.
-//! `poise bench swap` (in `bench_swap.rs`): the latency of a gain swap.
 
-use clap::Subcommand;
 use poise_engine::Config;
 use serde_json::json;
 use std::process::{Command, Stdio};
 
-#[derive(Subcommand, Debug)]
-pub enum BenchCmd {
-    /// Wake-up latency of the real-time loop, next to cyclictest.
-    Loop {
-        /// Length of the run [s].
-        #[arg(long, default_value_t = 30.0)]
-        seconds: f64,
-        /// Loop rate [Hz].
-        #[arg(long, default_value_t = 100.0)]
-        rate: f64,
-        /// Do not run cyclictest alongside.
-        #[arg(long)]
-        no_cyclictest: bool,
-    },
-    /// Latency of a gain swap: request sent -> tick applied, and the CLI round trip.
-    /// Starts its own daemon (simulated robot, real time) unless --attach.
-    Swap {
-        /// Swaps over the control service.
-        #[arg(long, default_value_t = 1000)]
-        count: usize,
-        /// Swaps through the CLI (`poise gains set`, one process each); default: --count.
-        #[arg(long)]
-        cli_count: Option<usize>,
-        /// Swap the gains of the running daemon of --instance instead of starting one.
-        #[arg(long)]
-        attach: bool,
-    },
-    /// Wall time of lockstep experiments (embedded daemon, virtual clock).
-    Experiment {
-        /// Runs to time.
-        #[arg(long, default_value_t = 5)]
-        runs: u32,
-        /// Robot time per run [s].
-        #[arg(long, default_value_t = 40.0)]
-        seconds: f64,
-    },
-    /// CPU use of `poise record` against a real-time poised, and the loss-free rates.
-    Record {
-        /// Recording length per rate [s].
-        #[arg(long, default_value_t = 20.0)]
-        seconds: f64,
-        /// Loop rates to try [Hz].
-        #[arg(
-            long,
-            value_delimiter = ',',
-            default_value = "100,500,1000,2000,5000,10000"
-        )]
-        rates: Vec<f64>,
-    },
-}
-
 /// Latency figures of one run [µs].
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct Figures {
+    /// Latencies measured.
     pub samples: u64,
+    /// Median.
     pub p50_us: f64,
+    /// 99th percentile.
     pub p99_us: f64,
+    /// 99.9th percentile.
     pub p999_us: f64,
+    /// Worst.
     pub max_us: f64,
+    /// Missed deadlines, where known.
     pub overruns: Option<u64>,
 }
 
@@ -125,35 +78,14 @@ pub fn parse_cyclictest(text: &str) -> Option<Figures> {
     Some(f)
 }
 
-pub fn run(t: &crate::client::Target, json_out: bool, cmd: BenchCmd) -> Result<(), String> {
-    let (seconds, rate, no_cyclictest) = match cmd {
-        BenchCmd::Loop {
-            seconds,
-            rate,
-            no_cyclictest,
-        } => (seconds, rate, no_cyclictest),
-        BenchCmd::Swap {
-            count,
-            cli_count,
-            attach,
-        } => {
-            return crate::bench_swap::run(
-                t,
-                json_out,
-                crate::bench_swap::SwapArgs {
-                    count,
-                    cli_count: cli_count.unwrap_or(count),
-                    attach,
-                },
-            );
-        }
-        BenchCmd::Experiment { runs, seconds } => {
-            return crate::bench_record::experiment(json_out, runs, seconds);
-        }
-        BenchCmd::Record { seconds, rates } => {
-            return crate::bench_record::record(json_out, seconds, &rates);
-        }
-    };
+/// `poise bench loop`: the loop's wake-up latency over `seconds` at `rate` Hz, next to
+/// cyclictest's unless `no_cyclictest`.
+pub fn run(
+    json_out: bool,
+    seconds: f64,
+    rate: f64,
+    no_cyclictest: bool,
+) -> Result<(), crate::error::CliError> {
     if !(seconds > 0.0 && rate > 0.0) {
         return Err("--seconds and --rate must be positive".into());
     }
@@ -195,7 +127,7 @@ pub fn run(t: &crate::client::Target, json_out: bool, cmd: BenchCmd) -> Result<(
         cfg.instance, cfg.ipc.prefix, cfg.ipc.root
     );
     std::fs::write(&cfg_path, text).map_err(|e| format!("{}: {e}", cfg_path.display()))?;
-    let out = Command::new(crate::bench_record::poised_path()?)
+    let out = Command::new(super::record::poised_path()?)
         .arg("--config")
         .arg(&cfg_path)
         .args(["--quiet", "--bench", &seconds.to_string()])
@@ -207,7 +139,7 @@ pub fn run(t: &crate::client::Target, json_out: bool, cmd: BenchCmd) -> Result<(
     let _ = std::fs::remove_dir_all(&root);
     let out = out?;
     if !out.status.success() {
-        return Err(format!("poised --bench failed ({})", out.status));
+        return Err(format!("poised --bench failed ({})", out.status).into());
     }
     let b: serde_json::Value = String::from_utf8_lossy(&out.stdout)
         .lines()

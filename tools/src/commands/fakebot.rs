@@ -14,6 +14,7 @@
 //! a pulled cable), `reopen` (a new pty, relinked), `upright` (put the robot back at rest),
 //! `quit`.
 
+use crate::error::CliError;
 use poise_control::sim::{SimConfig, SimulatedRobot};
 use poise_protocol::{
     Command, Deframer, Frame, Hello, MAX_ENCODED, Payload, Sensor, SeqCheck, SeqTracker, cmd_flags,
@@ -29,6 +30,7 @@ use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+/// `poise fakebot [--link PATH] [--truth FILE] …`
 #[derive(clap::Args, Debug)]
 pub struct FakebotArgs {
     /// Keep a symlink here pointing at the current pty.
@@ -64,8 +66,9 @@ pub struct FakebotArgs {
     duration: Option<f64>,
 }
 
-/// Raw LSB of the IMU fields (PROTOCOL.md): gyro 35 m°/s, accelerometer 0.061 mg.
+/// Raw LSB of the IMU's gyro field (PROTOCOL.md): 35 m°/s.
 pub const GYRO_DPS_PER_LSB: f64 = 0.035;
+/// Raw LSB of the IMU's accelerometer fields (PROTOCOL.md): 0.061 mg.
 pub const ACCEL_G_PER_LSB: f64 = 0.061e-3;
 const PERIOD: Duration = Duration::from_millis(10);
 const COMMAND_TIMEOUT: Duration = Duration::from_millis(50);
@@ -180,7 +183,11 @@ fn sat_i16(v: f64) -> i16 {
     v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
 }
 
-pub fn run(args: FakebotArgs) -> Result<(), String> {
+/// Run the fake robot until its control input closes (or `--seconds`).
+///
+/// # Errors
+/// Bad options, or a pseudo-terminal that cannot be opened.
+pub fn run(args: FakebotArgs) -> Result<(), CliError> {
     let cfg = SimConfig {
         seed: args.seed,
         theta0_deg: args.theta0_deg,
@@ -197,7 +204,7 @@ pub fn run(args: FakebotArgs) -> Result<(), String> {
         ("--corrupt-prob", args.corrupt_prob),
     ] {
         if !(0.0..=1.0).contains(&p) {
-            return Err(format!("{name} = {p}: must be a probability in [0, 1]"));
+            return Err(format!("{name} = {p}: must be a probability in [0, 1]").into());
         }
     }
     let mut truth = match &args.truth {

@@ -6,7 +6,7 @@
 //! full CLI round trip (spawning `poise gains set … --json` and waiting for it to exit).
 //! Requests go out at a random phase of the tick, so the figures cover every phase.
 
-use crate::bench::{Figures, percentiles};
+use super::latency::{Figures, percentiles};
 use crate::client::Target;
 use poise_control::BalboaParams;
 use poise_control::design::{Method, Spec, design};
@@ -21,8 +21,11 @@ use std::time::{Duration, Instant};
 /// What to measure and against which daemon.
 #[derive(Debug, Clone)]
 pub struct SwapArgs {
+    /// Swaps over the control service.
     pub count: usize,
+    /// Swaps through the CLI.
     pub cli_count: usize,
+    /// Use the running daemon of the target instead of starting one.
     pub attach: bool,
 }
 
@@ -282,6 +285,7 @@ fn cli_round_trips(
     Ok(out)
 }
 
+/// Measure and print the swap latencies.
 pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), String> {
     if a.count == 0 {
         return Err("--count must be at least 1".into());
