@@ -11,45 +11,124 @@
 //! This keeps lab members who may watch from changing gains; it is not a boundary against a
 //! local user who writes forged request headers into the (world-writable) shared memory.
 
+use nix::unistd::{Group, User};
 use poise_engine::config::{ControlAccess, ControlSection};
 use poise_ipc::{ControlKind, ControlRequest};
-use std::ffi::CString;
 
 /// Who sent a request, as far as the process table tells.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Sender {
+    /// The process.
     pub pid: u32,
+    /// Its real uid.
     pub uid: u32,
     /// Real and supplementary group ids.
     pub gids: Vec<u32>,
 }
 
+/// Why a sender's process could not be identified.
+#[derive(Debug, thiserror::Error)]
+pub enum ProcError {
+    /// `/proc/<pid>/status` could not be read (the process is gone, or hidden).
+    #[error("process {pid}: {source}")]
+    Read {
+        /// The process.
+        pid: u32,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file lacks a line it always has.
+    #[error("process {pid}: no `{line}` line in /proc/{pid}/status")]
+    NoLine {
+        /// The process.
+        pid: u32,
+        /// The line's tag, e.g. `Uid:`.
+        line: &'static str,
+    },
+    /// The `Uid:` line has no number.
+    #[error("process {pid}: empty Uid line")]
+    EmptyUid {
+        /// The process.
+        pid: u32,
+    },
+}
+
 impl Sender {
     /// The process `pid`'s real uid and its groups, from `/proc/<pid>/status`.
-    pub fn of_pid(pid: u32) -> Result<Sender, String> {
+    pub fn of_pid(pid: u32) -> Result<Sender, ProcError> {
         let text = std::fs::read_to_string(format!("/proc/{pid}/status"))
-            .map_err(|e| format!("process {pid}: {e}"))?;
+            .map_err(|source| ProcError::Read { pid, source })?;
         parse_status(pid, &text)
     }
 }
 
-fn parse_status(pid: u32, text: &str) -> Result<Sender, String> {
-    let field = |name: &str| {
+fn parse_status(pid: u32, text: &str) -> Result<Sender, ProcError> {
+    let field = |line: &'static str| {
         text.lines()
-            .find_map(|l| l.strip_prefix(name))
+            .find_map(|l| l.strip_prefix(line))
             .map(|rest| {
                 rest.split_whitespace()
                     .filter_map(|v| v.parse::<u32>().ok())
                     .collect::<Vec<_>>()
             })
-            .ok_or_else(|| format!("process {pid}: no `{name}` line in /proc/{pid}/status"))
+            .ok_or(ProcError::NoLine { pid, line })
     };
-    let uid = *field("Uid:")?
-        .first()
-        .ok_or_else(|| format!("process {pid}: empty Uid line"))?;
+    let uid = *field("Uid:")?.first().ok_or(ProcError::EmptyUid { pid })?;
     let mut gids = field("Gid:")?.into_iter().take(1).collect::<Vec<_>>();
     gids.extend(field("Groups:").unwrap_or_default());
     Ok(Sender { pid, uid, gids })
+}
+
+/// A `[control]` name that does not resolve.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AccessError {
+    /// No such user.
+    #[error("control.users: no such user `{0}`")]
+    NoSuchUser(String),
+    /// No such group.
+    #[error("control.groups: no such group `{0}`")]
+    NoSuchGroup(String),
+    /// A name that holds a NUL byte (no database can hold it).
+    #[error("{what} name {name:?} contains NUL")]
+    Nul {
+        /// `user` or `group`.
+        what: &'static str,
+        /// The configured name.
+        name: String,
+    },
+    /// The name service failed.
+    #[error("looking up {what} `{name}`: {errno}")]
+    Lookup {
+        /// `user` or `group`.
+        what: &'static str,
+        /// The configured name.
+        name: String,
+        /// What the look-up returned.
+        errno: nix::errno::Errno,
+    },
+}
+
+/// Why a request that changes the loop was refused (the reply's error text).
+#[derive(Debug, thiserror::Error)]
+pub enum Refusal {
+    /// iceoryx2 did not give the sender's pid.
+    #[error("permission denied: the sender's process cannot be identified")]
+    Unidentified,
+    /// The pid's process table entry could not be read.
+    #[error("permission denied: cannot identify the sender ({0})")]
+    CannotIdentify(ProcError),
+    /// The sender is not among those permitted.
+    #[error(
+        "permission denied: uid {uid} (pid {pid}) may watch but not control; permitted: {permitted}"
+    )]
+    NotPermitted {
+        /// The sender's uid.
+        uid: u32,
+        /// The sender's process.
+        pid: u32,
+        /// Who is permitted, as configured.
+        permitted: String,
+    },
 }
 
 /// The resolved permission policy.
@@ -61,7 +140,7 @@ pub struct Access {
     uids: Vec<u32>,
     gids: Vec<u32>,
     /// For log lines: the configured names.
-    pub describe: String,
+    describe: String,
 }
 
 /// Does this request change the loop?
@@ -74,14 +153,14 @@ pub fn is_mutating(kind: u32) -> bool {
 
 impl Access {
     /// Resolve the configured user and group names; an unknown name is an error naming it.
-    pub fn from_config(c: &ControlSection) -> Result<Access, String> {
+    pub fn from_config(c: &ControlSection) -> Result<Access, AccessError> {
         let mut uids = Vec::new();
         for u in &c.users {
-            uids.push(uid_of(u)?.ok_or_else(|| format!("control.users: no such user `{u}`"))?);
+            uids.push(uid_of(u)?.ok_or_else(|| AccessError::NoSuchUser(u.clone()))?);
         }
         let mut gids = Vec::new();
         for g in &c.groups {
-            gids.push(gid_of(g)?.ok_or_else(|| format!("control.groups: no such group `{g}`"))?);
+            gids.push(gid_of(g)?.ok_or_else(|| AccessError::NoSuchGroup(g.clone()))?);
         }
         let describe = match c.allow {
             ControlAccess::Anyone => "anyone who can open the service".to_string(),
@@ -91,15 +170,18 @@ impl Access {
                 c.groups.join(", ")
             ),
         };
-        // SAFETY: getuid cannot fail.
-        let own_uid = unsafe { libc::getuid() };
         Ok(Access {
             anyone: c.allow == ControlAccess::Anyone,
-            own_uid,
+            own_uid: nix::unistd::getuid().as_raw(),
             uids,
             gids,
             describe,
         })
+    }
+
+    /// Who is permitted, in the configured names (for log lines).
+    pub fn describe(&self) -> &str {
+        &self.describe
     }
 
     /// Whether `sender` may make a request that changes the loop.
@@ -112,60 +194,56 @@ impl Access {
     }
 
     /// Check one request from the process `pid` (`None`: iceoryx2 could not tell).
-    /// `Err` carries the reply's error text.
-    pub fn check(&self, req: &ControlRequest, pid: Option<u32>) -> Result<(), String> {
+    pub fn check(&self, req: &ControlRequest, pid: Option<u32>) -> Result<(), Refusal> {
         if self.anyone || !is_mutating(req.kind) {
             return Ok(());
         }
-        let Some(pid) = pid else {
-            return Err("permission denied: the sender's process cannot be identified".into());
-        };
-        let sender = Sender::of_pid(pid)
-            .map_err(|e| format!("permission denied: cannot identify the sender ({e})"))?;
+        let pid = pid.ok_or(Refusal::Unidentified)?;
+        let sender = Sender::of_pid(pid).map_err(Refusal::CannotIdentify)?;
         if self.permits(&sender) {
             Ok(())
         } else {
-            Err(format!(
-                "permission denied: uid {} (pid {pid}) may watch but not control; permitted: {}",
-                sender.uid, self.describe
-            ))
+            Err(Refusal::NotPermitted {
+                uid: sender.uid,
+                pid,
+                permitted: self.describe.clone(),
+            })
         }
     }
 }
 
-/// Look a user name up in the passwd database (files, LDAP… whatever NSS says).
-fn uid_of(name: &str) -> Result<Option<u32>, String> {
-    let c = CString::new(name).map_err(|_| format!("user name {name:?} contains NUL"))?;
-    let mut buf = vec![0 as libc::c_char; 16384];
-    // SAFETY: zeroed passwd is a valid out-parameter; buf outlives the call.
-    let mut pw: libc::passwd = unsafe { std::mem::zeroed() };
-    let mut out: *mut libc::passwd = std::ptr::null_mut();
-    let rc =
-        unsafe { libc::getpwnam_r(c.as_ptr(), &mut pw, buf.as_mut_ptr(), buf.len(), &mut out) };
-    if rc != 0 {
-        return Err(format!(
-            "looking up user `{name}`: {}",
-            std::io::Error::from_raw_os_error(rc)
-        ));
-    }
-    Ok((!out.is_null()).then_some(pw.pw_uid))
+/// Look a user name up in the passwd database (files, LDAP… whatever NSS says); nix grows
+/// its buffer and retries on ERANGE.
+fn uid_of(name: &str) -> Result<Option<u32>, AccessError> {
+    no_nul("user", name)?;
+    User::from_name(name)
+        .map(|u| u.map(|u| u.uid.as_raw()))
+        .map_err(|errno| AccessError::Lookup {
+            what: "user",
+            name: name.to_string(),
+            errno,
+        })
 }
 
-fn gid_of(name: &str) -> Result<Option<u32>, String> {
-    let c = CString::new(name).map_err(|_| format!("group name {name:?} contains NUL"))?;
-    let mut buf = vec![0 as libc::c_char; 65536];
-    // SAFETY: as in uid_of.
-    let mut gr: libc::group = unsafe { std::mem::zeroed() };
-    let mut out: *mut libc::group = std::ptr::null_mut();
-    let rc =
-        unsafe { libc::getgrnam_r(c.as_ptr(), &mut gr, buf.as_mut_ptr(), buf.len(), &mut out) };
-    if rc != 0 {
-        return Err(format!(
-            "looking up group `{name}`: {}",
-            std::io::Error::from_raw_os_error(rc)
-        ));
+fn no_nul(what: &'static str, name: &str) -> Result<(), AccessError> {
+    if name.contains('\0') {
+        return Err(AccessError::Nul {
+            what,
+            name: name.to_string(),
+        });
     }
-    Ok((!out.is_null()).then_some(gr.gr_gid))
+    Ok(())
+}
+
+fn gid_of(name: &str) -> Result<Option<u32>, AccessError> {
+    no_nul("group", name)?;
+    Group::from_name(name)
+        .map(|g| g.map(|g| g.gid.as_raw()))
+        .map_err(|errno| AccessError::Lookup {
+            what: "group",
+            name: name.to_string(),
+            errno,
+        })
 }
 
 #[cfg(test)]
@@ -189,9 +267,14 @@ mod tests {
         .unwrap();
         assert_eq!(s.uid, 1001);
         assert_eq!(s.gids, vec![1002, 27, 1002, 1005]);
-        assert!(parse_status(9, "Name:\tx\n").unwrap_err().contains("Uid"));
+        assert!(
+            parse_status(9, "Name:\tx\n")
+                .unwrap_err()
+                .to_string()
+                .contains("Uid")
+        );
         let me = Sender::of_pid(std::process::id()).unwrap();
-        assert_eq!(me.uid, unsafe { libc::getuid() });
+        assert_eq!(me.uid, nix::unistd::getuid().as_raw());
     }
 
     #[test]
@@ -221,6 +304,7 @@ mod tests {
         assert!(
             a.check(&set, None)
                 .unwrap_err()
+                .to_string()
                 .contains("permission denied")
         );
     }
@@ -228,13 +312,15 @@ mod tests {
     #[test]
     fn unknown_names_are_named() {
         let e = Access::from_config(&section(ControlAccess::Listed, &["no-such-user-x"], &[]))
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("control.users") && e.contains("no-such-user-x"),
             "{e}"
         );
         let e = Access::from_config(&section(ControlAccess::Listed, &[], &["no-such-group-x"]))
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("control.groups") && e.contains("no-such-group-x"),
             "{e}"

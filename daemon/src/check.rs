@@ -6,21 +6,70 @@
 //! (a plugin that does not load runs as "no controller"), the check fails instead: the file
 //! asks for something that does not work.
 
-use crate::access::Access;
+use crate::access::{Access, AccessError};
 use poise_engine::config::{Config, DriverKind};
 use poise_engine::controllers::{self, parse_pairs};
 use poise_engine::model::Models;
 use poise_engine::validate::check_gains;
+use std::path::PathBuf;
+
+/// What makes a configuration one the daemon would not run as asked; each names the key.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CheckError {
+    /// The simulated driver cannot be built.
+    #[error("driver: {0}")]
+    Driver(String),
+    /// The serial device does not exist.
+    #[error("driver.path = {0:?}: no such device")]
+    NoDevice(String),
+    /// The plugin directory does not exist.
+    #[error("plugins.dir = {configured:?}: {} is not a directory", resolved.display())]
+    PluginDir {
+        /// As configured.
+        configured: String,
+        /// As resolved.
+        resolved: PathBuf,
+    },
+    /// `controller.params` is not `key=value` pairs.
+    #[error("controller.params: {0}")]
+    Params(String),
+    /// The plugin does not resolve, load, create or design.
+    #[error("controller.plugin = {plugin:?} in {}: {message}", dir.display())]
+    Plugin {
+        /// The configured plugin.
+        plugin: String,
+        /// The plugin directory.
+        dir: PathBuf,
+        /// Why.
+        message: String,
+    },
+    /// The gains fail the model check.
+    #[error("{what} {gains:?}: {message}")]
+    Gains {
+        /// `controller.gains`, or `designed by the plugin`.
+        what: &'static str,
+        /// The gains.
+        gains: Vec<f64>,
+        /// Why the check refused them.
+        message: String,
+    },
+    /// The reference is invalid.
+    #[error("reference: {0}")]
+    Reference(String),
+    /// A `[control]` name does not resolve.
+    #[error(transparent)]
+    Access(#[from] AccessError),
+}
 
 /// Check `cfg` (already parsed and range-checked); the lines describe what it would run.
-pub fn check(cfg: &Config) -> Result<Vec<String>, String> {
+pub fn check(cfg: &Config) -> Result<Vec<String>, CheckError> {
     let mut notes = vec![format!(
         "instance `{}`, {} Hz",
         cfg.instance, cfg.loop_.rate_hz
     )];
     match cfg.driver.kind {
         DriverKind::Sim => {
-            poise_engine::driver::sim::SimDriver::new(cfg).map_err(|e| format!("driver: {e}"))?;
+            poise_engine::driver::sim::SimDriver::new(cfg).map_err(CheckError::Driver)?;
             notes.push(format!(
                 "driver sim ({:?} plant, seed {})",
                 cfg.sim.plant, cfg.sim.seed
@@ -28,25 +77,20 @@ pub fn check(cfg: &Config) -> Result<Vec<String>, String> {
         }
         DriverKind::Serial => {
             if !cfg.driver.path.is_empty() && !std::path::Path::new(&cfg.driver.path).exists() {
-                return Err(format!(
-                    "driver.path = {:?}: no such device",
-                    cfg.driver.path
-                ));
+                return Err(CheckError::NoDevice(cfg.driver.path.clone()));
             }
             notes.push(format!("driver serial {}", cfg.driver.path));
         }
     }
     let dir = cfg.plugin_dir();
     if !dir.is_dir() {
-        return Err(format!(
-            "plugins.dir = {:?}: {} is not a directory",
-            cfg.plugins.dir,
-            dir.display()
-        ));
+        return Err(CheckError::PluginDir {
+            configured: cfg.plugins.dir.clone(),
+            resolved: dir,
+        });
     }
     let models = Models::from_config(cfg);
-    let pairs = parse_pairs(&cfg.controller.params_text())
-        .map_err(|e| format!("controller.params: {e}"))?;
+    let pairs = parse_pairs(&cfg.controller.params_text()).map_err(CheckError::Params)?;
     let loaded = controllers::load(
         &dir,
         &cfg.controller.plugin,
@@ -55,20 +99,24 @@ pub fn check(cfg: &Config) -> Result<Vec<String>, String> {
         &models,
         1,
     )
-    .map_err(|e| {
-        format!(
-            "controller.plugin = {:?} in {}: {e}",
-            cfg.controller.plugin,
-            dir.display()
-        )
+    .map_err(|message| CheckError::Plugin {
+        plugin: cfg.controller.plugin.clone(),
+        dir: dir.clone(),
+        message,
     })?;
     let what = if loaded.designed {
         "designed by the plugin"
     } else {
         "controller.gains"
     };
-    let gc = check_gains(&loaded.k, &models, &cfg.safety, cfg.controller.force)
-        .map_err(|e| format!("{what} {:?}: {e}", loaded.k))?;
+    let gc =
+        check_gains(&loaded.k, &models, &cfg.safety, cfg.controller.force).map_err(|message| {
+            CheckError::Gains {
+                what,
+                gains: loaded.k.clone(),
+                message,
+            }
+        })?;
     notes.push(format!(
         "controller {} from {}, K = {:?} ({what}), closed-loop |z|max = {:.4}",
         loaded.slot.name,
@@ -79,8 +127,8 @@ pub fn check(cfg: &Config) -> Result<Vec<String>, String> {
     cfg.reference
         .to_reference()
         .validate()
-        .map_err(|e| format!("reference: {e}"))?;
+        .map_err(CheckError::Reference)?;
     let access = Access::from_config(&cfg.control)?;
-    notes.push(format!("control requests from {}", access.describe));
+    notes.push(format!("control requests from {}", access.describe()));
     Ok(notes)
 }

@@ -10,6 +10,7 @@ use tracing_subscriber::fmt::format::{self, FormatEvent, FormatFields};
 use tracing_subscriber::fmt::{FmtContext, FormattedFields};
 use tracing_subscriber::registry::LookupSpan;
 
+/// Install the global subscriber (once; later calls change nothing).
 pub fn init() {
     let filter = std::env::var("POISE_LOG")
         .or_else(|_| std::env::var("RUST_LOG"))
@@ -40,12 +41,16 @@ pub fn stderr_is_journal() -> bool {
     let (Ok(dev), Ok(ino)) = (dev.parse::<u64>(), ino.parse::<u64>()) else {
         return false;
     };
-    // SAFETY: fstat writes into the zeroed struct; fd 2 may be closed, which it reports.
-    let mut st: libc::stat = unsafe { std::mem::zeroed() };
-    if unsafe { libc::fstat(2, &mut st) } != 0 {
+    // fstat of fd 2 through a duplicate; a closed stderr fails the dup.
+    use std::os::fd::AsFd;
+    use std::os::unix::fs::MetadataExt;
+    let Ok(fd) = std::io::stderr().as_fd().try_clone_to_owned() else {
         return false;
+    };
+    match std::fs::File::from(fd).metadata() {
+        Ok(st) => st.dev() == dev && st.ino() == ino,
+        Err(_) => false,
     }
-    st.st_dev as u64 == dev && st.st_ino as u64 == ino
 }
 
 /// The syslog priority of a level (sd-daemon(3) prefixes).

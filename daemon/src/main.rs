@@ -2,8 +2,7 @@
 //! simulated Balboa balanced by the LQR plugin — with a live status line.
 
 use clap::Parser;
-use poise_daemon::daemon::{RunOptions, install_signal_handlers, run};
-use poise_daemon::reload::ConfigSource;
+use poise_daemon::{ConfigSource, RunOptions, Signals, run};
 use poise_engine::Config;
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -61,9 +60,10 @@ fn main() -> ExitCode {
             instance: args.instance.clone(),
             seed: args.seed,
         };
-        let result = source.load().map_err(|e| e.to_string()).and_then(|cfg| {
-            poise_daemon::check::check(&cfg).map_err(|e| format!("{}: {e}", path.display()))
-        });
+        let result = match source.load() {
+            Ok(cfg) => poise_daemon::check(&cfg).map_err(|e| format!("{}: {e}", path.display())),
+            Err(e) => Err(e.to_string()),
+        };
         return match result {
             Ok(notes) => {
                 println!("{}: valid", path.display());
@@ -107,7 +107,13 @@ fn main() -> ExitCode {
         eprintln!("poised: {e}");
         return ExitCode::from(2);
     }
-    install_signal_handlers();
+    let signals = match Signals::install() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("poised: cannot install the signal handlers: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     if let Some(secs) = args.bench
         && !(secs.is_finite() && secs > 0.0)
     {
@@ -124,6 +130,7 @@ fn main() -> ExitCode {
         wait_subscribers: args.wait_subscribers,
         bench: args.bench.is_some(),
         source,
+        signals,
     };
     match run(cfg, opts) {
         Ok(s) => {

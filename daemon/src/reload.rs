@@ -5,22 +5,26 @@
 //! is refused with a log line. Any error — the file does not parse, a value is out of range,
 //! the new gains fail the model check — is logged and changes nothing: the loop runs on.
 
-use crate::access::Access;
-use crate::service::{Service, limits_of};
+use crate::access::{Access, AccessError};
+use crate::service::{RequestError, Service, limits_of};
 use poise_engine::config::{Config, ConfigError};
 use poise_engine::validate::check_gains;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Where the configuration comes from, with the command-line overrides laid over it, so a
 /// reload reads it exactly as the start did.
 #[derive(Debug, Clone, Default)]
 pub struct ConfigSource {
+    /// The configuration file; `None`: the embedded default.
     pub path: Option<PathBuf>,
+    /// `--instance`.
     pub instance: Option<String>,
+    /// `--seed`.
     pub seed: Option<u64>,
 }
 
 impl ConfigSource {
+    /// The file's path, or `embedded default`.
     pub fn describe(&self) -> String {
         self.path
             .as_ref()
@@ -50,8 +54,11 @@ impl ConfigSource {
 /// One key whose value differs between two configurations.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Change {
+    /// The dotted key, e.g. `safety.fall_deg`.
     pub key: String,
+    /// The running value (TOML), or `(unset)`.
     pub old: String,
+    /// The file's value (TOML), or `(unset)`.
     pub new: String,
 }
 
@@ -111,6 +118,31 @@ fn applies_at_run_time(key: &str) -> bool {
             .any(|p| key.starts_with(p))
 }
 
+/// Why a reload changed nothing.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReloadError {
+    /// The file does not parse, or a value is out of range.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The new gains fail the model check.
+    #[error("controller.gains {gains:?}: {message}")]
+    Gains {
+        /// The file's gains.
+        gains: Vec<f64>,
+        /// Why the check refused them.
+        message: String,
+    },
+    /// The new reference is invalid.
+    #[error("reference: {0}")]
+    Reference(String),
+    /// `[control]` names a user or group that does not resolve.
+    #[error(transparent)]
+    Access(#[from] AccessError),
+    /// The tick did not take the new supervisor limits.
+    #[error("the loop did not take the new limits: {0}")]
+    Limits(RequestError),
+}
+
 /// What a reload did, for the log and systemd's STATUS.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outcome {
@@ -119,15 +151,26 @@ pub enum Outcome {
     /// These keys took effect (some others may have been refused).
     Applied(Vec<String>),
     /// The file was bad: nothing changed.
-    Failed(String),
+    Failed(ReloadError),
+}
+
+/// `text` on one line: under systemd every line is its own journal entry.
+fn one_line(text: &str) -> String {
+    text.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 impl Outcome {
+    /// One line for systemd's `STATUS=`.
     pub fn summary(&self) -> String {
         match self {
             Outcome::Unchanged => "reload: nothing applied".into(),
             Outcome::Applied(keys) => format!("reload: applied {}", keys.join(", ")),
-            Outcome::Failed(e) => format!("reload failed, nothing changed: {e}"),
+            Outcome::Failed(e) => {
+                format!(
+                    "reload failed, nothing changed: {}",
+                    one_line(&e.to_string())
+                )
+            }
         }
     }
 }
@@ -141,23 +184,33 @@ pub fn reload(source: &ConfigSource, service: &mut Service, access: &mut Access)
         return Outcome::Unchanged;
     };
     tracing::info!("SIGHUP: reloading {}", path.display());
-    let fail = |e: String| {
-        // One line: under systemd every line is its own journal entry.
-        let e = e.split_whitespace().collect::<Vec<_>>().join(" ");
-        tracing::error!("reload of {} failed, nothing changed: {e}", path.display());
-        Outcome::Failed(e)
-    };
-    let mut new = match source.load() {
-        Ok(c) => c,
-        Err(e) => return fail(e.to_string()),
-    };
-    let old = service.cfg.clone();
+    match try_reload(source, path, service, access) {
+        Ok(outcome) => outcome,
+        Err(e) => {
+            tracing::error!(
+                "reload of {} failed, nothing changed: {}",
+                path.display(),
+                one_line(&e.to_string())
+            );
+            Outcome::Failed(e)
+        }
+    }
+}
+
+fn try_reload(
+    source: &ConfigSource,
+    path: &Path,
+    service: &mut Service,
+    access: &mut Access,
+) -> Result<Outcome, ReloadError> {
+    let mut new = source.load()?;
+    let old = service.config().clone();
     // Display-only, and forced off by --quiet: never a reason to complain.
     new.loop_.status_line = old.loop_.status_line;
     let changes = diff(&old, &new);
     if changes.is_empty() {
         tracing::info!("reload: {} is unchanged", path.display());
-        return Outcome::Unchanged;
+        return Ok(Outcome::Unchanged);
     }
     let (apply, refuse): (Vec<Change>, Vec<Change>) = changes
         .into_iter()
@@ -175,10 +228,13 @@ pub fn reload(source: &ConfigSource, service: &mut Service, access: &mut Access)
     // Validate everything before touching anything.
     let gains = match (&new.controller.gains, changed("controller.gains")) {
         (Some(k), true) => {
-            match check_gains(k, service.models(), &new.safety, new.controller.force) {
-                Ok(check) => Some((k.clone(), check)),
-                Err(e) => return fail(format!("controller.gains {k:?}: {e}")),
-            }
+            check_gains(k, service.models(), &new.safety, new.controller.force).map_err(
+                |message| ReloadError::Gains {
+                    gains: k.clone(),
+                    message,
+                },
+            )?;
+            Some(k.clone())
         }
         (None, true) => {
             tracing::warn!(
@@ -189,17 +245,11 @@ pub fn reload(source: &ConfigSource, service: &mut Service, access: &mut Access)
         _ => None,
     };
     let reference = new.reference.to_reference();
-    if changed("reference.")
-        && let Err(e) = reference.validate()
-    {
-        return fail(format!("reference: {e}"));
+    if changed("reference.") {
+        reference.validate().map_err(ReloadError::Reference)?;
     }
-    let new_access = match Access::from_config(&new.control) {
-        Ok(a) => a,
-        Err(e) => return fail(e),
-    };
+    let new_access = Access::from_config(&new.control)?;
 
-    let mut applied = Vec::new();
     let limit_keys = [
         "safety.arm_max_deg",
         "safety.fall_deg",
@@ -207,58 +257,56 @@ pub fn reload(source: &ConfigSource, service: &mut Service, access: &mut Access)
         "driver.stale_ticks",
     ];
     if limit_keys.iter().any(|k| changed(k)) {
-        match service.set_limits(limits_of(&new)) {
-            Ok(tick) => {
-                tracing::info!(
-                    "reload: supervisor limits from tick {tick}: arm below {} deg, fall at {} deg, |u| <= {} V, stale after {} ticks",
-                    new.safety.arm_max_deg,
-                    new.safety.fall_deg,
-                    new.safety.u_max_v,
-                    new.driver.stale_ticks
-                );
-            }
-            Err(e) => return fail(format!("the loop did not take the new limits: {e}")),
-        }
+        let tick = service
+            .set_limits(limits_of(&new))
+            .map_err(ReloadError::Limits)?;
+        tracing::info!(
+            "reload: supervisor limits from tick {tick}: arm below {} deg, fall at {} deg, |u| <= {} V, stale after {} ticks",
+            new.safety.arm_max_deg,
+            new.safety.fall_deg,
+            new.safety.u_max_v,
+            new.driver.stale_ticks
+        );
     }
     // The limits are in; what the service thread checks with follows them.
-    let arm_at_start = service.cfg.safety.arm_at_start;
-    service.cfg.safety = new.safety.clone();
-    service.cfg.safety.arm_at_start = arm_at_start;
-    service.cfg.driver.stale_ticks = new.driver.stale_ticks;
-    service.cfg.trial = new.trial.clone();
-    service.cfg.controller.force = new.controller.force;
-    if let Some((k, check)) = gains {
-        match service.apply_reloaded_gains(k.clone(), check) {
+    service.adopt_checks(
+        &new.safety,
+        new.driver.stale_ticks,
+        &new.trial,
+        new.controller.force,
+    );
+    if let Some(k) = gains {
+        match service.apply_reloaded_gains(k.clone()) {
             Ok((id, tick)) => {
-                tracing::info!("reload: gain set {id} applied at tick {tick}: K = {k:?}");
-                service.cfg.controller.gains = Some(k);
+                tracing::info!("reload: gain set {id} applied at tick {tick}: K = {k:?}")
             }
             Err(e) => tracing::error!("reload: the new gains were not applied: {e}"),
         }
     }
     if changed("reference.") {
-        match service.set_reference(reference) {
-            Ok(tick) => {
-                tracing::info!("reload: reference {reference:?} from tick {tick}");
-                service.cfg.reference = new.reference.clone();
-            }
+        match service.set_reference(reference, &new.reference) {
+            Ok(tick) => tracing::info!("reload: reference {reference:?} from tick {tick}"),
             Err(e) => tracing::error!("reload: the new reference was not applied: {e}"),
         }
     }
     if changed("control.") {
-        tracing::info!("reload: control requests now from {}", new_access.describe);
+        tracing::info!(
+            "reload: control requests now from {}",
+            new_access.describe()
+        );
         *access = new_access;
-        service.cfg.control = new.control.clone();
+        service.adopt_control(&new.control);
     }
+    let mut applied = Vec::new();
     for c in &apply {
         tracing::info!("reload: {} = {} (was {})", c.key, c.new, c.old);
         applied.push(c.key.clone());
     }
     if applied.is_empty() {
-        return Outcome::Unchanged;
+        return Ok(Outcome::Unchanged);
     }
-    service.reloads += 1;
-    Outcome::Applied(applied)
+    service.count_reload();
+    Ok(Outcome::Applied(applied))
 }
 
 #[cfg(test)]

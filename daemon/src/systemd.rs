@@ -10,6 +10,60 @@ use std::os::unix::net::{SocketAddr, UnixDatagram};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+/// Why `$NOTIFY_SOCKET` could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum NotifyError {
+    /// An abstract name the kernel refuses.
+    #[error("NOTIFY_SOCKET={path}: bad abstract socket name: {source}")]
+    BadAbstractName {
+        /// The variable's value.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A path the kernel refuses (too long, …).
+    #[error("NOTIFY_SOCKET={path}: bad socket path: {source}")]
+    BadPath {
+        /// The variable's value.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Neither absolute nor abstract.
+    #[error("NOTIFY_SOCKET={path}: must be an absolute path or start with '@'")]
+    Relative {
+        /// The variable's value.
+        path: String,
+    },
+    /// No datagram socket could be created.
+    #[error("NOTIFY_SOCKET={path}: cannot create a socket: {source}")]
+    Socket {
+        /// The variable's value.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A notification was not delivered.
+    #[error("sd_notify to {path}: {source}")]
+    Send {
+        /// The socket.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+/// A malformed watchdog variable.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WatchdogError {
+    /// `WATCHDOG_PID` is not a number.
+    #[error("WATCHDOG_PID={0}: not a process id")]
+    Pid(String),
+    /// `WATCHDOG_USEC` is not a positive number.
+    #[error("WATCHDOG_USEC={0}: must be a positive number of microseconds")]
+    Usec(String),
+}
+
 /// A connection to the service manager's notification socket.
 #[derive(Debug)]
 pub struct Notifier {
@@ -21,7 +75,7 @@ pub struct Notifier {
 impl Notifier {
     /// The notifier of `$NOTIFY_SOCKET`, or `None` when the variable is unset or empty (not
     /// started by systemd with `Type=notify`).
-    pub fn from_env() -> Result<Option<Notifier>, String> {
+    pub fn from_env() -> Result<Option<Notifier>, NotifyError> {
         match std::env::var("NOTIFY_SOCKET") {
             Ok(p) if !p.is_empty() => Notifier::connect(&p).map(Some),
             _ => Ok(None),
@@ -30,20 +84,19 @@ impl Notifier {
 
     /// A notifier sending to `path`: a socket file, or an abstract name when it starts
     /// with '@' (the '@' stands for the leading NUL byte).
-    pub fn connect(path: &str) -> Result<Notifier, String> {
+    pub fn connect(path: &str) -> Result<Notifier, NotifyError> {
+        let p = || path.to_string();
         let addr = if let Some(name) = path.strip_prefix('@') {
             abstract_addr(name.as_bytes())
-                .map_err(|e| format!("NOTIFY_SOCKET={path}: bad abstract socket name: {e}"))?
+                .map_err(|source| NotifyError::BadAbstractName { path: p(), source })?
         } else if path.starts_with('/') {
             SocketAddr::from_pathname(path)
-                .map_err(|e| format!("NOTIFY_SOCKET={path}: bad socket path: {e}"))?
+                .map_err(|source| NotifyError::BadPath { path: p(), source })?
         } else {
-            return Err(format!(
-                "NOTIFY_SOCKET={path}: must be an absolute path or start with '@'"
-            ));
+            return Err(NotifyError::Relative { path: p() });
         };
-        let socket = UnixDatagram::unbound()
-            .map_err(|e| format!("NOTIFY_SOCKET={path}: cannot create a socket: {e}"))?;
+        let socket =
+            UnixDatagram::unbound().map_err(|source| NotifyError::Socket { path: p(), source })?;
         Ok(Notifier {
             socket,
             addr,
@@ -52,11 +105,14 @@ impl Notifier {
     }
 
     /// Send one notification (newline-separated `KEY=VALUE` assignments).
-    pub fn send(&self, message: &str) -> Result<(), String> {
+    pub fn send(&self, message: &str) -> Result<(), NotifyError> {
         self.socket
             .send_to_addr(message.as_bytes(), &self.addr)
             .map(|_| ())
-            .map_err(|e| format!("sd_notify to {}: {e}", self.path))
+            .map_err(|source| NotifyError::Send {
+                path: self.path.clone(),
+                source,
+            })
     }
 }
 
@@ -79,7 +135,7 @@ pub fn watchdog_interval(
     usec: Option<&str>,
     pid: Option<&str>,
     my_pid: u32,
-) -> Result<Option<Duration>, String> {
+) -> Result<Option<Duration>, WatchdogError> {
     let Some(usec) = usec.filter(|s| !s.is_empty()) else {
         return Ok(None);
     };
@@ -87,16 +143,14 @@ pub fn watchdog_interval(
         let p: u32 = pid
             .trim()
             .parse()
-            .map_err(|_| format!("WATCHDOG_PID={pid}: not a process id"))?;
+            .map_err(|_| WatchdogError::Pid(pid.to_string()))?;
         if p != my_pid {
             // Meant for another process (e.g. our parent); not ours to pet.
             return Ok(None);
         }
     }
     match usec.trim().parse::<u64>() {
-        Ok(0) | Err(_) => Err(format!(
-            "WATCHDOG_USEC={usec}: must be a positive number of microseconds"
-        )),
+        Ok(0) | Err(_) => Err(WatchdogError::Usec(usec.to_string())),
         Ok(us) => Ok(Some(Duration::from_micros(us))),
     }
 }
@@ -149,6 +203,7 @@ impl Systemd {
         Systemd::new(notifier, watchdog, period_ns)
     }
 
+    /// With `notifier` (none: systemd is not told anything) and the watchdog interval.
     pub fn new(notifier: Option<Notifier>, watchdog: Option<Duration>, period_ns: u64) -> Systemd {
         // A pet vouches that the loop ticked within the last pet interval (half the
         // watchdog); never less than twenty periods or 200 ms, far beyond the wake-up
@@ -169,10 +224,6 @@ impl Systemd {
             stalled: false,
             send_failed: false,
         }
-    }
-
-    pub fn active(&self) -> bool {
-        self.notifier.is_some()
     }
 
     fn send(&mut self, message: &str) {
@@ -281,12 +332,15 @@ mod tests {
         );
         assert_eq!(watchdog_interval(Some("500000"), Some("8"), 7), Ok(None));
         for bad in ["0", "-5", "2s", "1.5"] {
-            let e = watchdog_interval(Some(bad), None, 7).unwrap_err();
+            let e = watchdog_interval(Some(bad), None, 7)
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("WATCHDOG_USEC"), "{e}");
         }
         assert!(
             watchdog_interval(Some("1000"), Some("x"), 7)
                 .unwrap_err()
+                .to_string()
                 .contains("WATCHDOG_PID")
         );
     }
@@ -316,7 +370,7 @@ mod tests {
         assert_eq!(&buf[..n], b"WATCHDOG=1");
         std::fs::remove_dir_all(&dir).unwrap();
 
-        let e = Notifier::connect("relative/sock").unwrap_err();
+        let e = Notifier::connect("relative/sock").unwrap_err().to_string();
         assert!(e.contains("absolute"), "{e}");
     }
 }

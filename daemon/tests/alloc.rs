@@ -1,11 +1,12 @@
 //! The tick allocates nothing: a counting global allocator over thousands of ticks of the
 //! real engine — simulated robot, the state-feedback law, the sample queue to the publisher
 //! thread — including gain swaps, a controller switch, arming and reference changes
-//! arriving through the mailbox. Its own test binary, so no other test allocates meanwhile.
+//! arriving through the mailbox. Every command's acknowledgement is checked (the tick it
+//! applied at, the gain set and controller it left active), so the test fails if the mailbox
+//! were ignored. Its own test binary, so no other test allocates meanwhile.
 
 use crossbeam_queue::ArrayQueue;
-use poise_daemon::daemon::QueueSink;
-use poise_daemon::service::limits_of;
+use poise_daemon::{QueueSink, limits_of};
 use poise_engine::Config;
 use poise_engine::controllers::InProcess;
 use poise_engine::driver::sim::SimDriver;
@@ -16,6 +17,7 @@ use poise_ipc::GainSource;
 use poise_plugin::{Controller, Params, PoiseGains, StateFeedback};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -110,6 +112,8 @@ fn thousands_of_ticks_with_swaps_allocate_nothing() {
 
     let mut total = 0;
     let mut k = 200;
+    // request id → (tick applied, gain id, controller id), from the tick's acknowledgements.
+    let mut acks: BTreeMap<u64, (u64, u64, u32)> = BTreeMap::new();
     for round in 0..10u64 {
         // Everything the tick will take is built here, off the counted region.
         let gains = Box::new(GainSlot {
@@ -177,11 +181,51 @@ fn thousands_of_ticks_with_swaps_allocate_nothing() {
         total += n;
         // Off the tick: drop what it retired, take the samples.
         while let Some(e) = mailbox.events.pop() {
-            drop::<Event>(e);
+            if let Event::Applied {
+                request,
+                tick,
+                gain_id,
+                controller_id,
+                ..
+            } = e
+            {
+                let again = acks.insert(request, (tick, gain_id, controller_id));
+                assert!(again.is_none(), "request {request} acknowledged twice");
+            }
         }
         while queue.pop().is_some() {}
     }
     assert_eq!(engine.tick_count(), 5200);
+    // Each round's commands wait in the mailbox and take effect at the round's first tick.
+    let first_tick = |round: u64| 200 + 500 * round;
+    let mut expected: BTreeMap<u64, (u64, Option<u64>, Option<u32>)> = (0..10u64)
+        .map(|round| (round, (first_tick(round), Some(10 + round), None)))
+        .collect();
+    expected.insert(100, (first_tick(5), Some(100), Some(2)));
+    expected.insert(101, (first_tick(5), None, None));
+    expected.insert(102, (first_tick(7), None, None));
+    expected.insert(103, (first_tick(7), None, None));
+    assert_eq!(
+        acks.keys().copied().collect::<Vec<_>>(),
+        expected.keys().copied().collect::<Vec<_>>(),
+        "every one of the 14 commands is acknowledged, and nothing else"
+    );
+    for (request, (tick, gain_id, controller_id)) in &expected {
+        let (t, g, c) = acks[request];
+        assert_eq!(t, *tick, "request {request}: applied at tick {t}");
+        if let Some(g_want) = gain_id {
+            assert_eq!(g, *g_want, "request {request}: gain set {g} active");
+        }
+        if let Some(c_want) = controller_id {
+            assert_eq!(c, *c_want, "request {request}: controller {c} active");
+        }
+    }
+    // The sets up to round 5's (queued before the switch, applied in the same tick) ran
+    // controller 1, the later ones the switched-in controller 2.
+    for round in 0..10u64 {
+        let want = if round <= 5 { 1 } else { 2 };
+        assert_eq!(acks[&round].2, want, "round {round}");
+    }
     assert_eq!(sink.dropped(), 0);
     assert_eq!(total, 0, "the tick allocated {total} times over 5000 ticks");
 }

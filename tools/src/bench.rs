@@ -197,7 +197,8 @@ pub fn run(t: &crate::client::Target, json_out: bool, cmd: BenchCmd) -> Result<(
             bench: true,
             ..RunOptions::default()
         },
-    )?;
+    )
+    .map_err(|e| e.to_string())?;
     let _ = poise_daemon::daemon::ipc_config(&cfg).remove_private_shm();
     let _ = std::fs::remove_dir_all(&cfg.ipc.root);
     let b = summary.bench.ok_or("the run kept no timing")?;

@@ -210,7 +210,7 @@ pub fn run_lockstep(a: &ExperimentArgs) -> Result<Outcome, String> {
         },
     );
     let _ = ipc.remove_private_shm();
-    result?;
+    result.map_err(|e| e.to_string())?;
     let samples = read_samples(&samples_path)?;
     finish(a, samples, k)
 }

@@ -1,0 +1,78 @@
+//! Why `poised` could not start or finish a run.
+
+use crate::access::AccessError;
+use crate::service::RequestError;
+use poise_ipc::IpcError;
+use std::path::PathBuf;
+
+/// An error of [`run`](crate::run()): each names what failed, and the file or service.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// `controller.params` is not `key=value` pairs.
+    #[error("{0}")]
+    ControllerParams(String),
+    /// The configured gains (or those the plugin designed) fail the model check.
+    #[error("controller.gains of plugin `{plugin}`: {message}")]
+    InitialGains {
+        /// The configured plugin.
+        plugin: String,
+        /// Why the check refused them.
+        message: String,
+    },
+    /// The gain set could not be built.
+    #[error("{0}")]
+    Gains(String),
+    /// The driver could not be opened.
+    #[error("{0}")]
+    Driver(String),
+    /// `[control]` names a user or group that does not resolve.
+    #[error(transparent)]
+    Access(#[from] AccessError),
+    /// The configured reference is invalid.
+    #[error("reference: {0}")]
+    Reference(String),
+    /// The configured reference could not be queued for the first tick.
+    #[error(transparent)]
+    Request(#[from] RequestError),
+    /// `--samples-out` could not be created.
+    #[error("{}: {source}", path.display())]
+    SamplesFile {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// `--samples-out` could not be written to the end.
+    #[error("samples file: {source}")]
+    SamplesWrite {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A thread could not be started.
+    #[error("cannot start the {which} thread: {source}")]
+    Thread {
+        /// `loop` or `publisher`.
+        which: &'static str,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The publisher thread ended before the loop could start.
+    #[error("the publisher thread died at start")]
+    PublisherDied,
+    /// The service thread's iceoryx2 node could not be opened.
+    #[error("cannot open iceoryx2 node: {0}")]
+    Node(IpcError),
+    /// A shared-memory service could not be opened.
+    #[error("cannot open the {what} service: {source}")]
+    Service {
+        /// `state`, `gains`, `stats` or `control`.
+        what: &'static str,
+        /// Why.
+        source: IpcError,
+    },
+    /// A thread panicked.
+    #[error("the {0} thread panicked")]
+    Panicked(&'static str),
+}

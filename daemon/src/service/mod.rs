@@ -1,0 +1,341 @@
+//! The service thread: everything that may block or allocate. It serves the `control`
+//! request-response service, validates and builds what goes to the tick, turns the tick's
+//! events into replies, published gain sets, statistics and log lines, and drops what the
+//! tick retired.
+//!
+//! Its parts: `requests` (one function per request kind), `switch` (controller switching),
+//! `events` (what the tick reports), `history` (the gain history); the reload (`reload.rs`)
+//! goes through the methods at the end of this file.
+
+mod error;
+mod events;
+mod history;
+mod requests;
+mod switch;
+#[cfg(test)]
+mod tests;
+
+pub use error::RequestError;
+pub use history::{GainHistory, GainRecord};
+
+use events::Applied;
+use poise_control::Reference;
+use poise_engine::config::{Config, ControlSection, ReferenceSection, SafetyConfig, TrialConfig};
+use poise_engine::driver::serial::SerialHandle;
+use poise_engine::engine::{Command, GainSlot, Mailbox, TrialSpec};
+use poise_engine::model::Models;
+use poise_engine::supervisor::Limits;
+use poise_ipc::{ControlReply, ControlStatus, GainSource, LoopStats};
+use poise_plugin::PoiseGains;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+/// How long a request waits for the tick to apply it.
+pub const APPLY_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// What the service knows of the loop, from the tick's events, and what it serves.
+pub struct Service {
+    cfg: Config,
+    mailbox: Arc<Mailbox>,
+    models: Models,
+    plugin_dir: PathBuf,
+    next_request: u64,
+    next_controller_id: u32,
+    history: GainHistory,
+    controller: String,
+    armed: bool,
+    /// The newest refused arm request: its tick and the supervisor's reason.
+    last_arm_refusal: Option<(u64, String)>,
+    /// Acknowledgements not yet collected by `wait_applied`, by request id.
+    applied: HashMap<u64, Applied>,
+    /// Gain sets sent but not yet acknowledged, by request id.
+    pending: HashMap<u64, GainRecord>,
+    last_stats: Option<LoopStats>,
+    /// Statistics to publish on `stats` (taken by the caller, which owns the publisher).
+    stats_to_publish: Vec<LoopStats>,
+    /// Where the configuration came from (a file path, or the embedded default).
+    config_source: String,
+    /// Config reloads applied since start.
+    reloads: u32,
+    /// The serial link's counters, reported by `status` (serial driver only).
+    serial: Option<SerialHandle>,
+}
+
+impl Service {
+    /// `initial` is the gain set the engine starts with (id 1, applied at tick 0), run by
+    /// `controller`.
+    pub fn new(
+        cfg: Config,
+        mailbox: Arc<Mailbox>,
+        models: Models,
+        controller: &str,
+        initial: &[f64],
+    ) -> Self {
+        let plugin_dir = cfg.plugin_dir();
+        Service {
+            cfg,
+            mailbox,
+            models,
+            plugin_dir,
+            next_request: 1,
+            next_controller_id: 2,
+            history: GainHistory::new(GainRecord {
+                gain_id: 1,
+                applied_tick: 0,
+                source: GainSource::Config,
+                controller: controller.to_string(),
+                values: initial.to_vec(),
+            }),
+            controller: controller.to_string(),
+            armed: false,
+            last_arm_refusal: None,
+            applied: HashMap::new(),
+            pending: HashMap::new(),
+            last_stats: None,
+            stats_to_publish: Vec::new(),
+            config_source: "embedded default".into(),
+            reloads: 0,
+            serial: None,
+        }
+    }
+
+    /// Say where the configuration came from (the `config=` line of `status`).
+    pub fn set_config_source(&mut self, source: String) {
+        self.config_source = source;
+    }
+
+    /// The serial link whose counters `status` reports.
+    pub fn set_serial(&mut self, serial: Option<SerialHandle>) {
+        self.serial = serial;
+    }
+
+    /// The active gain set.
+    pub fn active(&self) -> &GainRecord {
+        self.history.active()
+    }
+
+    /// The gain history.
+    #[cfg(test)]
+    pub fn history(&self) -> &GainHistory {
+        &self.history
+    }
+
+    /// Whether the supervisor is armed (as of the last event drained).
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// The configuration the service checks with (the start's, with the reloads applied).
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// The models gains are validated on.
+    pub fn models(&self) -> &Models {
+        &self.models
+    }
+
+    /// The newest loop statistics.
+    pub fn last_stats(&self) -> Option<LoopStats> {
+        self.last_stats
+    }
+
+    /// Gain sets to publish on `gains`, since the last call.
+    pub fn take_gain_sets(&mut self) -> Vec<poise_ipc::GainSet> {
+        self.history.take_unpublished()
+    }
+
+    /// Statistics to publish on `stats`, since the last call.
+    pub fn take_stats(&mut self) -> Vec<LoopStats> {
+        std::mem::take(&mut self.stats_to_publish)
+    }
+
+    fn send(&mut self, cmd: impl FnOnce(u64) -> Command) -> Result<u64, RequestError> {
+        let request = self.next_request;
+        self.next_request += 1;
+        self.mailbox
+            .commands
+            .push(cmd(request))
+            .map_err(|_| RequestError::MailboxFull)?;
+        Ok(request)
+    }
+
+    /// Wait until the tick applied `request` and finished that tick.
+    fn wait_applied(&mut self, request: u64) -> Result<Applied, RequestError> {
+        let t0 = Instant::now();
+        loop {
+            self.drain_events();
+            if let Some(a) = self.applied.get(&request).copied()
+                && self.mailbox.last_tick.load(Ordering::Acquire) >= a.tick
+            {
+                self.applied.remove(&request);
+                // The supervisor's verdict for that tick is in the queue now.
+                self.drain_events();
+                return Ok(a);
+            }
+            if t0.elapsed() > APPLY_TIMEOUT {
+                return Err(RequestError::NotApplied {
+                    timeout_ms: APPLY_TIMEOUT.as_millis(),
+                });
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    /// Send `cmd` and wait for the tick to apply it.
+    fn apply(&mut self, cmd: impl FnOnce(u64) -> Command) -> Result<Applied, RequestError> {
+        let request = self.send(cmd)?;
+        self.wait_applied(request)
+    }
+
+    fn status_block(&self) -> ControlStatus {
+        let a = self.active();
+        ControlStatus::new(
+            self.mailbox.last_tick.load(Ordering::Acquire),
+            a.gain_id,
+            self.armed,
+            &self.controller,
+            &a.values,
+        )
+        .unwrap_or_default()
+    }
+
+    fn reply_ok(&self, kind: u32) -> ControlReply {
+        let mut r = ControlReply::success(kind);
+        r.status = self.status_block();
+        r
+    }
+
+    fn reply_err(&self, kind: u32, e: &RequestError) -> ControlReply {
+        let msg = e.to_string();
+        tracing::warn!("request rejected: {msg}");
+        let mut r = ControlReply::failure(kind, &msg);
+        // `error` holds 159 bytes, too few for messages with paths: the whole message
+        // rides in `text`, which a failure does not otherwise use.
+        if msg.len() >= poise_ipc::control::REPLY_ERROR_LEN {
+            r.set_text(&msg);
+        }
+        r.status = self.status_block();
+        r
+    }
+
+    /// Send a new gain set (already validated) to the tick and wait until it applied it.
+    fn apply_gains(
+        &mut self,
+        values: Vec<f64>,
+        source: GainSource,
+        trial: Option<TrialSpec>,
+    ) -> Result<Applied, RequestError> {
+        let gain_id = self.history.next_id();
+        let gains = PoiseGains::new(gain_id, &values).map_err(RequestError::Gains)?;
+        self.history.take_id();
+        let rec = GainRecord {
+            gain_id,
+            applied_tick: 0,
+            source,
+            controller: self.controller.clone(),
+            values,
+        };
+        let slot = Box::new(GainSlot { gains, source });
+        let request = self.send(|request| Command::SetGains {
+            request,
+            gains: slot,
+            trial,
+        })?;
+        self.pending.insert(request, rec);
+        self.wait_applied(request)
+    }
+
+    /// What the daemon runs with, as `key=value` lines (the text of a status reply).
+    pub fn runs_with(&self) -> String {
+        let driver = match self.cfg.driver.kind {
+            poise_engine::config::DriverKind::Sim => "sim".to_string(),
+            poise_engine::config::DriverKind::Serial => format!("serial {}", self.cfg.driver.path),
+        };
+        format!(
+            "instance={}\nconfig={}\nreloads={}\ndriver={driver}\nrate_hz={}\nplugin_dir={}\ncontrol_access={:?}\npid={}\n",
+            self.cfg.instance,
+            self.config_source,
+            self.reloads,
+            self.cfg.loop_.rate_hz,
+            self.plugin_dir.display(),
+            self.cfg.control.allow,
+            std::process::id()
+        )
+    }
+
+    // ---- What a configuration reload changes (reload.rs) ----
+
+    /// Apply gains read from a reloaded configuration, already validated: a new gain id,
+    /// taken by the tick at its next boundary; then keep them as the configured gains.
+    /// Returns (gain id, tick applied).
+    pub fn apply_reloaded_gains(&mut self, values: Vec<f64>) -> Result<(u64, u64), RequestError> {
+        let a = self.apply_gains(values.clone(), GainSource::Reload, None)?;
+        self.cfg.controller.gains = Some(values);
+        Ok((a.gain_id, a.tick))
+    }
+
+    /// A new reference from the next tick on; waits until the tick took it, then keeps
+    /// `section` as the configured reference. The tick applied.
+    pub fn set_reference(
+        &mut self,
+        reference: Reference,
+        section: &ReferenceSection,
+    ) -> Result<u64, RequestError> {
+        let a = self.apply(|request| Command::SetReference { request, reference })?;
+        self.cfg.reference = section.clone();
+        Ok(a.tick)
+    }
+
+    /// Queue a reference for the first tick (before the loop runs; nothing waits for it).
+    pub fn queue_reference(&mut self, reference: Reference) -> Result<(), RequestError> {
+        self.send(|request| Command::SetReference { request, reference })
+            .map(|_| ())
+    }
+
+    /// Apply new supervisor limits; the tick applied.
+    pub fn set_limits(&mut self, limits: Limits) -> Result<u64, RequestError> {
+        self.apply(|request| Command::SetLimits { request, limits })
+            .map(|a| a.tick)
+    }
+
+    /// Check later requests against these bounds: safety (except `arm_at_start`, which only
+    /// matters at start), the stale-sensor limit, trial bounds and `controller.force`.
+    pub fn adopt_checks(
+        &mut self,
+        safety: &SafetyConfig,
+        stale_ticks: u32,
+        trial: &TrialConfig,
+        force: bool,
+    ) {
+        let arm_at_start = self.cfg.safety.arm_at_start;
+        self.cfg.safety = safety.clone();
+        self.cfg.safety.arm_at_start = arm_at_start;
+        self.cfg.driver.stale_ticks = stale_ticks;
+        self.cfg.trial = trial.clone();
+        self.cfg.controller.force = force;
+    }
+
+    /// Keep the `[control]` section the new access policy came from.
+    pub fn adopt_control(&mut self, control: &ControlSection) {
+        self.cfg.control = control.clone();
+    }
+
+    /// Count one applied reload.
+    pub fn count_reload(&mut self) {
+        self.reloads += 1;
+    }
+}
+
+/// The supervisor limits of a configuration.
+pub fn limits_of(cfg: &Config) -> Limits {
+    Limits {
+        arm_max_rad: cfg.safety.arm_max_deg.to_radians(),
+        fall_rad: cfg.safety.fall_deg.to_radians(),
+        u_max_v: cfg.safety.u_max_v,
+        stale_ticks: cfg.driver.stale_ticks,
+    }
+}
