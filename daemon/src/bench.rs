@@ -1,6 +1,6 @@
 //! The figures of a `poised --bench` run and the JSON object it prints.
 
-/// Nearest-rank percentiles of a set of timings [µs].
+/// Nearest-rank percentiles of a set of timings \[µs\].
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Percentiles {
     /// Median.
@@ -40,9 +40,9 @@ pub struct BenchFigures {
     pub ticks: u64,
     /// Ticks flagged OVERRUN.
     pub overruns: u64,
-    /// Wake-up latency past each deadline [µs].
+    /// Wake-up latency past each deadline \[µs\].
     pub wake_latency_us: Percentiles,
-    /// Time from wake-up to the sample handed over [µs].
+    /// Time from wake-up to the sample handed over \[µs\].
     pub compute_us: Percentiles,
 }
 

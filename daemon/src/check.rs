@@ -8,9 +8,9 @@
 
 use crate::access::{Access, AccessError};
 use poise_engine::config::{Config, DriverKind};
-use poise_engine::controllers::{self, parse_pairs};
+use poise_engine::controllers::{self, LoadError, parse_pairs};
 use poise_engine::model::Models;
-use poise_engine::validate::check_gains;
+use poise_engine::validate::{GainError, check_gains};
 use std::path::PathBuf;
 
 /// What makes a configuration one the daemon would not run as asked; each names the key.
@@ -34,24 +34,24 @@ pub enum CheckError {
     #[error("controller.params: {0}")]
     Params(String),
     /// The plugin does not resolve, load, create or design.
-    #[error("controller.plugin = {plugin:?} in {}: {message}", dir.display())]
+    #[error("controller.plugin = {plugin:?} in {}: {source}", dir.display())]
     Plugin {
         /// The configured plugin.
         plugin: String,
         /// The plugin directory.
         dir: PathBuf,
-        /// Why.
-        message: String,
+        /// Why (boxed: a plugin error is large next to the others).
+        source: Box<LoadError>,
     },
     /// The gains fail the model check.
-    #[error("{what} {gains:?}: {message}")]
+    #[error("{what} {gains:?}: {source}")]
     Gains {
         /// `controller.gains`, or `designed by the plugin`.
         what: &'static str,
         /// The gains.
         gains: Vec<f64>,
         /// Why the check refused them.
-        message: String,
+        source: GainError,
     },
     /// The reference is invalid.
     #[error("reference: {0}")]
@@ -99,10 +99,10 @@ pub fn check(cfg: &Config) -> Result<Vec<String>, CheckError> {
         &models,
         1,
     )
-    .map_err(|message| CheckError::Plugin {
+    .map_err(|source| CheckError::Plugin {
         plugin: cfg.controller.plugin.clone(),
         dir: dir.clone(),
-        message,
+        source: Box::new(source),
     })?;
     let what = if loaded.designed {
         "designed by the plugin"
@@ -110,11 +110,11 @@ pub fn check(cfg: &Config) -> Result<Vec<String>, CheckError> {
         "controller.gains"
     };
     let gc =
-        check_gains(&loaded.k, &models, &cfg.safety, cfg.controller.force).map_err(|message| {
+        check_gains(&loaded.k, &models, &cfg.safety, cfg.controller.force).map_err(|source| {
             CheckError::Gains {
                 what,
                 gains: loaded.k.clone(),
-                message,
+                source,
             }
         })?;
     notes.push(format!(

@@ -2,6 +2,7 @@
 
 use crate::access::AccessError;
 use crate::service::RequestError;
+use poise_engine::validate::GainError;
 use poise_ipc::IpcError;
 use std::path::PathBuf;
 
@@ -12,12 +13,12 @@ pub enum RunError {
     #[error("{0}")]
     ControllerParams(String),
     /// The configured gains (or those the plugin designed) fail the model check.
-    #[error("controller.gains of plugin `{plugin}`: {message}")]
+    #[error("controller.gains of plugin `{plugin}`: {source}")]
     InitialGains {
         /// The configured plugin.
         plugin: String,
         /// Why the check refused them.
-        message: String,
+        source: GainError,
     },
     /// The gain set could not be built.
     #[error("{0}")]

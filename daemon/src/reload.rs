@@ -8,7 +8,7 @@
 use crate::access::{Access, AccessError};
 use crate::service::{RequestError, Service, limits_of};
 use poise_engine::config::{Config, ConfigError};
-use poise_engine::validate::check_gains;
+use poise_engine::validate::{GainError, check_gains};
 use std::path::{Path, PathBuf};
 
 /// Where the configuration comes from, with the command-line overrides laid over it, so a
@@ -125,12 +125,12 @@ pub enum ReloadError {
     #[error(transparent)]
     Config(#[from] ConfigError),
     /// The new gains fail the model check.
-    #[error("controller.gains {gains:?}: {message}")]
+    #[error("controller.gains {gains:?}: {source}")]
     Gains {
         /// The file's gains.
         gains: Vec<f64>,
         /// Why the check refused them.
-        message: String,
+        source: GainError,
     },
     /// The new reference is invalid.
     #[error("reference: {0}")]
@@ -229,9 +229,9 @@ fn try_reload(
     let gains = match (&new.controller.gains, changed("controller.gains")) {
         (Some(k), true) => {
             check_gains(k, service.models(), &new.safety, new.controller.force).map_err(
-                |message| ReloadError::Gains {
+                |source| ReloadError::Gains {
                     gains: k.clone(),
-                    message,
+                    source,
                 },
             )?;
             Some(k.clone())

@@ -43,12 +43,13 @@ pub fn first_controller(cfg: &Config, models: &Models) -> Result<FirstController
         1,
     ) {
         Ok(l) => {
-            let check = check_gains(&l.k, models, &cfg.safety, cfg.controller.force).map_err(
-                |message| RunError::InitialGains {
-                    plugin: cfg.controller.plugin.clone(),
-                    message,
-                },
-            )?;
+            let check =
+                check_gains(&l.k, models, &cfg.safety, cfg.controller.force).map_err(|source| {
+                    RunError::InitialGains {
+                        plugin: cfg.controller.plugin.clone(),
+                        source,
+                    }
+                })?;
             tracing::info!(
                 "controller {} with K = {:?} ({}), closed-loop |z|max = {:.4}",
                 l.slot.name,

@@ -13,9 +13,9 @@ use std::sync::atomic::Ordering;
 pub struct LatestValues {
     /// State x = [φ, θ, φ̇, θ̇].
     pub x: [f64; 4],
-    /// Reference r [rad].
+    /// Reference r \[rad\].
     pub r_rad: f64,
-    /// Motor command u [V].
+    /// Motor command u \[V\].
     pub u_v: f64,
     /// Supervisor flags.
     pub flags: u32,
@@ -61,7 +61,7 @@ pub struct StatusSnapshot {
     pub gains: Vec<f64>,
     /// The tick's latest values.
     pub latest: LatestValues,
-    /// The newest statistics window: wake-up latency p99 [µs] and total overruns.
+    /// The newest statistics window: wake-up latency p99 \[µs\] and total overruns.
     pub timing: Option<(f64, u64)>,
 }
 

@@ -29,6 +29,31 @@ impl Stepper for NoController {
     }
 }
 
+/// Why a controller could not be loaded.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LoadError {
+    /// The plugin does not resolve, load, create or design (the error names its file).
+    #[error(transparent)]
+    Plugin(#[from] poise_plugin::PluginError),
+    /// The plugin's design reply carries no usable gains.
+    #[error("plugin `{name}` design reply: {source}")]
+    DesignReply {
+        name: String,
+        source: DesignReplyError,
+    },
+}
+
+/// What is wrong with a design reply.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DesignReplyError {
+    #[error("not JSON: {0}")]
+    NotJson(String),
+    #[error("no \"k\" array")]
+    NoK,
+    #[error("non-numeric gain {0}")]
+    NonNumeric(String),
+}
+
 /// A created controller and the gains it starts with.
 pub struct Loaded {
     pub slot: Box<ControllerSlot>,
@@ -78,22 +103,20 @@ pub fn load(
     gains: Option<&[f64]>,
     models: &Models,
     id: u32,
-) -> Result<Loaded, String> {
-    let path = resolve_plugin(dir, name).map_err(|e| e.to_string())?;
-    let plugin = Plugin::load(&path).map_err(|e| e.to_string())?;
+) -> Result<Loaded, LoadError> {
+    let path = resolve_plugin(dir, name)?;
+    let plugin = Plugin::load(&path)?;
     let text: String = params.iter().map(|(k, v)| format!("{k}={v}\n")).collect();
-    let instance = plugin.create(&text).map_err(|e| e.to_string())?;
+    let instance = plugin.create(&text)?;
     let (k, designed) = match gains {
         Some(k) => (k.to_vec(), false),
         None => {
-            let reply = plugin
-                .design(&design_request(models, params))
-                .map_err(|e| e.to_string())?;
-            (
-                parse_design_reply(&reply)
-                    .map_err(|e| format!("plugin `{name}` design reply: {e}"))?,
-                true,
-            )
+            let reply = plugin.design(&design_request(models, params))?;
+            let k = parse_design_reply(&reply).map_err(|source| LoadError::DesignReply {
+                name: name.to_string(),
+                source,
+            })?;
+            (k, true)
         }
     };
     Ok(Loaded {
@@ -107,14 +130,18 @@ pub fn load(
     })
 }
 
-pub fn parse_design_reply(reply: &str) -> Result<Vec<f64>, String> {
-    let v: serde_json::Value = serde_json::from_str(reply).map_err(|e| format!("not JSON: {e}"))?;
+pub fn parse_design_reply(reply: &str) -> Result<Vec<f64>, DesignReplyError> {
+    let v: serde_json::Value =
+        serde_json::from_str(reply).map_err(|e| DesignReplyError::NotJson(e.to_string()))?;
     let k = v
         .get("k")
         .and_then(|k| k.as_array())
-        .ok_or("no \"k\" array")?;
+        .ok_or(DesignReplyError::NoK)?;
     k.iter()
-        .map(|e| e.as_f64().ok_or_else(|| format!("non-numeric gain {e}")))
+        .map(|e| {
+            e.as_f64()
+                .ok_or_else(|| DesignReplyError::NonNumeric(e.to_string()))
+        })
         .collect()
 }
 

@@ -10,6 +10,42 @@ use num_complex::Complex64;
 /// Number of gains of the state-feedback law, one per state.
 pub const K_LEN: usize = 4;
 
+/// Why a gain set was refused; each names the gain, the value and the bound at fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GainError {
+    /// Not one gain per state.
+    #[error("expected {K_LEN} gains K1..K4, got {0}")]
+    Count(usize),
+    /// A NaN or infinite gain (`index` counts from 1).
+    #[error("gain K{index} is {value}: gains must be finite")]
+    NotFinite { index: usize, value: f64 },
+    /// A gain beyond `safety.gain_bound` (`index` counts from 1).
+    #[error(
+        "gain K{index} = {value} exceeds the bound {bound} (safety.gain_bound); use force to override"
+    )]
+    Bound {
+        index: usize,
+        value: f64,
+        bound: f64,
+    },
+    /// The closed-loop poles could not be computed.
+    #[error(transparent)]
+    Poles(#[from] poise_control::ControlError),
+    /// The slowest closed-loop pole decays slower than `safety.min_decay_per_s`.
+    #[error(
+        "closed loop on the model is not stable enough: pole {:.4}{:+.4}i has |z| = {radius:.4} > {limit:.4} (decays at {decay_per_s:.3}/s, safety.min_decay_per_s = {min_decay_per_s}); use force to override",
+        pole.re,
+        pole.im
+    )]
+    NotStable {
+        pole: Complex64,
+        radius: f64,
+        limit: f64,
+        decay_per_s: f64,
+        min_decay_per_s: f64,
+    },
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct GainCheck {
     /// Closed-loop discrete poles of the set on the model.
@@ -23,30 +59,25 @@ pub fn check_gains(
     models: &Models,
     safety: &SafetyConfig,
     force: bool,
-) -> Result<GainCheck, String> {
+) -> Result<GainCheck, GainError> {
     if values.len() != K_LEN {
-        return Err(format!(
-            "expected {K_LEN} gains K1..K4, got {}",
-            values.len()
-        ));
+        return Err(GainError::Count(values.len()));
     }
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-        return Err(format!(
-            "gain K{} is {}: gains must be finite",
-            i + 1,
-            values[i]
-        ));
+        return Err(GainError::NotFinite {
+            index: i + 1,
+            value: values[i],
+        });
     }
     if !force && let Some(i) = values.iter().position(|v| v.abs() > safety.gain_bound) {
-        return Err(format!(
-            "gain K{} = {} exceeds the bound {} (safety.gain_bound); use force to override",
-            i + 1,
-            values[i],
-            safety.gain_bound
-        ));
+        return Err(GainError::Bound {
+            index: i + 1,
+            value: values[i],
+            bound: safety.gain_bound,
+        });
     }
     let k = DMatrix::from_row_slice(1, K_LEN, values);
-    let poles = models.d.closed_loop_poles(&k).map_err(|e| e.to_string())?;
+    let poles = models.d.closed_loop_poles(&k)?;
     let (worst, spectral_radius) =
         poles
             .iter()
@@ -57,15 +88,13 @@ pub fn check_gains(
     // A decay rate, not a per-tick margin, so the same setting means the same at any rate.
     let limit = (-safety.min_decay_per_s * models.d.dt_s).exp();
     if !force && spectral_radius > limit {
-        return Err(format!(
-            "closed loop on the model is not stable enough: pole {:.4}{:+.4}i has |z| = {:.4} > {:.4} (decays at {:.3}/s, safety.min_decay_per_s = {}); use force to override",
-            worst.re,
-            worst.im,
-            spectral_radius,
+        return Err(GainError::NotStable {
+            pole: worst,
+            radius: spectral_radius,
             limit,
-            -spectral_radius.ln() / models.d.dt_s,
-            safety.min_decay_per_s
-        ));
+            decay_per_s: -spectral_radius.ln() / models.d.dt_s,
+            min_decay_per_s: safety.min_decay_per_s,
+        });
     }
     Ok(GainCheck {
         poles,
@@ -110,7 +139,7 @@ mod tests {
             (&[0.25, 5.3, 0.091, 0.46], "not stable enough"),
         ];
         for (k, why) in cases {
-            let e = check_gains(k, &m, &s, false).unwrap_err();
+            let e = check_gains(k, &m, &s, false).unwrap_err().to_string();
             assert!(e.contains(why), "{k:?}: {e}");
         }
     }
@@ -143,7 +172,9 @@ mod tests {
             let mut cfg = Config::default();
             cfg.loop_.rate_hz = rate;
             let (m, s) = (Models::from_config(&cfg), cfg.safety);
-            let e = check_gains(&gain(-0.05), &m, &s, false).unwrap_err();
+            let e = check_gains(&gain(-0.05), &m, &s, false)
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("decays at 0.05"), "{rate} Hz: {e}");
             assert!(check_gains(&gain(-0.2), &m, &s, false).is_ok(), "{rate} Hz");
             assert!(check_gains(&GOOD, &m, &s, false).is_ok(), "{rate} Hz");

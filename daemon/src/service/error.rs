@@ -1,6 +1,8 @@
 //! Why a control request (or a reload step) was not carried out. The text is the reply's
 //! error message, so each names the value or id at fault.
 
+use poise_engine::controllers::LoadError;
+use poise_engine::validate::GainError;
 use poise_ipc::IpcError;
 use std::path::PathBuf;
 
@@ -12,8 +14,11 @@ pub enum RequestError {
     Malformed(#[from] IpcError),
     /// `set-gains`: the gains failed validation.
     #[error("gains rejected: {0}")]
-    GainsRejected(String),
-    /// The gain set could not be built or checked.
+    GainsRejected(GainError),
+    /// A gain set of the history no longer passes the check (a revert).
+    #[error(transparent)]
+    RevertCheck(GainError),
+    /// The gain set could not be built.
     #[error("{0}")]
     Gains(String),
     /// The command queue to the tick is full.
@@ -44,14 +49,14 @@ pub enum RequestError {
     Params(String),
     /// The new controller could not be loaded.
     #[error("controller switch refused: {0}")]
-    SwitchLoad(String),
+    SwitchLoad(LoadError),
     /// The new controller's gains failed validation.
-    #[error("controller switch refused: {name} designed gains rejected: {message}")]
+    #[error("controller switch refused: {name} designed gains rejected: {source}")]
     SwitchGains {
         /// The plugin.
         name: String,
         /// Why the check refused them.
-        message: String,
+        source: GainError,
     },
     /// The supervisor did not arm.
     #[error("arm refused at tick {tick}: {why}")]

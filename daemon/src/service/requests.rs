@@ -86,7 +86,7 @@ impl Service {
         .clone();
         // It was accepted once; still report its poles on the current model.
         let check = check_gains(&target.values, &self.models, &self.cfg.safety, true)
-            .map_err(RequestError::Gains)?;
+            .map_err(RequestError::RevertCheck)?;
         let a = self.apply_gains(target.values, GainSource::Revert, None)?;
         Ok(self.reply_gains(ControlKind::RevertGains, &a, &check))
     }

@@ -22,9 +22,9 @@ impl Service {
         let loaded = controllers::load(&self.plugin_dir, &name, &pairs, None, &self.models, id)
             .map_err(RequestError::SwitchLoad)?;
         let check = check_gains(&loaded.k, &self.models, &self.cfg.safety, req.force()).map_err(
-            |message| RequestError::SwitchGains {
+            |source| RequestError::SwitchGains {
                 name: name.clone(),
-                message,
+                source,
             },
         )?;
         self.next_controller_id += 1;

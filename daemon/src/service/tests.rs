@@ -91,6 +91,12 @@ fn rig(running: bool, tune: impl FnOnce(&mut Config)) -> Rig {
             }
         })
     });
+    if running {
+        // The loop is up: a request is applied after the initial set's tick 0.
+        while mailbox.last_tick.load(Ordering::Acquire) < 1 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
     let models = Models::from_config(&cfg);
     let service = Service::new(cfg, mailbox, models, "lqr", &K_LQR4);
     Rig {
