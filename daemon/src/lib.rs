@@ -19,6 +19,7 @@ mod drivers;
 mod error;
 mod gate;
 pub mod logging;
+mod ports;
 mod publisher;
 mod reload;
 mod run;

@@ -60,11 +60,14 @@ fn main() -> ExitCode {
             instance: args.instance.clone(),
             seed: args.seed,
         };
-        let result = match source.load() {
-            Ok(cfg) => poise_daemon::check(&cfg).map_err(|e| format!("{}: {e}", path.display())),
-            Err(e) => Err(e.to_string()),
+        let cfg = match source.load() {
+            Ok(cfg) => cfg,
+            Err(e) => {
+                eprintln!("{e}");
+                return ExitCode::from(2);
+            }
         };
-        return match result {
+        return match poise_daemon::check(&cfg) {
             Ok(notes) => {
                 println!("{}: valid", path.display());
                 for n in notes {
@@ -73,7 +76,7 @@ fn main() -> ExitCode {
                 ExitCode::SUCCESS
             }
             Err(e) => {
-                eprintln!("{e}");
+                eprintln!("{}: {e}", path.display());
                 ExitCode::from(2)
             }
         };

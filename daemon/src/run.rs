@@ -7,13 +7,13 @@ use crate::access::Access;
 use crate::bench::BenchFigures;
 use crate::drivers::{make_driver, wait_first_frame};
 use crate::error::RunError;
-use crate::gate::answer;
+use crate::ports::Ports;
 use crate::publisher::{Publisher, PublisherSetup, SamplesFile};
 use crate::reload::ConfigSource;
 use crate::service::{Service, limits_of};
 use crate::signals::Signals;
 use crate::sink::{QueueSink, SAMPLE_QUEUE};
-use crate::startup::first_controller;
+use crate::startup::{FirstController, first_controller};
 use crate::status::{LatestValues, StatusSnapshot};
 use crate::systemd::Systemd;
 use crossbeam_queue::ArrayQueue;
@@ -21,9 +21,7 @@ use poise_engine::config::Config;
 use poise_engine::driver::serial::SerialHandle;
 use poise_engine::engine::{Engine, EngineParts, GainSlot, Mailbox};
 use poise_engine::model::Models;
-use poise_ipc::{
-    ControlServer, GainSource, GainsPublisher, IpcConfig, IpcNode, StateSample, StatsPublisher,
-};
+use poise_ipc::{GainSource, IpcConfig, StateSample};
 use poise_plugin::PoiseGains;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
@@ -86,65 +84,6 @@ pub fn ipc_config(cfg: &Config) -> IpcConfig {
     }
 }
 
-/// The service thread's shared-memory ports.
-struct Ports {
-    _node: IpcNode,
-    gains: GainsPublisher,
-    stats: StatsPublisher,
-    server: ControlServer,
-    last_update: Instant,
-}
-
-impl Ports {
-    fn open(ipc: &IpcConfig) -> Result<Ports, RunError> {
-        let node = ipc.open_node("poised-svc").map_err(RunError::Node)?;
-        // iceoryx2 also does this when a node is created; say what an earlier crash left.
-        let cleaned = node.cleanup_dead_nodes();
-        if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
-            tracing::info!(
-                "cleaned up {} dead iceoryx2 node(s) of an earlier run ({} could not be cleaned)",
-                cleaned.cleanups,
-                cleaned.failed_cleanups
-            );
-        }
-        let service = |what| move |source| RunError::Service { what, source };
-        Ok(Ports {
-            gains: node.gains_publisher().map_err(service("gains"))?,
-            stats: node.stats_publisher().map_err(service("stats"))?,
-            server: node.control_server().map_err(service("control"))?,
-            _node: node,
-            last_update: Instant::now(),
-        })
-    }
-
-    fn serve(&self, access: &Access, service: &mut Service) {
-        if let Err(e) = self
-            .server
-            .serve_with_origin(|req, pid| answer(access, service, req, pid))
-        {
-            tracing::warn!("control service: {e}");
-        }
-    }
-
-    /// Publish what the service queued: gain sets, and statistics unless `gains_only`.
-    fn publish(&mut self, service: &mut Service, gains_only: bool) {
-        for g in service.take_gain_sets() {
-            let _ = self.gains.publish(&g);
-        }
-        if gains_only {
-            return;
-        }
-        for s in service.take_stats() {
-            let _ = self.stats.publish(&s);
-        }
-        if self.last_update.elapsed() > Duration::from_millis(10) {
-            let _ = self.gains.update_connections();
-            let _ = self.stats.update_connections();
-            self.last_update = Instant::now();
-        }
-    }
-}
-
 /// What the real-time thread hands back.
 struct LoopEnd {
     ticks: u64,
@@ -201,6 +140,94 @@ fn spawn_loop(
         })
 }
 
+/// The service thread's side of a running daemon.
+struct ServiceSide {
+    mailbox: Arc<Mailbox>,
+    service: Service,
+    access: Access,
+    ports: Ports,
+}
+
+impl ServiceSide {
+    /// Answer control requests while the publisher waits for its subscribers.
+    fn serve_until_start(&mut self, publisher: &Publisher) -> Result<(), RunError> {
+        while !publisher.may_start()? {
+            self.ports.serve(&self.access, &mut self.service);
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(())
+    }
+
+    /// Serve until the loop thread ends: signals, reloads, systemd, the tick's events, the
+    /// gains and stats topics, control requests, the status line.
+    fn serve_until_finished(&mut self, rt: &JoinHandle<LoopEnd>, opts: &RunOptions, cfg: &Config) {
+        let status_line = cfg.loop_.status_line && std::io::stdout().is_terminal();
+        let mut last_status = Instant::now();
+        let mut sd = Systemd::from_env(cfg.period_ns());
+        let mut stopping = false;
+        while !rt.is_finished() {
+            if opts.signals.stop_requested() && !stopping {
+                stopping = true;
+                sd.stopping();
+                self.mailbox.shutdown.store(true, Ordering::Release);
+            }
+            if opts.signals.take_reload() {
+                sd.reloading();
+                let outcome =
+                    crate::reload::reload(&opts.source, &mut self.service, &mut self.access);
+                sd.reloaded(&outcome.summary());
+            }
+            sd.poll(&self.mailbox, || self.snapshot().systemd_text());
+            self.service.drain_events();
+            self.ports.publish(&mut self.service, false);
+            self.ports.serve(&self.access, &mut self.service);
+            if status_line && last_status.elapsed() > Duration::from_millis(250) {
+                print!("{}", self.snapshot().terminal_line());
+                let _ = std::io::stdout().flush();
+                last_status = Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        if !stopping {
+            sd.stopping();
+        }
+        if status_line {
+            println!();
+        }
+    }
+
+    fn snapshot(&self) -> StatusSnapshot {
+        StatusSnapshot::take(&self.mailbox, &self.service)
+    }
+}
+
+/// The engine `poised` runs: the first controller and gains, the driver, the limits.
+fn engine_for(
+    cfg: &Config,
+    lockstep: bool,
+    mailbox: &Arc<Mailbox>,
+    first: FirstController,
+    driver: Box<dyn poise_engine::driver::Driver>,
+) -> Result<Engine, RunError> {
+    let gains = PoiseGains::new(1, &first.k).map_err(RunError::Gains)?;
+    Ok(Engine::new(
+        mailbox.clone(),
+        EngineParts {
+            driver,
+            controller: first.slot,
+            gains: GainSlot {
+                gains,
+                source: GainSource::Config,
+            },
+            limits: limits_of(cfg),
+            arm_at_start: cfg.safety.arm_at_start && first.loaded,
+            dt_s: cfg.period_ns() as f64 * 1e-9,
+            excitation: Some((cfg.sim.excitation_v, cfg.sim.seed)),
+            virtual_clock: lockstep,
+        },
+    ))
+}
+
 /// Run the daemon until `opts.duration_s` elapses or a stop signal arrives.
 pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
     let models = Models::from_config(&cfg);
@@ -210,71 +237,50 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
     }
     let first = first_controller(&cfg, &models)?;
     let controller_name = first.name(&cfg);
-    let gains = PoiseGains::new(1, &first.k).map_err(RunError::Gains)?;
-    let mailbox = Mailbox::new();
-    let dt_s = cfg.period_ns() as f64 * 1e-9;
+    let k = first.k.clone();
     let (driver, serial) = make_driver(&cfg)?;
     if let Some(h) = &serial {
         wait_first_frame(h);
     }
-    let engine = Engine::new(
-        mailbox.clone(),
-        EngineParts {
-            driver,
-            controller: first.slot,
-            gains: GainSlot {
-                gains,
-                source: GainSource::Config,
-            },
-            limits: limits_of(&cfg),
-            arm_at_start: cfg.safety.arm_at_start && first.loaded,
-            dt_s,
-            excitation: Some((cfg.sim.excitation_v, cfg.sim.seed)),
-            virtual_clock: opts.lockstep,
-        },
-    );
-    let mut service = Service::new(
-        cfg.clone(),
-        mailbox.clone(),
-        models,
-        &controller_name,
-        &first.k,
-    );
+    let mailbox = Mailbox::new();
+    let engine = engine_for(&cfg, opts.lockstep, &mailbox, first, driver)?;
+    let mut service = Service::new(cfg.clone(), mailbox.clone(), models, &controller_name, &k);
     service.set_config_source(opts.source.describe());
-    let mut access = Access::from_config(&cfg.control)?;
+    service.set_serial(serial.clone());
+    let access = Access::from_config(&cfg.control)?;
     let reference = cfg.reference.to_reference();
     reference.validate().map_err(RunError::Reference)?;
     if reference != (poise_control::Reference::Hold { value_rad: 0.0 }) {
         service.queue_reference(reference)?;
     }
-    service.set_serial(serial.clone());
-    let paced = serial.filter(|_| cfg.driver.paced_by_frames && !opts.lockstep);
-    let max_ticks = opts.duration_s.map(|d| (d / dt_s).round() as u64);
 
     // The state service first (a lossless one must exist before any reader opens it), then
     // control, which answers while the loop waits for its subscribers.
     let queue = Arc::new(ArrayQueue::new(SAMPLE_QUEUE));
+    let samples_file = opts.samples_out.as_deref().map(SamplesFile::create);
     let publisher = Publisher::spawn(PublisherSetup {
         ipc: ipc.clone(),
         queue: queue.clone(),
         lossless: opts.lockstep,
         wait_subscribers: opts.wait_subscribers,
-        file: opts
-            .samples_out
-            .as_deref()
-            .map(SamplesFile::create)
-            .transpose()?,
+        file: samples_file.transpose()?,
     })?;
-    let mut ports = Ports::open(&ipc)?;
-    while !publisher.may_start()? {
-        ports.serve(&access, &mut service);
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    let mut side = ServiceSide {
+        ports: Ports::open(&ipc)?,
+        mailbox: mailbox.clone(),
+        service,
+        access,
+    };
+    side.serve_until_start(&publisher)?;
 
+    let max_ticks = opts
+        .duration_s
+        .map(|d| (d / (cfg.period_ns() as f64 * 1e-9)).round() as u64);
     let mut sink = QueueSink::new(queue, publisher.thread().clone(), opts.lockstep);
     if opts.bench {
         sink = sink.with_timing(max_ticks.unwrap_or(0) as usize);
     }
+    let paced = serial.filter(|_| cfg.driver.paced_by_frames && !opts.lockstep);
     let rt = spawn_loop(
         engine,
         sink,
@@ -292,44 +298,8 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
         controller_name,
         if opts.lockstep { ", lockstep" } else { "" }
     );
+    side.serve_until_finished(&rt, &opts, &cfg);
 
-    let status_line = cfg.loop_.status_line && std::io::stdout().is_terminal();
-    let mut last_status = Instant::now();
-    let mut sd = Systemd::from_env(cfg.period_ns());
-    let mut stopping = false;
-    while !rt.is_finished() {
-        if opts.signals.stop_requested() && !stopping {
-            stopping = true;
-            sd.stopping();
-            mailbox.shutdown.store(true, Ordering::Release);
-        }
-        if opts.signals.take_reload() {
-            sd.reloading();
-            let outcome = crate::reload::reload(&opts.source, &mut service, &mut access);
-            sd.reloaded(&outcome.summary());
-        }
-        sd.poll(&mailbox, || {
-            StatusSnapshot::take(&mailbox, &service).systemd_text()
-        });
-        service.drain_events();
-        ports.publish(&mut service, false);
-        ports.serve(&access, &mut service);
-        if status_line && last_status.elapsed() > Duration::from_millis(250) {
-            print!(
-                "{}",
-                StatusSnapshot::take(&mailbox, &service).terminal_line()
-            );
-            let _ = std::io::stdout().flush();
-            last_status = Instant::now();
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    if !stopping {
-        sd.stopping();
-    }
-    if status_line {
-        println!();
-    }
     let end = rt.join().map_err(|_| RunError::Panicked("loop"))?;
     let sink_errors = publisher.join()?;
     if end.queue_dropped > 0 {
@@ -338,8 +308,8 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
             end.queue_dropped
         );
     }
-    service.drain_events();
-    ports.publish(&mut service, true);
+    side.service.drain_events();
+    side.ports.publish(&mut side.service, true);
     if sink_errors > 0 {
         tracing::warn!("{sink_errors} samples could not be published or written");
     }
@@ -347,7 +317,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
         ticks: end.ticks,
         last: Some(LatestValues::of(&mailbox).to_sample(end.ticks.saturating_sub(1))),
         events_dropped: end.events_dropped,
-        last_stats: service.last_stats(),
+        last_stats: side.service.last_stats(),
         bench: end.bench,
     })
 }

@@ -68,7 +68,9 @@ fn rig(running: bool, tune: impl FnOnce(&mut Config)) -> Rig {
                 source: GainSource::Config,
             },
             limits: limits_of(&cfg),
-            arm_at_start: false,
+            // Armed and balancing from the first tick: the loop runs far faster than real
+            // time, and a disarmed robot would be lying down by the time a test arms it.
+            arm_at_start: true,
             dt_s: 0.01,
             excitation: Some((0.1, 3)),
             virtual_clock: true,
@@ -244,7 +246,6 @@ fn a_trial_out_of_bounds_reverts_and_the_history_says_so() {
         c.trial.u_max_v = 1e-9;
     });
     let s = &mut rig.service;
-    assert!(s.handle(&ControlRequest::new(ControlKind::Arm)).is_ok());
     let r = s.handle(&ControlRequest::set_gains(&K_LQR8, 5000, false).unwrap());
     assert!(r.is_ok(), "{:?}", r.error());
     let t0 = Instant::now();
@@ -264,14 +265,16 @@ fn a_trial_out_of_bounds_reverts_and_the_history_says_so() {
 fn arm_and_disarm_report_the_tick_and_the_state() {
     let mut rig = rig(true, |_| {});
     let s = &mut rig.service;
-    assert!(!s.armed());
-    let r = s.handle(&ControlRequest::new(ControlKind::Arm));
+    s.drain_events();
+    assert!(s.armed(), "armed at start");
+    let r = s.handle(&ControlRequest::new(ControlKind::Disarm));
     assert!(r.is_ok(), "{:?}", r.error());
-    assert!(s.armed() && r.status.armed());
-    let r2 = s.handle(&ControlRequest::new(ControlKind::Disarm));
-    assert!(r2.is_ok());
+    assert!(!s.armed() && !r.status.armed());
+    // Straight back on, before the robot tips past the arming bound.
+    let r2 = s.handle(&ControlRequest::new(ControlKind::Arm));
+    assert!(r2.is_ok(), "{:?}", r2.error());
     assert!(r2.applied_tick > r.applied_tick);
-    assert!(!s.armed() && !r2.status.armed());
+    assert!(s.armed() && r2.status.armed());
 }
 
 #[test]

@@ -1,0 +1,70 @@
+//! The service thread's shared-memory ports: its iceoryx2 node, the `gains` and `stats`
+//! publishers and the `control` server.
+
+use crate::access::Access;
+use crate::error::RunError;
+use crate::gate::answer;
+use crate::service::Service;
+use poise_ipc::{ControlServer, GainsPublisher, IpcConfig, IpcNode, StatsPublisher};
+use std::time::{Duration, Instant};
+
+/// The service thread's shared-memory ports.
+pub struct Ports {
+    _node: IpcNode,
+    gains: GainsPublisher,
+    stats: StatsPublisher,
+    server: ControlServer,
+    last_update: Instant,
+}
+
+impl Ports {
+    /// Open the node and the three services.
+    pub fn open(ipc: &IpcConfig) -> Result<Ports, RunError> {
+        let node = ipc.open_node("poised-svc").map_err(RunError::Node)?;
+        // iceoryx2 also does this when a node is created; say what an earlier crash left.
+        let cleaned = node.cleanup_dead_nodes();
+        if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
+            tracing::info!(
+                "cleaned up {} dead iceoryx2 node(s) of an earlier run ({} could not be cleaned)",
+                cleaned.cleanups,
+                cleaned.failed_cleanups
+            );
+        }
+        let service = |what| move |source| RunError::Service { what, source };
+        Ok(Ports {
+            gains: node.gains_publisher().map_err(service("gains"))?,
+            stats: node.stats_publisher().map_err(service("stats"))?,
+            server: node.control_server().map_err(service("control"))?,
+            _node: node,
+            last_update: Instant::now(),
+        })
+    }
+
+    /// Answer every waiting control request through the access gate.
+    pub fn serve(&self, access: &Access, service: &mut Service) {
+        if let Err(e) = self
+            .server
+            .serve_with_origin(|req, pid| answer(access, service, req, pid))
+        {
+            tracing::warn!("control service: {e}");
+        }
+    }
+
+    /// Publish what the service queued: gain sets, and statistics unless `gains_only`.
+    pub fn publish(&mut self, service: &mut Service, gains_only: bool) {
+        for g in service.take_gain_sets() {
+            let _ = self.gains.publish(&g);
+        }
+        if gains_only {
+            return;
+        }
+        for s in service.take_stats() {
+            let _ = self.stats.publish(&s);
+        }
+        if self.last_update.elapsed() > Duration::from_millis(10) {
+            let _ = self.gains.update_connections();
+            let _ = self.stats.update_connections();
+            self.last_update = Instant::now();
+        }
+    }
+}
