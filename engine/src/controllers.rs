@@ -38,7 +38,9 @@ pub enum LoadError {
     /// The plugin's design reply carries no usable gains.
     #[error("plugin `{name}` design reply: {source}")]
     DesignReply {
+        /// The plugin.
         name: String,
+        /// What is wrong with its reply.
         source: DesignReplyError,
     },
 }
@@ -46,10 +48,13 @@ pub enum LoadError {
 /// What is wrong with a design reply.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DesignReplyError {
+    /// The reply does not parse (the parser's message).
     #[error("not JSON: {0}")]
     NotJson(String),
+    /// The reply has no `k` array.
     #[error("no \"k\" array")]
     NoK,
+    /// An entry of `k` that is not a number (as JSON).
     #[error("non-numeric gain {0}")]
     NonNumeric(String),
 }
@@ -96,6 +101,10 @@ pub fn parse_pairs(text: &str) -> Result<Vec<(String, String)>, String> {
 }
 
 /// Load plugin `name` from `dir`, create it with `params`, and take `gains` or design them.
+///
+/// # Errors
+/// [`LoadError`]: the plugin does not resolve, load, create or design, or its design reply
+/// carries no gains.
 pub fn load(
     dir: &Path,
     name: &str,
@@ -130,6 +139,7 @@ pub fn load(
     })
 }
 
+/// The gains `k` of a plugin's design reply.
 pub fn parse_design_reply(reply: &str) -> Result<Vec<f64>, DesignReplyError> {
     let v: serde_json::Value =
         serde_json::from_str(reply).map_err(|e| DesignReplyError::NotJson(e.to_string()))?;

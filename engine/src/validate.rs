@@ -18,14 +18,22 @@ pub enum GainError {
     Count(usize),
     /// A NaN or infinite gain (`index` counts from 1).
     #[error("gain K{index} is {value}: gains must be finite")]
-    NotFinite { index: usize, value: f64 },
+    NotFinite {
+        /// Which gain, from 1.
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
     /// A gain beyond `safety.gain_bound` (`index` counts from 1).
     #[error(
         "gain K{index} = {value} exceeds the bound {bound} (safety.gain_bound); use force to override"
     )]
     Bound {
+        /// Which gain, from 1.
         index: usize,
+        /// Its value.
         value: f64,
+        /// `safety.gain_bound`.
         bound: f64,
     },
     /// The closed-loop poles could not be computed.
@@ -38,14 +46,20 @@ pub enum GainError {
         pole.im
     )]
     NotStable {
+        /// The slowest closed-loop pole.
         pole: Complex64,
+        /// Its |z|.
         radius: f64,
+        /// The largest |z| allowed.
         limit: f64,
+        /// Its decay rate \[1/s\].
         decay_per_s: f64,
+        /// `safety.min_decay_per_s`.
         min_decay_per_s: f64,
     },
 }
 
+/// What the check found for an accepted set.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GainCheck {
     /// Closed-loop discrete poles of the set on the model.
@@ -54,6 +68,11 @@ pub struct GainCheck {
     pub spectral_radius: f64,
 }
 
+/// Validate `values` on `models` against `safety`; `force` waives the bound and the pole
+/// check.
+///
+/// # Errors
+/// [`GainError`] naming the gain, value and bound at fault.
 pub fn check_gains(
     values: &[f64],
     models: &Models,
