@@ -48,7 +48,7 @@ pub enum BuildError {
         /// The plugin name from the configuration.
         plugin: String,
         /// What went wrong.
-        reason: String,
+        reason: crate::controllers::LoadError,
     },
     /// The controller's gains fail the safety check.
     #[error("controller.gains of plugin `{plugin}`: {reason}")]
@@ -56,7 +56,7 @@ pub enum BuildError {
         /// The plugin name from the configuration.
         plugin: String,
         /// What the check found.
-        reason: String,
+        reason: crate::validate::GainError,
     },
     /// The gain vector does not fit a gain set.
     #[error("{0}")]
