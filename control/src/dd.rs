@@ -543,9 +543,9 @@ mod tests {
     }
 
     struct Sim {
-        /// Std of the excitation e added to the logged input [V].
+        /// Std of the excitation e added to the logged input \[V\].
         sigma_e_v: f64,
-        /// Std of an unlogged input disturbance d [V] (keeps an unexcited robot moving).
+        /// Std of an unlogged input disturbance d \[V\] (keeps an unexcited robot moving).
         sigma_d_v: f64,
         /// Log like the firmware: 2-decimal states, u computed from them, 2-decimal u.
         firmware_rounding: bool,

@@ -45,7 +45,7 @@
 //!   1 000 ticks from P₀ = 0.1·I, mostly the slow β and z entries; the tests check the
 //!   recursion against it). L = P Hᵀ(H P Hᵀ + R)⁻¹ comes from the
 //!   stabilizing solution P of the filter DARE, solved once at construction by
-//!   [`dare`](crate::dare) on the dual (Fᵀ, Hᵀ). The tick then costs a few 6×6 products on
+//!   [`dare`] on the dual (Fᵀ, Hᵀ). The tick then costs a few 6×6 products on
 //!   stack matrices, cannot lose symmetry or definiteness of a propagated P, and runs the
 //!   same on every tick; the price is a slower start (the steady gain from ξ₀ rather than a
 //!   wide-open P₀), which matters only for the first seconds of the pitch-zero estimate.
@@ -67,7 +67,7 @@ use thiserror::Error;
 /// (`firmware/PROTOCOL.md`), fixed size and `Copy`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RawMeasurement {
-    /// Board time at sampling [µs], wrapping.
+    /// Board time at sampling \[µs\], wrapping.
     pub time_us: u32,
     /// Accumulated encoder counts, left and right, wrapping (161 counts per wheel radian).
     pub encoder_counts: [i32; 2],
@@ -97,7 +97,7 @@ impl RawMeasurement {
         }
     }
 
-    /// The accelerometer's pitch atan2(a_x, a_z) [rad] (θ at rest, pitch zero included).
+    /// The accelerometer's pitch atan2(a_x, a_z) \[rad\] (θ at rest, pitch zero included).
     pub fn accel_pitch_rad(&self) -> f64 {
         (self.accel_lsb[0] as f64).atan2(self.accel_lsb[1] as f64)
     }
@@ -202,15 +202,15 @@ fn finite_within(field: &'static str, value: f64, limit: f64) -> Result<(), Esti
 pub struct EstimatorConfig {
     /// Encoder resolution [counts/rad].
     pub counts_per_rad: f64,
-    /// Nominal frame period [s]: raw's Δt, the complementary filter's fallback, the
+    /// Nominal frame period \[s\]: raw's Δt, the complementary filter's fallback, the
     /// Kalman filter's sample time.
     pub period_s: f64,
     /// Gyro bias subtracted by raw and complementary; the Kalman bias state's start [rad/s].
     pub gyro_bias_radps: f64,
-    /// The accelerometer's pitch at the balance point θ₀ [rad]: subtracted by raw (at its
+    /// The accelerometer's pitch at the balance point θ₀ \[rad\]: subtracted by raw (at its
     /// start) and complementary; the Kalman pitch-zero state's start.
     pub pitch_zero_rad: f64,
-    /// Complementary filter: time constant of the accelerometer correction τ [s].
+    /// Complementary filter: time constant of the accelerometer correction τ \[s\].
     pub accel_tau_s: f64,
     /// The Kalman filter's covariances and accelerometer geometry.
     pub kalman: KalmanConfig,
@@ -249,20 +249,20 @@ impl EstimatorConfig {
 /// model's own error (the input and the accelerometer's dynamic term).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KalmanConfig {
-    /// σ of the encoder angle [rad]: the quantization step 1/N over √12 for N = 161.
+    /// σ of the encoder angle \[rad\]: the quantization step 1/N over √12 for N = 161.
     pub encoder_sigma_rad: f64,
     /// σ of the gyro's white noise [rad/s] (sensor default 0.2°/s).
     pub gyro_sigma_radps: f64,
-    /// σ of the accelerometer's pitch [rad]: 0.02 g of noise is 0.02 rad, and the model's
+    /// σ of the accelerometer's pitch \[rad\]: 0.02 g of noise is 0.02 rad, and the model's
     /// prediction of the wheel's acceleration is off by what friction does.
     pub accel_pitch_sigma_rad: f64,
-    /// σ of the model input per tick [V]: what the model does not know of the drive
+    /// σ of the model input per tick \[V\]: what the model does not know of the drive
     /// (friction mis-compensation, disturbances), the filter's process noise via B_d.
     /// Above ~0.01 V it hardly changes the gain: the gyro sees the input's effect on θ̇
     /// within one tick far above its noise, so the filter reconstructs the input anyway.
     pub input_sigma_v: f64,
     /// σ of a torque on the body per tick, as the pitch whose gravity torque it equals
-    /// [rad] (τ_d / (m_p g l); 2 mN m is 0.028 rad): process noise along the model's
+    /// \[rad\] (τ_d / (m_p g l); 2 mN m is 0.028 rad): process noise along the model's
     /// gravity column A[:, θ], which moves φ̈ and θ̈ in another ratio than the input does.
     pub body_disturbance_rad: f64,
     /// Random-walk intensity of the gyro bias [rad/s per √s]. Positive even where the
@@ -272,9 +272,9 @@ pub struct KalmanConfig {
     /// Random-walk intensity of the pitch zero [rad per √s]: sets how fast ẑ follows
     /// (1 mrad/√s finds an 8.45° offset to 0.5° in about 15 s at rest).
     pub pitch_zero_walk_rad_per_sqrt_s: f64,
-    /// Distance of the IMU from the axle along the body axis [m].
+    /// Distance of the IMU from the axle along the body axis \[m\].
     pub imu_height_m: f64,
-    /// Wheel radius [m].
+    /// Wheel radius \[m\].
     pub wheel_radius_m: f64,
     /// Gravity [m/s²].
     pub g_mps2: f64,
@@ -348,7 +348,7 @@ impl Encoders {
     }
 }
 
-/// Board-time step [s], or the nominal period when it is zero or absurd (board reset).
+/// Board-time step \[s\], or the nominal period when it is zero or absurd (board reset).
 fn board_dt(now_us: u32, last_us: u32, period_s: f64) -> f64 {
     let dt_us = now_us.wrapping_sub(last_us);
     if (100..=500_000).contains(&dt_us) {
@@ -686,7 +686,7 @@ impl Kalman {
         self.xi[4]
     }
 
-    /// The estimated pitch zero ẑ [rad]: the accelerometer's pitch at the balance point.
+    /// The estimated pitch zero ẑ \[rad\]: the accelerometer's pitch at the balance point.
     pub fn pitch_zero_rad(&self) -> f64 {
         self.xi[5]
     }
@@ -1406,30 +1406,5 @@ mod tests {
             assert!(e.theta_rms_deg < shared[1].theta_rms_deg, "{e:?}");
             assert!(e.phi_dot_rms < shared[1].phi_dot_rms, "{e:?}");
         }
-    }
-
-    #[test]
-    fn the_estimators_do_not_allocate_on_the_tick() {
-        let mut robot = SimulatedRobot::new(&SimConfig {
-            theta0_deg: 1.0,
-            ..Default::default()
-        })
-        .unwrap();
-        let k = bessel_k();
-        let mut ests: Vec<Estimator> = EstimatorKind::ALL
-            .iter()
-            .map(|&kind| Estimator::new(kind, &EstimatorConfig::default(), &model()).unwrap())
-            .collect();
-        let mut x = [0.0; 4];
-        let before = crate::sim::alloc_count::allocations();
-        for _ in 0..1000 {
-            let (u, v) = control(&k, &x, &BalboaParams::default());
-            robot.step(u);
-            let m = robot.raw_measurement();
-            for e in ests.iter_mut() {
-                x = e.update(&m, v);
-            }
-        }
-        assert_eq!(crate::sim::alloc_count::allocations() - before, 0);
     }
 }

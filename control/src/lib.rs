@@ -29,9 +29,9 @@
 //! # Ok::<(), poise_control::ControlError>(())
 //! ```
 
-// The library has no `unsafe`; only the test build's counting allocator (sim/mod.rs,
-// `alloc_count`) implements `GlobalAlloc`, which cannot be written without it.
-#![cfg_attr(not(test), forbid(unsafe_code))]
+// The allocation-counting allocator of the tick tests needs `unsafe`: it lives in its own
+// test binary, tests/alloc.rs.
+#![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
 pub mod c2d;
@@ -49,8 +49,6 @@ pub mod model;
 pub mod place;
 pub mod poles;
 pub mod reference;
-// Documented by the helper that owns the plant simulation (issue 11).
-#[allow(missing_docs)]
 pub mod sim;
 
 pub use c2d::{c2d, expm};

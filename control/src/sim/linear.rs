@@ -10,10 +10,10 @@ use rand_distr::{Distribution, Normal};
 /// x⁺ = A_d x + B_d u + n for a 4-state, 1-input discrete model.
 ///
 /// n is white Gaussian noise on every state with one standard deviation given in degrees,
-/// `noise_sigma_deg`, applied as σ·π/180 alike to the angles [rad] and to the rates
-/// [rad/s]. It is drawn fresh each step, in state order, from a `ChaCha8Rng` seeded by
+/// `noise_sigma_deg`, applied as σ·π/180 alike to the angles \[rad\] and to the rates
+/// \[rad/s\]. It is drawn fresh each step, in state order, from a `ChaCha8Rng` seeded by
 /// `seed`. The input is whatever the model's input is (for `BalboaParams::model()` the
-/// model voltage a·τ [V]); there is no saturation and no floor, a fall diverges.
+/// model voltage a·τ \[V\]); there is no saturation and no floor, a fall diverges.
 #[derive(Debug, Clone)]
 pub struct LinearPlant {
     a: Matrix4<f64>,
@@ -25,6 +25,15 @@ pub struct LinearPlant {
 }
 
 impl LinearPlant {
+    /// The plant of the discrete model `sys`, started at `x0` = \[φ, θ, φ̇, θ̇\]
+    /// \[rad, rad, rad/s, rad/s\], with process noise of `noise_sigma_deg` \[deg\] per state
+    /// and step (0: none) drawn from `seed`.
+    ///
+    /// # Errors
+    ///
+    /// [`ControlError::Dimension`] unless `sys` has 4 states and 1 input,
+    /// [`ControlError::InvalidParameter`] for a negative or non-finite `noise_sigma_deg`,
+    /// [`ControlError::NonFinite`] for a non-finite `x0`.
     pub fn new(
         sys: &DiscreteStateSpace,
         noise_sigma_deg: f64,
@@ -57,8 +66,8 @@ impl LinearPlant {
         })
     }
 
-    /// One sample: input `u_v` held over it, returns the new state. A non-finite input is
-    /// taken as 0.
+    /// One sample: input `u_v` (the model's input, \[V\] for the Balboa) held over it;
+    /// returns the new state. A non-finite input is taken as 0.
     pub fn step(&mut self, u_v: f64) -> [f64; 4] {
         let u = if u_v.is_finite() { u_v } else { 0.0 };
         let n = Vector4::from_fn(|_, _| self.noise.sample(&mut self.rng));
@@ -66,6 +75,7 @@ impl LinearPlant {
         self.state()
     }
 
+    /// The state \[φ, θ, φ̇, θ̇\] \[rad, rad, rad/s, rad/s\].
     pub fn state(&self) -> [f64; 4] {
         self.x.into()
     }
@@ -75,7 +85,7 @@ impl LinearPlant {
         self.x = Vector4::from(x);
     }
 
-    /// Sample time of the model [s].
+    /// Sample time of the model \[s\].
     pub fn dt_s(&self) -> f64 {
         self.dt_s
     }

@@ -6,7 +6,7 @@
 //! bit-identical trajectory on every run and platform. The per-tick calls (`step`,
 //! `measure`, `read`) allocate nothing, take no lock and do not block: all state is in
 //! fixed-size arrays and nalgebra's stack matrices, and any `DMatrix` is converted once at
-//! construction.
+//! construction (tests/alloc.rs counts the allocations of `step`).
 
 mod linear;
 mod nonlinear;
@@ -80,19 +80,26 @@ fn sgn(v: f64) -> f64 {
 /// between ±c at φ̇ ≈ 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MotorModel {
-    /// a [V/(N m)].
+    /// Torque constant a: volts per newton metre of wheel torque \[V/(N m)\].
     pub a_v_per_nm: f64,
-    /// b [V/(rad/s)].
+    /// Back-EMF constant b: volts per unit of wheel speed \[V/(rad/s)\].
     pub b_v_per_radps: f64,
-    /// Coulomb friction offset c [V], also the breakaway drive.
+    /// Coulomb friction offset c \[V\], also the breakaway drive.
     pub c_v: f64,
-    /// Saturation of the command [V].
+    /// Saturation of the command \[V\].
     pub battery_v: f64,
-    /// Half-width of the static-friction band in wheel speed [rad/s].
+    /// Half-width of the static-friction band in wheel speed \[rad/s\].
     pub stiction_speed_radps: f64,
 }
 
 impl MotorModel {
+    /// The motor of `params` (a, b, c and the battery voltage) with a static-friction band
+    /// of half-width `stiction_speed_radps` \[rad/s\].
+    ///
+    /// # Errors
+    ///
+    /// [`ControlError::InvalidParameter`], naming the parameter, when a ≤ 0, b < 0, c < 0,
+    /// the battery voltage ≤ 0, the band width < 0, or any of them is not finite.
     pub fn new(params: &BalboaParams, stiction_speed_radps: f64) -> Result<Self> {
         require(
             params.motor_a_v_per_nm > 0.0,
@@ -133,8 +140,9 @@ impl MotorModel {
         })
     }
 
-    /// Motor torque [N m] for the command `u_v` at wheel speed `phi_dot_radps`. A non-finite
-    /// command gives no torque, as a driver that drops a bad frame would.
+    /// Motor torque \[N m\] for the command `u_v` \[V\] at wheel speed `phi_dot_radps`
+    /// \[rad/s\]. A non-finite command gives no torque, as a driver that drops a bad frame
+    /// would.
     pub fn torque_nm(&self, u_v: f64, phi_dot_radps: f64) -> f64 {
         let u = if u_v.is_finite() {
             u_v.clamp(-self.battery_v, self.battery_v)
@@ -150,41 +158,10 @@ impl MotorModel {
         (drive - friction) / self.a_v_per_nm
     }
 
-    /// The model voltage a·τ: the input of `BalboaParams::model()`.
+    /// The model voltage a·τ \[V\] for the command `u_v` \[V\] at wheel speed
+    /// `phi_dot_radps` \[rad/s\]: the input of [`BalboaParams::model`].
     pub fn model_voltage_v(&self, u_v: f64, phi_dot_radps: f64) -> f64 {
         self.a_v_per_nm * self.torque_nm(u_v, phi_dot_radps)
-    }
-}
-
-/// Counts heap allocations per thread, so a test can check that the tick path has none.
-#[cfg(test)]
-pub(crate) mod alloc_count {
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    thread_local! {
-        static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-    }
-
-    struct Counting;
-
-    // SAFETY: forwards to the system allocator unchanged.
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            unsafe { System.dealloc(ptr, layout) }
-        }
-    }
-
-    #[global_allocator]
-    static COUNTING: Counting = Counting;
-
-    /// Allocations made so far by this thread.
-    pub(crate) fn allocations() -> usize {
-        ALLOCATIONS.with(|n| n.get())
     }
 }
 

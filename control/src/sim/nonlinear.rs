@@ -5,7 +5,7 @@
 //! The motor torque enters as the generalized force `[τ, 0]`, as in DESIGN.md's linear
 //! model, so the plant linearizes about upright to exactly `BalboaParams::model()` (input
 //! a·τ). Physically the stator's reaction acts on the body too, `[τ, −τ]`; the
-//! `reaction_torque` option turns that on (A unchanged, B = E⁻¹[1, −1]ᵀ/a).
+//! `reaction_torque` option turns that on (A unchanged, B = E⁻¹\[1, −1\]ᵀ/a).
 
 use super::{MotorModel, PLANT_STREAM, gaussian, require, seeded_rng};
 use crate::error::{ControlError, Result};
@@ -18,20 +18,20 @@ use rand_distr::{Distribution, Normal};
 pub struct NonlinearPlantConfig {
     /// Physical and motor parameters.
     pub params: BalboaParams,
-    /// Tick length [s]; the command is held over a tick.
+    /// Tick length \[s\]; the command is held over a tick.
     pub dt_s: f64,
     /// RK4 sub-steps per tick (≥ 1).
     pub substeps: usize,
-    /// Apply the motor's reaction torque to the body: generalized force [τ, −τ] instead of
-    /// the reference model's [τ, 0].
+    /// Apply the motor's reaction torque to the body: generalized force \[τ, −τ\] instead of
+    /// the reference model's \[τ, 0\].
     pub reaction_torque: bool,
-    /// |θ| where the body lies on the floor [rad]; there θ stops and θ̇ is set to 0.
+    /// |θ| where the body lies on the floor \[rad\]; there θ stops and θ̇ is set to 0.
     pub floor_rad: f64,
-    /// Half-width of the motor's static-friction band in wheel speed [rad/s]
+    /// Half-width of the motor's static-friction band in wheel speed \[rad/s\]
     /// (see [`MotorModel`]).
     pub stiction_speed_radps: f64,
-    /// Standard deviation of a disturbance torque on the body (generalized force [0, d])
-    /// [N m], drawn once per tick and held over it. 0 switches process noise off.
+    /// Standard deviation of a disturbance torque on the body (generalized force \[0, d\])
+    /// \[N m\], drawn once per tick and held over it. 0 switches process noise off.
     pub disturbance_sigma_nm: f64,
     /// Seed of the disturbance sequence.
     pub seed: u64,
@@ -123,6 +123,15 @@ fn axpy(x: &[f64; 4], h: f64, k: &[f64; 4]) -> [f64; 4] {
 }
 
 impl NonlinearPlant {
+    /// The plant of `cfg`, started at `x0` = \[φ, θ, φ̇, θ̇\] \[rad, rad, rad/s, rad/s\].
+    ///
+    /// # Errors
+    ///
+    /// [`ControlError::InvalidParameter`], naming the value, for `dt_s` ≤ 0, `substeps` = 0,
+    /// `floor_rad` outside (0, π), a negative `disturbance_sigma_nm`, a negative mass,
+    /// length, inertia or gravity, a singular mass matrix, invalid motor parameters (see
+    /// [`MotorModel::new`]) or an initial θ beyond the floor; [`ControlError::NonFinite`]
+    /// for a non-finite `x0`.
     pub fn new(cfg: &NonlinearPlantConfig, x0: [f64; 4]) -> Result<Self> {
         require(cfg.dt_s > 0.0, "dt_s", cfg.dt_s, "positive")?;
         if cfg.substeps == 0 {
@@ -190,13 +199,14 @@ impl NonlinearPlant {
         })
     }
 
-    /// One tick with motor voltage `u_v` [V] held; returns the new state.
+    /// One tick with motor voltage `u_v` \[V\] held; returns the new state
+    /// \[φ, θ, φ̇, θ̇\]. A non-finite voltage gives no torque (see [`MotorModel::torque_nm`]).
     pub fn step(&mut self, u_v: f64) -> [f64; 4] {
         self.advance(Drive::Voltage(u_v))
     }
 
-    /// One tick with motor torque `tau_nm` [N m] held, bypassing the motor model (no
-    /// saturation, back-EMF or friction).
+    /// One tick with motor torque `tau_nm` \[N m\] held, bypassing the motor model (no
+    /// saturation, back-EMF or friction); a non-finite torque is taken as 0.
     pub fn step_torque(&mut self, tau_nm: f64) -> [f64; 4] {
         self.advance(Drive::Torque(if tau_nm.is_finite() { tau_nm } else { 0.0 }))
     }
@@ -235,17 +245,18 @@ impl NonlinearPlant {
         x
     }
 
-    /// ẋ of the mechanics alone at `x` for motor torque `tau_nm` [N m], no disturbance
+    /// ẋ of the mechanics alone at `x` for motor torque `tau_nm` \[N m\], no disturbance
     /// (floor contact included). For linearization and for checking the model.
     pub fn derivative(&self, x: &[f64; 4], tau_nm: f64) -> [f64; 4] {
         self.mech.derivative(x, tau_nm, 0.0)
     }
 
+    /// The state \[φ, θ, φ̇, θ̇\] \[rad, rad, rad/s, rad/s\].
     pub fn state(&self) -> [f64; 4] {
         self.x
     }
 
-    /// [φ̈, θ̈] now, under the last tick's command and disturbance still held (floor
+    /// \[φ̈, θ̈\] now, under the last tick's command and disturbance still held (floor
     /// contact included): the body's acceleration at the sampling instant, for the
     /// accelerometer. Before the first step and after [`NonlinearPlant::hold`], no drive.
     pub fn accelerations(&self) -> [f64; 2] {
@@ -275,11 +286,12 @@ impl NonlinearPlant {
         self.x[1].abs() >= self.mech.floor_rad
     }
 
+    /// The motor model that turns the commanded voltage into torque.
     pub fn motor(&self) -> &MotorModel {
         &self.motor
     }
 
-    /// Tick length [s].
+    /// Tick length \[s\].
     pub fn dt_s(&self) -> f64 {
         self.h_s * self.substeps as f64
     }

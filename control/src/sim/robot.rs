@@ -39,52 +39,52 @@ pub enum Estimate {
 pub struct SimConfig {
     /// Plant model.
     pub plant: PlantKind,
-    /// Physical and motor parameters [SI, V].
+    /// Physical and motor parameters (SI units, motor constants in V).
     pub params: BalboaParams,
     /// Seed of every random draw (plant and sensors use separate streams of it).
     pub seed: u64,
-    /// Tick length [s]; the command is held over a tick.
+    /// Tick length \[s\]; the command is held over a tick.
     pub dt_s: f64,
     /// RK4 sub-steps per tick of the nonlinear plant.
     pub substeps: usize,
-    /// Initial pitch [deg]; the robot starts at rest with φ = 0.
+    /// Initial pitch \[deg\]; the robot starts at rest with φ = 0.
     pub theta0_deg: f64,
     /// Nonlinear plant: motor reaction torque on the body, see [`NonlinearPlantConfig`].
     pub reaction_torque: bool,
-    /// Nonlinear plant: |θ| where the body lies on the floor [rad].
+    /// Nonlinear plant: |θ| where the body lies on the floor \[rad\].
     pub floor_rad: f64,
-    /// Half-width of the motor's static-friction band [rad/s] (see [`MotorModel`]).
+    /// Half-width of the motor's static-friction band \[rad/s\] (see [`MotorModel`]).
     pub stiction_speed_radps: f64,
-    /// Nonlinear plant: σ of the disturbance torque on the body, held per tick [N m].
+    /// Nonlinear plant: σ of the disturbance torque on the body, held per tick \[N m\].
     pub disturbance_sigma_nm: f64,
-    /// Linear plant: σ of the additive process noise per tick [deg], as σ·π/180 on angles
-    /// [rad] and rates [rad/s] alike. It enters the dynamics: it moves the plant.
+    /// Linear plant: σ of the additive process noise per tick \[deg\], as σ·π/180 on angles
+    /// \[rad\] and rates \[rad/s\] alike. It enters the dynamics: it moves the plant.
     pub linear_noise_sigma_deg: f64,
     /// Either plant: σ of white Gaussian noise on the estimate x̂ the controller reads
-    /// [deg], as σ·π/180 on angles [rad] and rates [rad/s] alike. It does not move the
+    /// \[deg\], as σ·π/180 on angles \[rad\] and rates \[rad/s\] alike. It does not move the
     /// plant, only what the controller believes; the true state stays clean.
     pub measurement_noise_deg: f64,
     /// What x̂ is made from.
     pub estimate: Estimate,
-    /// Zero error of the measured pitch [deg]: θ̂ = θ + offset, as an IMU not mounted at
+    /// Zero error of the measured pitch \[deg\]: θ̂ = θ + offset, as an IMU not mounted at
     /// the balance point gives. The robot then balances with θ̂ at the offset and the
     /// wheels off by −K₂/K₁ times it (the reference run shows 8.5°).
     pub pitch_offset_deg: f64,
-    /// Encoder resolution [counts/rad].
+    /// Encoder resolution \[counts/rad\].
     pub counts_per_rad: f64,
-    /// Gyro white-noise σ [deg/s].
+    /// Gyro white-noise σ \[deg/s\].
     pub gyro_sigma_degps: f64,
-    /// Gyro bias [deg/s].
+    /// Gyro bias \[deg/s\].
     pub gyro_bias_degps: f64,
-    /// Random walk of the gyro bias [deg/s per √s] (0: constant bias).
+    /// Random walk of the gyro bias \[deg/s per √s\] (0: constant bias).
     pub gyro_bias_walk_degps_per_sqrt_s: f64,
-    /// Accelerometer white noise per axis [g].
+    /// Accelerometer white noise per axis \[g\].
     pub accel_sigma_g: f64,
-    /// Accelerometer bias [x, z] [g].
+    /// Accelerometer bias \[x, z\] \[g\].
     pub accel_bias_g: [f64; 2],
-    /// Distance of the IMU from the axle along the body axis [m].
+    /// Distance of the IMU from the axle along the body axis \[m\].
     pub imu_height_m: f64,
-    /// Gaussian jitter on the encoder count before rounding [counts] (0: none).
+    /// Gaussian jitter on the encoder count before rounding \[counts\] (0: none).
     pub encoder_sigma_counts: f64,
 }
 
@@ -120,6 +120,8 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
+    /// The nonlinear plant's part of this configuration (used when `plant` is
+    /// [`PlantKind::Nonlinear`]).
     pub fn nonlinear_plant(&self) -> NonlinearPlantConfig {
         NonlinearPlantConfig {
             params: self.params,
@@ -156,11 +158,14 @@ impl SimConfig {
 /// The plant inside a [`SimulatedRobot`].
 #[derive(Debug, Clone)]
 pub enum Plant {
+    /// The nonlinear wheel–pendulum ([`PlantKind::Nonlinear`]).
     Nonlinear(NonlinearPlant),
+    /// The linear discrete plant ([`PlantKind::Linear`]).
     Linear(LinearPlant),
 }
 
 impl Plant {
+    /// The plant's true state \[φ, θ, φ̇, θ̇\] \[rad, rad, rad/s, rad/s\].
     pub fn state(&self) -> [f64; 4] {
         match self {
             Plant::Nonlinear(p) => p.state(),
@@ -189,16 +194,26 @@ pub struct SimulatedRobot {
     rng: ChaCha8Rng,
     reading: SensorReading,
     raw: RawMeasurement,
-    /// Linear plant: rows 3–4 of the continuous (A, B), [φ̈, θ̈] = a x + b v, and the model
+    /// Linear plant: rows 3–4 of the continuous (A, B), \[φ̈, θ̈\] = a x + b v, and the model
     /// voltage of the last tick, for the linearised accelerometer.
     lin_acc: ([[f64; 4]; 2], [f64; 2]),
     lin_v: f64,
     tick: u64,
-    /// Tick length [µs], for the board time.
+    /// Tick length \[µs\], for the board time.
     dt_us: f64,
 }
 
 impl SimulatedRobot {
+    /// The robot of `cfg`, at rest with θ = `theta0_deg` and φ = 0, sensors and estimate
+    /// reset there (tick 0).
+    ///
+    /// # Errors
+    ///
+    /// [`ControlError::InvalidParameter`](crate::ControlError::InvalidParameter), naming the
+    /// value, for `theta0_deg` beyond the floor, `pitch_offset_deg` beyond ±45, a negative
+    /// `measurement_noise_deg`, or an invalid plant, motor or sensor parameter (see
+    /// [`NonlinearPlant::new`], [`LinearPlant::new`], [`MotorModel::new`], [`Sensors::new`]);
+    /// any error of [`c2d`] for the linear plant.
     pub fn new(cfg: &SimConfig) -> Result<Self> {
         require(
             cfg.theta0_deg.abs() <= cfg.floor_rad.to_degrees(),
@@ -316,7 +331,7 @@ impl SimulatedRobot {
         r
     }
 
-    /// One tick with motor voltage `u_v` [V] held; returns the reading at the tick's end.
+    /// One tick with motor voltage `u_v` \[V\] held; returns the reading at the tick's end.
     pub fn step(&mut self, u_v: f64) -> SensorReading {
         let x = match &mut self.plant {
             Plant::Nonlinear(p) => p.step(u_v),
@@ -339,7 +354,7 @@ impl SimulatedRobot {
         self.raw
     }
 
-    /// The gyro's true bias now [rad/s] (constant part plus walk).
+    /// The gyro's true bias now \[rad/s\] (constant part plus walk).
     pub fn gyro_bias_radps(&self) -> f64 {
         self.sensors.gyro_bias_radps()
     }
@@ -349,11 +364,13 @@ impl SimulatedRobot {
         self.reading
     }
 
-    /// The plant's true state [φ, θ, φ̇, θ̇].
+    /// The plant's true state \[φ, θ, φ̇, θ̇\] \[rad, rad, rad/s, rad/s\].
     pub fn true_state(&self) -> [f64; 4] {
         self.plant.state()
     }
 
+    /// The plant, to reach what the robot does not forward (such as
+    /// [`NonlinearPlant::on_floor`]).
     pub fn plant(&self) -> &Plant {
         &self.plant
     }
@@ -587,34 +604,6 @@ mod tests {
             assert_eq!(a, bits(&trajectory(&cfg)), "{kind:?}");
             let other = SimConfig { seed: 2025, ..cfg };
             assert_ne!(a, bits(&trajectory(&other)), "{kind:?}");
-        }
-    }
-
-    #[test]
-    fn the_tick_path_does_not_allocate() {
-        let k = bessel_k();
-        for kind in [PlantKind::Nonlinear, PlantKind::Linear] {
-            let cfg = noisy(kind);
-            let mut robot = SimulatedRobot::new(&cfg).unwrap();
-            let before = crate::sim::alloc_count::allocations();
-            for _ in 0..1000 {
-                let u = control(&k, &robot.reading().x_hat, &cfg.params);
-                robot.step(u);
-            }
-            let after = crate::sim::alloc_count::allocations();
-            assert_eq!(
-                after - before,
-                0,
-                "{kind:?}: {} allocations",
-                after - before
-            );
-            // The counter does count.
-            let v = std::hint::black_box(Vec::<u8>::with_capacity(16));
-            assert!(
-                crate::sim::alloc_count::allocations() > after,
-                "{}",
-                v.capacity()
-            );
         }
     }
 

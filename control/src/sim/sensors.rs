@@ -13,7 +13,7 @@
 //!   `f_h = r φ̈ + d(θ̈ cos θ − θ̇² sin θ)`, `f_v = g − d(θ̈ sin θ + θ̇² cos θ)`,
 //!   `a_x = f_v sin ψ − f_h cos ψ`, `a_z = f_v cos ψ + f_h sin ψ`;
 //!   linearised about upright (the linear plant): body axes `a_x = gθ − rφ̈ − dθ̈`, `a_z = g`,
-//!   then rotated by μ exactly. Each axis [g] gets a bias (`accel_bias_g`) and white noise
+//!   then rotated by μ exactly. Each axis \[g\] gets a bias (`accel_bias_g`) and white noise
 //!   (`accel_sigma_g`), and is quantized to the wire's 0.061 mg LSB, saturating at ±2 g.
 //!
 //! Random streams: the gyro noise keeps the original stream; the gyro bias walk, the
@@ -28,42 +28,42 @@ use crate::error::Result;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-/// Accelerometer scale of the wire (LSM6DS33 at ±2 g) [g per LSB].
+/// Accelerometer scale of the wire (LSM6DS33 at ±2 g) \[g per LSB\].
 pub const ACCEL_G_PER_LSB: f64 = 0.061e-3;
-/// Gyro scale of the wire (LSM6DS33 at ±1000 °/s) [°/s per LSB].
+/// Gyro scale of the wire (LSM6DS33 at ±1000 °/s) \[°/s per LSB\].
 pub const GYRO_DPS_PER_LSB: f64 = 0.035;
 
 /// Sensor model parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorConfig {
-    /// Encoder resolution [counts/rad].
+    /// Encoder resolution \[counts/rad\].
     pub counts_per_rad: f64,
-    /// Standard deviation of the gyro's white noise [deg/s].
+    /// Standard deviation of the gyro's white noise \[deg/s\].
     pub gyro_sigma_degps: f64,
-    /// Constant gyro bias [deg/s].
+    /// Constant gyro bias \[deg/s\].
     pub gyro_bias_degps: f64,
-    /// Random-walk intensity of the gyro bias [deg/s per √s]; 0 keeps the bias constant.
+    /// Random-walk intensity of the gyro bias \[deg/s per √s\]; 0 keeps the bias constant.
     pub gyro_bias_walk_degps_per_sqrt_s: f64,
-    /// σ of the accelerometer's white noise on each axis [g].
+    /// σ of the accelerometer's white noise on each axis \[g\].
     pub accel_sigma_g: f64,
-    /// Accelerometer bias [x, z] [g].
+    /// Accelerometer bias \[x, z\] \[g\].
     pub accel_bias_g: [f64; 2],
-    /// Distance of the IMU from the axle along the body axis [m].
+    /// Distance of the IMU from the axle along the body axis \[m\].
     pub imu_height_m: f64,
-    /// Pitch of the IMU's axes relative to the body's balance axis [deg]: the accelerometer
+    /// Pitch of the IMU's axes relative to the body's balance axis \[deg\]: the accelerometer
     /// reads the pitch θ + this (a pitch zero error).
     pub accel_mount_pitch_deg: f64,
-    /// σ of a Gaussian jitter added to the count before rounding [counts]; 0 = none.
+    /// σ of a Gaussian jitter added to the count before rounding \[counts\]; 0 = none.
     pub encoder_sigma_counts: f64,
-    /// Wheel radius [m] (the axle's acceleration r φ̈ is on the accelerometer).
+    /// Wheel radius \[m\] (the axle's acceleration r φ̈ is on the accelerometer).
     pub wheel_radius_m: f64,
-    /// Gravity [m/s²].
+    /// Gravity \[m/s²\].
     pub g_mps2: f64,
-    /// Sampling period [s]: the differencing and integration step.
+    /// Sampling period \[s\]: the differencing and integration step.
     pub dt_s: f64,
 }
 
-/// The accelerometer noise of the default sensor model [g] (as `poise fakebot` draws it).
+/// The accelerometer noise of the default sensor model \[g\] (as `poise fakebot` draws it).
 pub const DEFAULT_ACCEL_SIGMA_G: f64 = 0.02;
 
 impl Default for SensorConfig {
@@ -91,9 +91,9 @@ impl Default for SensorConfig {
 pub struct SensorReading {
     /// Encoder counts, left and right wheel (equal here: the plant has one wheel angle).
     pub counts: [i64; 2],
-    /// Raw gyro pitch rate [rad/s], bias and noise included.
+    /// Raw gyro pitch rate \[rad/s\], bias and noise included.
     pub gyro_radps: f64,
-    /// Estimate x̂ = [φ̂, θ̂, φ̂̇, θ̂̇] [rad, rad, rad/s, rad/s].
+    /// Estimate x̂ = \[φ̂, θ̂, φ̂̇, θ̂̇\] \[rad, rad, rad/s, rad/s\].
     pub x_hat: [f64; 4],
 }
 
@@ -141,7 +141,7 @@ fn to_lsb(v: f64) -> i16 {
 }
 
 impl Accelerometer {
-    /// Noise, bias and quantization of a specific force [x, z] in the IMU's axes [m/s²].
+    /// Noise, bias and quantization of a specific force \[x, z\] in the IMU's axes \[m/s²\].
     fn sample(&mut self, f: [f64; 2]) -> [i16; 2] {
         let mut out = [0i16; 2];
         for i in 0..2 {
@@ -312,8 +312,8 @@ impl Sensors {
         self.read(true_x).x_hat
     }
 
-    /// The accelerometer's raw [x, z] LSB for the true state `true_x` and the body's
-    /// accelerations `q_ddot` = [φ̈, θ̈] (the nonlinear plant's derivative).
+    /// The accelerometer's raw \[x, z\] LSB for the true state `true_x` and the body's
+    /// accelerations `q_ddot` = \[φ̈, θ̈\] (the nonlinear plant's derivative).
     pub fn accelerometer(&mut self, true_x: &[f64; 4], q_ddot: [f64; 2]) -> [i16; 2] {
         self.accel.nonlinear(true_x, q_ddot)
     }
@@ -329,7 +329,7 @@ impl Sensors {
         self.last
     }
 
-    /// The gyro's bias now, constant part plus walk [rad/s]: what an estimator should find.
+    /// The gyro's bias now, constant part plus walk \[rad/s\]: what an estimator should find.
     pub fn gyro_bias_radps(&self) -> f64 {
         self.bias_radps + self.drift_radps
     }
