@@ -635,3 +635,418 @@ impl Engine {
         self.tick += 1;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The tick against a fake plant whose state the test sets, and laws whose output it
+    //! knows, so every figure below is computed by hand.
+
+    use super::*;
+    use crate::driver::Reading;
+    use crate::supervisor::{ArmRefusal, DisarmCause};
+    use std::sync::Mutex;
+
+    /// What the fake plant shows the tick, and what the tick last wrote to it.
+    #[derive(Debug, Clone, Copy)]
+    struct Plant {
+        x: [f64; 4],
+        age_ticks: u32,
+        u_v: f64,
+        armed: bool,
+    }
+
+    struct FakeDriver(Arc<Mutex<Plant>>);
+
+    impl Driver for FakeDriver {
+        fn read(&mut self, _tick: u64) -> Reading {
+            let p = self.0.lock().unwrap();
+            Reading {
+                x: p.x,
+                x_true: p.x,
+                age_ticks: p.age_ticks,
+            }
+        }
+        fn write(&mut self, u_v: f64, armed: bool) {
+            let mut p = self.0.lock().unwrap();
+            p.u_v = u_v;
+            p.armed = armed;
+        }
+    }
+
+    /// u = −K·(x − [r, 0, 0, 0]) with the gains the tick passes.
+    struct Law;
+
+    impl Stepper for Law {
+        fn reset(&mut self, _x: &[f64; 4], _r: f64) -> Result<(), StepFault> {
+            Ok(())
+        }
+        fn step(&mut self, i: &PoiseStepInput, g: &PoiseGains) -> Result<f64, StepFault> {
+            let e = [i.x[0] - i.r_rad, i.x[1], i.x[2], i.x[3]];
+            Ok(-(0..4).map(|j| g.values[j] * e[j]).sum::<f64>())
+        }
+    }
+
+    /// A constant output, faulting on the ticks in `faults`.
+    struct Constant {
+        u_v: f64,
+        faults: std::ops::Range<u64>,
+    }
+
+    impl Stepper for Constant {
+        fn reset(&mut self, _x: &[f64; 4], _r: f64) -> Result<(), StepFault> {
+            Ok(())
+        }
+        fn step(&mut self, i: &PoiseStepInput, _g: &PoiseGains) -> Result<f64, StepFault> {
+            if self.faults.contains(&i.tick) {
+                Err(StepFault::Status(poise_plugin::abi::POISE_STATUS_FAULT))
+            } else {
+                Ok(self.u_v)
+            }
+        }
+    }
+
+    const LIMITS: Limits = Limits {
+        arm_max_rad: 0.087, // 5°
+        fall_rad: 0.785,    // 45°
+        u_max_v: 6.0,
+        stale_ticks: 5,
+    };
+
+    struct Rig {
+        engine: Engine,
+        mailbox: Arc<Mailbox>,
+        plant: Arc<Mutex<Plant>>,
+        samples: Vec<StateSample>,
+    }
+
+    fn slot(stepper: Box<dyn Stepper>, id: u32) -> Box<ControllerSlot> {
+        Box::new(ControllerSlot {
+            stepper,
+            id,
+            name: format!("c{id}"),
+        })
+    }
+
+    fn gains(id: u64, k: &[f64]) -> GainSlot {
+        GainSlot {
+            gains: PoiseGains::new(id, k).unwrap(),
+            source: GainSource::Config,
+        }
+    }
+
+    fn rig(stepper: Box<dyn Stepper>, k: &[f64], age_ticks: u32) -> Rig {
+        let plant = Arc::new(Mutex::new(Plant {
+            x: [0.0; 4],
+            age_ticks,
+            u_v: f64::NAN,
+            armed: false,
+        }));
+        let mailbox = Mailbox::new();
+        let engine = Engine::new(
+            mailbox.clone(),
+            EngineParts {
+                driver: Box::new(FakeDriver(plant.clone())),
+                controller: slot(stepper, 1),
+                gains: gains(1, k),
+                limits: LIMITS,
+                arm_at_start: true,
+                dt_s: 0.01,
+                excitation: None,
+                virtual_clock: true,
+                reference: Reference::Hold { value_rad: 0.0 },
+            },
+        );
+        Rig {
+            engine,
+            mailbox,
+            plant,
+            samples: Vec::new(),
+        }
+    }
+
+    impl Rig {
+        fn tick(&mut self) -> StateSample {
+            let k = self.engine.tick_count();
+            let wake = Wake {
+                now_ns: k * 10_000_000,
+                latency_ns: 0,
+                missed: 0,
+            };
+            self.engine.tick(wake, &mut self.samples);
+            *self.samples.last().unwrap()
+        }
+        fn set_x(&self, x: [f64; 4]) {
+            self.plant.lock().unwrap().x = x;
+        }
+        fn events(&self) -> Vec<Event> {
+            std::iter::from_fn(|| self.mailbox.events.pop()).collect()
+        }
+        fn send(&self, c: Command) {
+            assert!(self.mailbox.commands.push(c).is_ok());
+        }
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-12
+    }
+
+    #[test]
+    fn a_trial_swap_that_exceeds_its_u_bound_reverts_at_once() {
+        // K₁ = −1 on φ: with φ = 0.5 rad the running set commands u = 0.5 V.
+        let mut r = rig(Box::new(Law), &[-1.0, 0.0, 0.0, 0.0], 0);
+        r.set_x([0.5, 0.0, 0.0, 0.0]);
+        let s = r.tick();
+        assert!(s.has(flags::ARMED));
+        assert!(close(s.u_v, 0.5), "{}", s.u_v);
+        r.events();
+
+        // The trial set K₁ = −4 gives 2 V, past the trial's 1 V bound.
+        r.send(Command::SetGains {
+            request: 7,
+            gains: Box::new(gains(2, &[-4.0, 0.0, 0.0, 0.0])),
+            trial: Some(TrialSpec {
+                ticks: 100,
+                theta_max_rad: 0.2,
+                u_max_v: 1.0,
+            }),
+        });
+        let s = r.tick();
+        assert_eq!(s.tick, 1);
+        assert_eq!(s.gain_id, 2, "the tried set ran this tick");
+        assert!(close(s.u_v, 2.0), "{}", s.u_v);
+        assert!(s.has(flags::GAINS_CHANGED | flags::TRIAL_REVERTED));
+        let ev = r.events();
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            Event::Applied {
+                request: 7,
+                tick: 1,
+                gain_id: 2,
+                ..
+            }
+        )));
+        let ended: Vec<_> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::TrialEnded {
+                    gain_id,
+                    restored_gain_id,
+                    tick,
+                    outcome,
+                } => Some((*gain_id, *restored_gain_id, *tick, *outcome)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(ended, vec![(2, 1, 1, TrialOutcome::RevertedU { u_v: 2.0 })]);
+
+        // From the next tick on the previous set runs again, marked as changed once.
+        let s = r.tick();
+        assert_eq!(s.gain_id, 1);
+        assert!(close(s.u_v, 0.5), "{}", s.u_v);
+        assert!(s.has(flags::GAINS_CHANGED));
+        assert!(!s.has(flags::TRIAL_ACTIVE | flags::TRIAL_REVERTED));
+        let s = r.tick();
+        assert_eq!(s.flags & flags::GAINS_CHANGED, 0);
+    }
+
+    #[test]
+    fn a_trial_within_its_bounds_is_kept_after_its_ticks() {
+        let mut r = rig(Box::new(Law), &[-1.0, 0.0, 0.0, 0.0], 0);
+        r.set_x([0.5, 0.0, 0.0, 0.0]);
+        r.tick();
+        r.send(Command::SetGains {
+            request: 1,
+            gains: Box::new(gains(2, &[-1.5, 0.0, 0.0, 0.0])),
+            trial: Some(TrialSpec {
+                ticks: 3,
+                theta_max_rad: 0.2,
+                u_max_v: 1.0,
+            }),
+        });
+        for k in 1..4 {
+            let s = r.tick();
+            assert!(s.has(flags::TRIAL_ACTIVE), "tick {k}");
+            assert!(close(s.u_v, 0.75));
+        }
+        let s = r.tick();
+        assert_eq!(s.tick, 4);
+        assert!(!s.has(flags::TRIAL_ACTIVE));
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            Event::TrialEnded {
+                gain_id: 2,
+                restored_gain_id: 2,
+                tick: 4,
+                outcome: TrialOutcome::Kept
+            }
+        )));
+        assert_eq!(r.tick().gain_id, 2);
+    }
+
+    #[test]
+    fn a_controller_switch_is_bumpless_and_the_gap_fades_out() {
+        let mut r = rig(
+            Box::new(Constant {
+                u_v: 2.0,
+                faults: 0..0,
+            }),
+            &[0.0; 4],
+            0,
+        );
+        assert!(close(r.tick().u_v, 2.0));
+        r.send(Command::SwitchController {
+            request: 3,
+            controller: slot(
+                Box::new(Constant {
+                    u_v: -1.0,
+                    faults: 0..0,
+                }),
+                2,
+            ),
+            gains: Box::new(gains(5, &[0.0; 4])),
+        });
+        // At the switch the new law's −1 V plus the 3 V gap: the motors still see 2 V.
+        let s = r.tick();
+        assert_eq!((s.controller_id, s.gain_id), (2, 5));
+        assert!(s.has(flags::CONTROLLER_CHANGED | flags::GAINS_CHANGED));
+        assert!(close(s.u_raw_v, -1.0));
+        assert!(close(s.u_v, 2.0), "{}", s.u_v);
+        let applied: Vec<_> = r
+            .events()
+            .into_iter()
+            .filter_map(|e| match e {
+                Event::Applied {
+                    request: 3,
+                    tick,
+                    u_step_v,
+                    transfer_v,
+                    ..
+                } => Some((tick, u_step_v, transfer_v)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(applied.len(), 1);
+        let (tick, step, transfer) = applied[0];
+        assert_eq!(tick, 1);
+        assert!(step.abs() < 1e-12, "a {step} V step");
+        assert!(close(transfer, 3.0));
+        // Then the gap decays by e^(−1/10) per tick.
+        let mut gap = 3.0;
+        for _ in 0..50 {
+            gap *= TRANSFER_FADE;
+            let s = r.tick();
+            assert!(
+                (s.u_v - (-1.0 + gap)).abs() < 1e-9,
+                "{} vs {}",
+                s.u_v,
+                -1.0 + gap
+            );
+        }
+        assert!(
+            gap < 0.03 * 1.0,
+            "under 1 % of the 3 V gap after 50 ticks: {gap}"
+        );
+        // The offset is dropped once below 1 µV: the new law alone.
+        for _ in 0..150 {
+            r.tick();
+        }
+        assert_eq!(r.tick().u_v, -1.0);
+    }
+
+    #[test]
+    fn a_plugin_fault_disarms_and_stays_latched_until_armed_again() {
+        let mut r = rig(
+            Box::new(Constant {
+                u_v: 1.5,
+                faults: 5..8,
+            }),
+            &[0.0; 4],
+            0,
+        );
+        for _ in 0..5 {
+            let s = r.tick();
+            assert!(s.has(flags::ARMED) && close(s.u_v, 1.5));
+        }
+        r.events();
+        for k in 5..8 {
+            let s = r.tick();
+            assert_eq!(s.tick, k);
+            assert!(s.has(flags::PLUGIN_FAULT), "tick {k}");
+            assert!(!s.has(flags::ARMED));
+            assert_eq!(s.u_v, 0.0);
+            assert!(r.plant.lock().unwrap().u_v == 0.0 && !r.plant.lock().unwrap().armed);
+        }
+        let ev = r.events();
+        let faults = ev
+            .iter()
+            .filter(|e| matches!(e, Event::Fault { .. }))
+            .count();
+        assert_eq!(faults, 1, "one report per run of faults");
+        assert!(ev.iter().any(|e| matches!(e, Event::Fault { tick: 5, .. })));
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            Event::Supervisor(Transition::Disarmed {
+                tick: 5,
+                cause: DisarmCause::PluginFault
+            })
+        )));
+        // The plugin works again, but the motors stay off: nobody asked to arm.
+        for _ in 8..30 {
+            let s = r.tick();
+            assert!(!s.has(flags::ARMED) && !s.has(flags::PLUGIN_FAULT));
+            assert!(close(s.u_raw_v, 1.5));
+            assert_eq!(s.u_v, 0.0);
+        }
+        r.send(Command::Arm { request: 9 });
+        let s = r.tick();
+        assert!(s.has(flags::ARMED));
+        assert!(close(s.u_v, 1.5));
+    }
+
+    #[test]
+    fn a_stale_sensor_refuses_arming_and_disarms_an_armed_loop() {
+        // Stale from the start: the arm at start is refused, naming the sensor's age.
+        let mut r = rig(
+            Box::new(Constant {
+                u_v: 1.0,
+                faults: 0..0,
+            }),
+            &[0.0; 4],
+            7,
+        );
+        let s = r.tick();
+        assert!(s.has(flags::STALE_SENSOR) && !s.has(flags::ARMED));
+        assert_eq!(s.u_v, 0.0);
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            Event::Supervisor(Transition::ArmRefused {
+                tick: 0,
+                why: ArmRefusal::StaleSensor { age_ticks: 7 }
+            })
+        )));
+
+        // Fresh again and armed on request; then the frames stop arriving.
+        r.plant.lock().unwrap().age_ticks = 0;
+        r.send(Command::Arm { request: 1 });
+        let s = r.tick();
+        assert!(s.has(flags::ARMED) && close(s.u_v, 1.0));
+        for age in 1..5 {
+            r.plant.lock().unwrap().age_ticks = age;
+            let s = r.tick();
+            assert!(s.has(flags::ARMED), "age {age} is under the limit of 5");
+        }
+        r.events();
+        r.plant.lock().unwrap().age_ticks = 5;
+        let s = r.tick();
+        assert!(s.has(flags::STALE_SENSOR) && !s.has(flags::ARMED));
+        assert_eq!(s.u_v, 0.0);
+        assert!(!r.plant.lock().unwrap().armed);
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            Event::Supervisor(Transition::Disarmed {
+                cause: DisarmCause::StaleSensor,
+                ..
+            })
+        )));
+    }
+}

@@ -2,7 +2,7 @@
 //! physics model of poise-control behind the same interface the serial link to the real
 //! robot has (`serial`, with its state `estimator`).
 
-pub mod estimator;
+pub(crate) mod estimator;
 pub mod serial;
 pub mod sim;
 
