@@ -8,68 +8,100 @@ use std::path::{Path, PathBuf};
 /// The embedded default configuration (`poised --print-config`).
 pub const DEFAULT_TOML: &str = include_str!("../poised.default.toml");
 
+/// A whole `poised` configuration, one field per TOML table (see `poised.default.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
+    /// Instance name: services are `poise/<instance>/<topic>`.
     pub instance: String,
+    /// `\[loop\]`: rate and status line.
     #[serde(rename = "loop")]
     pub loop_: LoopConfig,
+    /// `\[driver\]`: the simulated robot or the serial link.
     pub driver: DriverConfig,
+    /// `\[sim\]`: the simulated plant and its sensors.
     pub sim: SimSection,
+    /// `\[model\]`: the model gains are designed and checked on.
     pub model: ModelConfig,
+    /// `\[controller\]`: the plugin the loop starts with.
     pub controller: ControllerConfig,
+    /// `\[plugins\]`: where plugins are found.
     pub plugins: PluginsConfig,
+    /// `\[safety\]`: supervisor limits and gain checks.
     pub safety: SafetyConfig,
+    /// `\[trial\]`: bounds of a trial gain swap.
     pub trial: TrialConfig,
+    /// `\[realtime\]`: scheduling, memory locking, CPU pinning.
     pub realtime: RealtimeConfig,
+    /// `\[ipc\]`: a private iceoryx2 configuration (tests only).
     pub ipc: IpcSection,
+    /// `\[reference\]`: r(t) at start.
     #[serde(default)]
     pub reference: ReferenceSection,
+    /// `\[control\]`: who may send requests that change the loop.
     #[serde(default)]
     pub control: ControlSection,
 }
 
+/// `\[loop\]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LoopConfig {
+    /// Loop rate \[Hz\].
     pub rate_hz: f64,
+    /// Print a live status line (only when stdout is a terminal).
     pub status_line: bool,
 }
 
+/// Which plant the loop drives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DriverKind {
+    /// The simulated Balboa of poise-control.
     Sim,
+    /// The real robot over its serial link.
     Serial,
 }
 
+/// `\[driver\]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DriverConfig {
+    /// `sim` or `serial`.
     pub kind: DriverKind,
+    /// Serial device path (empty: find the robot by `vid`/`pid`).
     pub path: String,
+    /// USB vendor id of the robot's serial port.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vid: Option<u16>,
+    /// USB product id of the robot's serial port.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pid: Option<u16>,
+    /// Serial baud rate.
     pub baud: u32,
+    /// Pace the loop by the arriving serial frames instead of its own clock.
     pub paced_by_frames: bool,
+    /// Ticks without a fresh sensor frame before the supervisor disarms.
     pub stale_ticks: u32,
-    /// Serial estimate: encoder resolution [counts/rad].
+    /// Serial estimate: encoder resolution \[counts/rad\].
     pub counts_per_rad: f64,
-    /// Serial estimate: gyro scale [deg/s per LSB] and bias [deg/s].
+    /// Serial estimate: gyro scale \[deg/s per LSB\] and bias \[deg/s\].
     pub gyro_dps_per_lsb: f64,
+    /// Serial estimate: gyro bias \[deg/s\].
     pub gyro_bias_dps: f64,
-    /// Serial estimate: time constant of the accelerometer correction of θ [s].
+    /// Serial estimate: time constant of the accelerometer correction of θ \[s\].
     pub accel_tau_s: f64,
-    /// Serial estimate: the accelerometer's pitch at the balance point [deg], taken off θ.
+    /// Serial estimate: the accelerometer's pitch at the balance point \[deg\], taken off θ.
     pub pitch_zero_deg: f64,
 }
 
+/// The simulated plant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PlantKind {
+    /// Pendulum on wheel, integrated with RK4.
     Nonlinear,
+    /// x⁺ = A_d x + B_d u + w.
     Linear,
 }
 
@@ -83,34 +115,53 @@ pub enum EstimateKind {
     Ideal,
 }
 
+/// `\[sim\]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimSection {
+    /// `nonlinear` or `linear`.
     pub plant: PlantKind,
+    /// What the controller's state estimate is made from.
     pub estimate: EstimateKind,
+    /// Seed of every random draw of the simulation.
     pub seed: u64,
+    /// Apply the motor's reaction torque on the body.
     pub reaction_torque: bool,
+    /// Nonlinear plant: σ of a random torque on the body per tick \[N m\].
     pub disturbance_nm: f64,
+    /// Initial body pitch \[deg\].
     pub theta0_deg: f64,
+    /// σ of white noise on the state estimate \[deg, deg/s\].
     pub measurement_noise_deg: f64,
+    /// Zero error of the measured pitch \[deg\].
     pub pitch_offset_deg: f64,
+    /// Linear plant: σ of the process noise on every state per tick \[deg, deg/s\].
     pub process_noise_deg: f64,
+    /// Sensor model: gyro noise σ \[deg/s\].
     pub gyro_noise_dps: f64,
+    /// Sensor model: gyro bias \[deg/s\].
     pub gyro_bias_dps: f64,
+    /// Sensor model: encoder resolution \[ticks/rad\].
     pub encoder_ticks_per_rad: f64,
+    /// σ of a Gaussian excitation added to u while armed \[V\] (0 = none).
     pub excitation_v: f64,
 }
 
+/// Which model gains are designed and validated on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ModelKind {
+    /// From the physical parameters (`BalboaParams`).
     Physical,
+    /// The reference work's rounded A, B.
     Reference,
 }
 
+/// `\[model\]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
+    /// `physical` or `reference`.
     pub kind: ModelKind,
 }
 
@@ -118,9 +169,13 @@ pub struct ModelConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum ParamValue {
+    /// `true` / `false`.
     Bool(bool),
+    /// An integer.
     Int(i64),
+    /// A float.
     Float(f64),
+    /// A string.
     Text(String),
 }
 
@@ -135,10 +190,13 @@ impl std::fmt::Display for ParamValue {
     }
 }
 
+/// `\[controller\]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
+    /// Plugin name (`lqr`, `bessel`, …) or path.
     pub plugin: String,
+    /// Parameters handed to the plugin's create and design.
     #[serde(default)]
     pub params: BTreeMap<String, ParamValue>,
     /// Explicit gains K1..K4; when absent the plugin designs them from `params`.
@@ -156,48 +214,70 @@ impl ControllerConfig {
     }
 }
 
+/// Plugin parameters as the plugin ABI's "key=value" lines.
 pub fn params_text(params: &BTreeMap<String, ParamValue>) -> String {
     params.iter().map(|(k, v)| format!("{k}={v}\n")).collect()
 }
 
+/// `\[plugins\]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PluginsConfig {
+    /// Directory of `libpoise_plugin_*.so`; empty = the executable's directory.
     pub dir: String,
 }
 
+/// `\[safety\]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
+    /// Arm at the first tick (if the supervisor allows it).
     pub arm_at_start: bool,
+    /// Arm only when |θ| is below this \[deg\].
     pub arm_max_deg: f64,
+    /// Disarm when |θ| passes this \[deg\].
     pub fall_deg: f64,
+    /// Motor voltage saturation \[V\].
     pub u_max_v: f64,
+    /// Largest |gain| accepted without `force`.
     pub gain_bound: f64,
+    /// Slowest closed-loop decay accepted on the model \[1/s\].
     pub min_decay_per_s: f64,
+    /// Largest step in u at a controller switch counted as bumpless \[V\].
     pub bumpless_v: f64,
 }
 
+/// `\[trial\]`: a trial swap reverts when |θ| or |u| passes these.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrialConfig {
+    /// Bound on |θ| during a trial \[deg\].
     pub theta_max_deg: f64,
+    /// Bound on |u| during a trial \[V\].
     pub u_max_v: f64,
 }
 
+/// `\[realtime\]`: asked for, and degraded to a warning without the right.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RealtimeConfig {
+    /// Run the loop thread SCHED_FIFO.
     pub sched_fifo: bool,
+    /// Its SCHED_FIFO priority.
     pub priority: i32,
+    /// Lock the process's memory.
     pub mlockall: bool,
+    /// CPU to pin the loop thread to (-1 = none).
     pub cpu: i32,
 }
 
+/// `\[ipc\]`: empty keys mean iceoryx2's global configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct IpcSection {
+    /// Private iceoryx2 prefix.
     pub prefix: String,
+    /// Private iceoryx2 root directory.
     pub root: String,
 }
 
@@ -235,14 +315,18 @@ pub enum ReferenceKind {
     ThesisTracking,
 }
 
+/// `\[reference\]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct ReferenceSection {
+    /// `hold` or `thesis-tracking`.
     pub mode: ReferenceKind,
+    /// The held wheel angle \[rad\].
     pub value_rad: f64,
 }
 
 impl ReferenceSection {
+    /// The reference r(t) this section describes.
     pub fn to_reference(&self) -> poise_control::Reference {
         match self.mode {
             ReferenceKind::Hold => poise_control::Reference::Hold {
@@ -264,12 +348,16 @@ pub enum ControlAccess {
     Listed,
 }
 
+/// `\[control\]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct ControlSection {
+    /// `anyone` or `listed`.
     pub allow: ControlAccess,
+    /// Users allowed under `listed`.
     #[serde(default)]
     pub users: Vec<String>,
+    /// Groups whose members are allowed under `listed`.
     #[serde(default)]
     pub groups: Vec<String>,
 }
@@ -277,7 +365,9 @@ pub struct ControlSection {
 /// A configuration error: which file, which key, what was wrong.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConfigError {
+    /// The file (or `embedded default`) the configuration came from.
     pub source: String,
+    /// What was wrong, naming the key.
     pub message: String,
 }
 
@@ -351,6 +441,7 @@ impl Config {
         Ok(cfg)
     }
 
+    /// Read a partial configuration file over the embedded default, and validate it.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
             source: path.display().to_string(),
@@ -359,6 +450,7 @@ impl Config {
         Config::from_partial_toml(&text, &path.display().to_string())
     }
 
+    /// The configuration as complete TOML.
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("config serializes")
     }
@@ -492,7 +584,7 @@ impl Config {
         Ok(())
     }
 
-    /// The loop period [ns].
+    /// The loop period \[ns\].
     pub fn period_ns(&self) -> u64 {
         (1e9 / self.loop_.rate_hz).round() as u64
     }

@@ -31,14 +31,17 @@ impl Stepper for NoController {
 
 /// A created controller and the gains it starts with.
 pub struct Loaded {
+    /// The created controller, ready for the tick.
     pub slot: Box<ControllerSlot>,
+    /// Its gains K.
     pub k: Vec<f64>,
+    /// The plugin designed K (rather than the config giving it).
     pub designed: bool,
 }
 
 /// The design request a plugin's `design` receives (JSON):
-/// `{"model": {"a": [[…]], "b": [[…]]}, "dt_s": 0.01, "params": {"key": "value", …}}`.
-/// The reply carries at least `{"k": [k1, k2, k3, k4]}`.
+/// `{"model": {"a": [\[…\]], "b": [\[…\]]}, "dt_s": 0.01, "params": {"key": "value", …}}`.
+/// The reply carries at least `{"k": \[k1, k2, k3, k4\]}`.
 pub fn design_request(models: &Models, params: &[(String, String)]) -> String {
     let rows = |m: &nalgebra::DMatrix<f64>| -> Vec<Vec<f64>> {
         (0..m.nrows())
@@ -107,7 +110,7 @@ pub fn load(
     })
 }
 
-pub fn parse_design_reply(reply: &str) -> Result<Vec<f64>, String> {
+pub(crate) fn parse_design_reply(reply: &str) -> Result<Vec<f64>, String> {
     let v: serde_json::Value = serde_json::from_str(reply).map_err(|e| format!("not JSON: {e}"))?;
     let k = v
         .get("k")

@@ -25,71 +25,109 @@ pub const TRANSFER_FADE: f64 = 0.904_837_418_035_959_6;
 pub trait Stepper: Send {
     /// Bumpless start from the current state.
     fn reset(&mut self, x: &[f64; 4], r_rad: f64) -> Result<(), StepFault>;
+    /// One tick: the command u \[V\] for `input` under `gains`.
     fn step(&mut self, input: &PoiseStepInput, gains: &PoiseGains) -> Result<f64, StepFault>;
 }
 
 /// A controller instance with the identity published in every sample.
 pub struct ControllerSlot {
+    /// The controller itself.
     pub stepper: Box<dyn Stepper>,
+    /// Its id, published in every sample.
     pub id: u32,
+    /// Its name (the plugin's).
     pub name: String,
 }
 
 /// A gain set on its way to (or from) the tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GainSlot {
+    /// The gain values and their id.
     pub gains: PoiseGains,
+    /// Where the set came from.
     pub source: GainSource,
 }
 
 /// Trial-swap bounds: revert when |θ| or |u| passes them before `ticks` have elapsed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrialSpec {
+    /// Ticks the trial runs before the set is kept.
     pub ticks: u64,
+    /// Revert when |θ| passes this \[rad\].
     pub theta_max_rad: f64,
+    /// Revert when |u| passes this \[V\].
     pub u_max_v: f64,
 }
 
 /// What the service thread sends to the tick.
 pub enum Command {
+    /// Run a new gain set from this tick on, on trial if `trial` is set.
     SetGains {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
+        /// The new set.
         gains: Box<GainSlot>,
+        /// Trial bounds: revert to the running set when passed.
         trial: Option<TrialSpec>,
     },
+    /// Switch to a new controller and its gains (bumpless).
     SwitchController {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
+        /// The new controller, created and reset off the real-time thread.
         controller: Box<ControllerSlot>,
+        /// Its gains.
         gains: Box<GainSlot>,
     },
+    /// Ask the supervisor to arm.
     Arm {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
     },
+    /// Ask the supervisor to disarm.
     Disarm {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
     },
+    /// A new reference r(t), its time starting at this tick.
     SetReference {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
+        /// The new reference.
         reference: Reference,
     },
+    /// New supervisor limits.
     SetLimits {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
+        /// The new limits.
         limits: Limits,
     },
 }
 
 /// Something retired by the tick, to be dropped off the real-time thread.
 pub enum Retired {
+    /// A gain set no longer in use.
     Gains(Box<GainSlot>),
+    /// A controller no longer in use.
     Controller(Box<ControllerSlot>),
 }
 
 /// Why a trial ended.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum TrialOutcome {
+    /// The trial ran its ticks within bounds: the set stays.
     Kept,
-    RevertedTheta { theta_deg: f64 },
-    RevertedU { u_v: f64 },
+    /// |θ| passed the trial's bound: reverted.
+    RevertedTheta {
+        /// θ at the revert \[deg\].
+        theta_deg: f64,
+    },
+    /// |u| passed the trial's bound: reverted.
+    RevertedU {
+        /// u at the revert \[V\].
+        u_v: f64,
+    },
 }
 
 /// What the tick reports back.
@@ -98,44 +136,62 @@ pub enum TrialOutcome {
 pub enum Event {
     /// A command took effect at `tick`.
     Applied {
+        /// The command's request number.
         request: u64,
+        /// The tick it took effect at.
         tick: u64,
+        /// The gain set running after it.
         gain_id: u64,
+        /// The controller running after it.
         controller_id: u32,
         /// Controller switch: the applied u minus what the old controller would have
-        /// applied at this tick [V] (0 for other commands).
+        /// applied at this tick \[V\] (0 for other commands).
         u_step_v: f64,
         /// Controller switch: the gap between the old and the new law at this tick, carried
-        /// as an offset on u that fades out (bumpless transfer) [V].
+        /// as an offset on u that fades out (bumpless transfer) \[V\].
         transfer_v: f64,
     },
+    /// The supervisor armed, disarmed or refused to arm.
     Supervisor(Transition),
+    /// A trial ended, kept or reverted.
     TrialEnded {
+        /// The set on trial.
         gain_id: u64,
+        /// The set running from the next tick on (the tried one if kept).
         restored_gain_id: u64,
+        /// The tick the trial ended.
         tick: u64,
+        /// Kept or why reverted.
         outcome: TrialOutcome,
     },
+    /// An object to drop off the real-time thread.
     Retired(Retired),
+    /// Loop statistics, about once a second.
     Stats(poise_ipc::LoopStats),
     /// The controller faulted (first tick of a run of faults), with why.
     Fault {
+        /// The first faulting tick.
         tick: u64,
+        /// What the plugin reported.
         fault: StepFault,
     },
 }
 
 /// Where the samples go (shared memory in the daemon, memory in tests and experiments).
 pub trait SampleSink {
+    /// Take one tick's sample (called on the real-time thread: no blocking).
     fn publish(&mut self, sample: &StateSample);
 }
 
 /// Queues between the tick and the service thread, and the flags both read.
 pub struct Mailbox {
+    /// Service thread → tick.
     pub commands: ArrayQueue<Command>,
+    /// Tick → service thread.
     pub events: ArrayQueue<Event>,
+    /// Set to stop the runners after the current tick.
     pub shutdown: AtomicBool,
-    /// CLOCK_MONOTONIC of the last completed tick [ns]; the watchdog reads it.
+    /// CLOCK_MONOTONIC of the last completed tick \[ns\]; the watchdog reads it.
     pub heartbeat_ns: AtomicU64,
     /// The last completed tick number.
     pub last_tick: AtomicU64,
@@ -160,11 +216,11 @@ pub struct Latest {
 /// A copy of [`Latest`] as plain values.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LatestSnapshot {
-    /// State estimate [φ, θ, φ̇, θ̇] [rad, rad, rad/s, rad/s].
+    /// State estimate \[φ, θ, φ̇, θ̇\] \[rad, rad, rad/s, rad/s\].
     pub x: [f64; 4],
-    /// Reference r [rad].
+    /// Reference r \[rad\].
     pub r_rad: f64,
-    /// Applied motor command u [V].
+    /// Applied motor command u \[V\].
     pub u_v: f64,
     /// Supervisor flags (`poise_ipc::state_flags`).
     pub flags: u32,
@@ -201,6 +257,7 @@ impl Latest {
 }
 
 impl Mailbox {
+    /// An empty mailbox with its queues allocated.
     pub fn new() -> Arc<Self> {
         Arc::new(Self {
             commands: ArrayQueue::new(64),
@@ -236,7 +293,7 @@ pub struct Engine {
     stats: crate::stats::LoopStatsAcc,
     /// A switch applied at this tick: its request and the old controller's u at this tick.
     pending_switch: Option<(u64, f64)>,
-    /// Bumpless transfer: offset on the controller's u [V], fading by `TRANSFER_FADE`.
+    /// Bumpless transfer: offset on the controller's u \[V\], fading by `TRANSFER_FADE`.
     transfer_v: f64,
     /// Flags that belong to the next tick's sample (a trial reverted at this tick runs the
     /// previous set from the next one on: that is where GAINS_CHANGED goes).
@@ -252,29 +309,38 @@ pub struct Engine {
 /// How the tick was woken.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Wake {
-    /// Time of this tick [ns]: the real wake-up, or virtual time in lockstep.
+    /// Time of this tick \[ns\]: the real wake-up, or virtual time in lockstep.
     pub now_ns: u64,
-    /// Wake-up minus deadline [ns] (0 in lockstep).
+    /// Wake-up minus deadline \[ns\] (0 in lockstep).
     pub latency_ns: i64,
     /// Deadlines missed since the previous tick.
     pub missed: u64,
 }
 
+/// What an engine is made of (see `build::build` for the usual way to make one).
 pub struct EngineParts {
+    /// The plant.
     pub driver: Box<dyn Driver>,
+    /// The first controller.
     pub controller: Box<ControllerSlot>,
+    /// Its gains.
     pub gains: GainSlot,
+    /// Supervisor limits.
     pub limits: Limits,
+    /// Ask to arm at the first tick.
     pub arm_at_start: bool,
+    /// The period Δt \[s\].
     pub dt_s: f64,
-    /// σ of a Gaussian excitation added to u while armed [V], and its seed.
+    /// σ of a Gaussian excitation added to u while armed \[V\], and its seed.
     pub excitation: Option<(f64, u64)>,
+    /// Lockstep: virtual time, no wall-clock figures in the samples.
     pub virtual_clock: bool,
     /// The reference r(t) in force from tick 0.
     pub reference: Reference,
 }
 
 impl Engine {
+    /// An engine at tick 0, reading and reporting through `mailbox`.
     pub fn new(mailbox: Arc<Mailbox>, parts: EngineParts) -> Self {
         let mut supervisor = Supervisor::new(parts.limits);
         if parts.arm_at_start {
@@ -311,6 +377,7 @@ impl Engine {
         }
     }
 
+    /// Ticks run so far.
     pub fn tick_count(&self) -> u64 {
         self.tick
     }
@@ -673,7 +740,7 @@ mod tests {
         }
     }
 
-    /// u = −K·(x − [r, 0, 0, 0]) with the gains the tick passes.
+    /// u = −K·(x − \[r, 0, 0, 0\]) with the gains the tick passes.
     struct Law;
 
     impl Stepper for Law {

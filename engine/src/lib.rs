@@ -7,6 +7,8 @@
 //! memory and writes no files: `poised` (poise-daemon) puts it in a process, and the `poise`
 //! tools run it in-process for lockstep experiments.
 
+#![deny(missing_docs)]
+
 pub mod build;
 pub mod config;
 pub mod controllers;

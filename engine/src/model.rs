@@ -4,13 +4,17 @@
 use crate::config::{Config, ModelKind};
 use poise_control::{BalboaParams, DiscreteStateSpace, StateSpace, balboa_reference, c2d};
 
+/// The configured plant model, continuous and discretized at the loop period.
 #[derive(Debug, Clone)]
 pub struct Models {
+    /// Continuous (A, B).
     pub c: StateSpace,
+    /// Zero-order hold at Δt.
     pub d: DiscreteStateSpace,
 }
 
 impl Models {
+    /// The model `\[model\]` names, at the configured loop rate.
     pub fn from_config(cfg: &Config) -> Models {
         let c = match cfg.model.kind {
             ModelKind::Physical => BalboaParams::default().model(),

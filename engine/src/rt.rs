@@ -4,7 +4,7 @@
 
 use crate::config::RealtimeConfig;
 
-/// CLOCK_MONOTONIC now [ns].
+/// CLOCK_MONOTONIC now \[ns\].
 pub fn now_ns() -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,

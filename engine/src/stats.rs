@@ -4,7 +4,7 @@
 
 use poise_ipc::{LoopStats, LoopWindow};
 
-pub struct LoopStatsAcc {
+pub(crate) struct LoopStatsAcc {
     period_ns: u64,
     latencies: Vec<i64>,
     window_len: usize,
@@ -13,7 +13,7 @@ pub struct LoopStatsAcc {
 }
 
 impl LoopStatsAcc {
-    pub fn new(period_ns: u64) -> Self {
+    pub(crate) fn new(period_ns: u64) -> Self {
         let window_len = (1_000_000_000 / period_ns.max(1)).max(1) as usize;
         Self {
             period_ns,

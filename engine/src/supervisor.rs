@@ -5,14 +5,20 @@
 /// Why the supervisor disarmed (or refused to arm).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DisarmCause {
+    /// Asked for.
     Request,
+    /// |θ| passed the fall limit, or the state is not finite.
     Fall,
+    /// The controller's output is NaN or infinite.
     NonFiniteOutput,
+    /// The controller plugin faulted.
     PluginFault,
+    /// No fresh sensor frame for too long.
     StaleSensor,
 }
 
 impl DisarmCause {
+    /// The cause in words.
     pub fn as_str(self) -> &'static str {
         match self {
             DisarmCause::Request => "disarm requested",
@@ -28,11 +34,17 @@ impl DisarmCause {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ArmRefusal {
     /// No fresh sensor frame for this many ticks.
-    StaleSensor { age_ticks: u32 },
+    StaleSensor {
+        /// Ticks since the last fresh frame (`u32::MAX`: none yet).
+        age_ticks: u32,
+    },
     /// The state estimate has a NaN or infinity in it.
     NonFiniteState,
     /// The body is not near upright.
-    NotUpright { theta_deg: f64 },
+    NotUpright {
+        /// The pitch at the refusal \[deg\].
+        theta_deg: f64,
+    },
 }
 
 impl ArmRefusal {
@@ -58,42 +70,63 @@ impl ArmRefusal {
 /// A change of the supervisor's state, reported off the real-time thread.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Transition {
-    Armed { tick: u64 },
-    Disarmed { tick: u64, cause: DisarmCause },
-    ArmRefused { tick: u64, why: ArmRefusal },
+    /// Armed.
+    Armed {
+        /// The tick it took effect.
+        tick: u64,
+    },
+    /// Disarmed.
+    Disarmed {
+        /// The tick it took effect.
+        tick: u64,
+        /// Why.
+        cause: DisarmCause,
+    },
+    /// An arm request was refused.
+    ArmRefused {
+        /// The tick of the refused request.
+        tick: u64,
+        /// The first condition that failed.
+        why: ArmRefusal,
+    },
 }
 
+/// The supervisor's limits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Limits {
+    /// Arm only when |θ| is below this \[rad\].
     pub arm_max_rad: f64,
+    /// Disarm when |θ| passes this \[rad\].
     pub fall_rad: f64,
+    /// Saturation of u \[V\].
     pub u_max_v: f64,
+    /// Sensor age \[ticks\] at which it counts as stale.
     pub stale_ticks: u32,
 }
 
 /// What the controller produced this tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ControllerOutput {
+pub(crate) enum ControllerOutput {
     Voltage(f64),
     Fault,
 }
 
 /// The supervisor's verdict for one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Verdict {
-    /// The command written to the motors [V].
-    pub u_v: f64,
-    pub armed: bool,
-    pub saturated: bool,
-    pub fell: bool,
-    pub nonfinite: bool,
-    pub plugin_fault: bool,
-    pub stale: bool,
-    pub transition: Option<Transition>,
+pub(crate) struct Verdict {
+    /// The command written to the motors \[V\].
+    pub(crate) u_v: f64,
+    pub(crate) armed: bool,
+    pub(crate) saturated: bool,
+    pub(crate) fell: bool,
+    pub(crate) nonfinite: bool,
+    pub(crate) plugin_fault: bool,
+    pub(crate) stale: bool,
+    pub(crate) transition: Option<Transition>,
 }
 
 #[derive(Debug, Clone)]
-pub struct Supervisor {
+pub(crate) struct Supervisor {
     limits: Limits,
     armed: bool,
     /// A fall latches until the robot is back near upright, so it cannot re-arm lying down.
@@ -103,7 +136,7 @@ pub struct Supervisor {
 }
 
 impl Supervisor {
-    pub fn new(limits: Limits) -> Self {
+    pub(crate) fn new(limits: Limits) -> Self {
         Self {
             limits,
             armed: false,
@@ -113,32 +146,32 @@ impl Supervisor {
         }
     }
 
-    pub fn armed(&self) -> bool {
+    pub(crate) fn armed(&self) -> bool {
         self.armed
     }
 
-    pub fn limits(&self) -> Limits {
+    pub(crate) fn limits(&self) -> Limits {
         self.limits
     }
 
-    pub fn set_limits(&mut self, limits: Limits) {
+    pub(crate) fn set_limits(&mut self, limits: Limits) {
         self.limits = limits;
     }
 
     /// Ask to arm at the next tick (granted only near upright with a fresh sensor).
-    pub fn request_arm(&mut self) {
+    pub(crate) fn request_arm(&mut self) {
         self.arm_requested = true;
         self.disarm_requested = false;
     }
 
-    pub fn request_disarm(&mut self) {
+    pub(crate) fn request_disarm(&mut self) {
         self.disarm_requested = true;
         self.arm_requested = false;
     }
 
     /// Decide this tick's command from the state estimate, the sensor's age in ticks, and
     /// what the controller produced.
-    pub fn check(
+    pub(crate) fn check(
         &mut self,
         tick: u64,
         x: &[f64; 4],

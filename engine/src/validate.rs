@@ -10,6 +10,7 @@ use num_complex::Complex64;
 /// Number of gains of the state-feedback law, one per state.
 pub const K_LEN: usize = 4;
 
+/// What the check of a gain set found.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GainCheck {
     /// Closed-loop discrete poles of the set on the model.
@@ -18,6 +19,7 @@ pub struct GainCheck {
     pub spectral_radius: f64,
 }
 
+/// Check `values` as state-feedback gains on `models` under the `\[safety\]` bounds; `force` waives the bound and the pole check. The error names the rule broken.
 pub fn check_gains(
     values: &[f64],
     models: &Models,

@@ -5,18 +5,18 @@
 
 use poise_protocol::Sensor;
 
-/// Constants of the estimate (from `[driver]`).
+/// Constants of the estimate (from `\[driver\]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EstimatorConfig {
     pub counts_per_rad: f64,
-    /// Gyro scale [rad/s per LSB].
+    /// Gyro scale \[rad/s per LSB\].
     pub gyro_radps_per_lsb: f64,
     pub gyro_bias_radps: f64,
-    /// Time constant of the accelerometer correction [s].
+    /// Time constant of the accelerometer correction \[s\].
     pub accel_tau_s: f64,
-    /// The accelerometer's pitch at the balance point [rad], subtracted from it.
+    /// The accelerometer's pitch at the balance point \[rad\], subtracted from it.
     pub pitch_zero_rad: f64,
-    /// Nominal frame period [s], used when the board time is not usable.
+    /// Nominal frame period \[s\], used when the board time is not usable.
     pub period_s: f64,
 }
 
@@ -51,7 +51,7 @@ impl Estimator {
         self.last = None;
     }
 
-    /// The estimate [φ, θ, φ̇, θ̇] after frame `s`.
+    /// The estimate \[φ, θ, φ̇, θ̇\] after frame `s`.
     pub fn update(&mut self, s: &Sensor) -> [f64; 4] {
         let c = &self.cfg;
         let omega = s.gyro[1] as f64 * c.gyro_radps_per_lsb - c.gyro_bias_radps;

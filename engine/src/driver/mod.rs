@@ -9,7 +9,7 @@ pub mod sim;
 /// One tick's view of the plant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reading {
-    /// State estimate [φ, θ, φ̇, θ̇] [rad, rad, rad/s, rad/s].
+    /// State estimate \[φ, θ, φ̇, θ̇\] \[rad, rad, rad/s, rad/s\].
     pub x: [f64; 4],
     /// The plant's true state where known (simulation), NaN otherwise.
     pub x_true: [f64; 4],
@@ -20,6 +20,7 @@ pub struct Reading {
 /// A plant the loop can drive. Both calls run on the real-time thread: no allocation, no
 /// locks, and no blocking beyond the device I/O itself.
 pub trait Driver: Send {
+    /// This tick's reading of the plant.
     fn read(&mut self, tick: u64) -> Reading;
     /// Write the motor command for the coming period; `armed` false means motors off.
     fn write(&mut self, u_v: f64, armed: bool);

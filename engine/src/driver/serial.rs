@@ -1,6 +1,6 @@
 //! The serial driver: the real Balboa (or `poise fakebot`) over a serial port speaking
 //! `firmware/PROTOCOL.md`. A reader thread opens the port (by path, or by USB VID/PID),
-//! decodes frames, checks sequence numbers, runs the [`Estimator`] on every accepted SENSOR
+//! decodes frames, checks sequence numbers, runs the estimator on every accepted SENSOR
 //! frame and publishes the newest estimate in a seqlock slot of atomics. The tick's `read`
 //! takes that slot (no lock, no allocation) and `write` encodes a COMMAND on the stack and
 //! writes it to the port with one non-blocking `write(2)`. When the device goes away the
@@ -24,28 +24,28 @@ const LATENCY_BUCKETS: usize = 24;
 
 /// Counters of the link, written by the reader thread and the tick, read by the service.
 #[derive(Default)]
-pub struct LinkStats {
-    pub frames_ok: AtomicU64,
-    pub crc_errors: AtomicU64,
-    pub framing_errors: AtomicU64,
-    pub seq_gaps: AtomicU64,
-    pub replays: AtomicU64,
-    pub late_frames: AtomicU64,
-    pub hellos: AtomicU64,
-    pub version_mismatches: AtomicU64,
-    pub before_hello: AtomicU64,
-    pub other_frames: AtomicU64,
-    pub reconnects: AtomicU64,
-    pub connected: AtomicBool,
-    pub stale: AtomicBool,
-    pub stale_events: AtomicU64,
-    pub commands_written: AtomicU64,
-    pub write_errors: AtomicU64,
-    pub latency_count: AtomicU64,
-    pub latency_sum_ns: AtomicU64,
-    pub latency_max_ns: AtomicU64,
-    pub latency_last_ns: AtomicU64,
-    pub latency_hist: [AtomicU64; LATENCY_BUCKETS],
+pub(crate) struct LinkStats {
+    pub(crate) frames_ok: AtomicU64,
+    pub(crate) crc_errors: AtomicU64,
+    pub(crate) framing_errors: AtomicU64,
+    pub(crate) seq_gaps: AtomicU64,
+    pub(crate) replays: AtomicU64,
+    pub(crate) late_frames: AtomicU64,
+    pub(crate) hellos: AtomicU64,
+    pub(crate) version_mismatches: AtomicU64,
+    pub(crate) before_hello: AtomicU64,
+    pub(crate) other_frames: AtomicU64,
+    pub(crate) reconnects: AtomicU64,
+    pub(crate) connected: AtomicBool,
+    pub(crate) stale: AtomicBool,
+    pub(crate) stale_events: AtomicU64,
+    pub(crate) commands_written: AtomicU64,
+    pub(crate) write_errors: AtomicU64,
+    pub(crate) latency_count: AtomicU64,
+    pub(crate) latency_sum_ns: AtomicU64,
+    pub(crate) latency_max_ns: AtomicU64,
+    pub(crate) latency_last_ns: AtomicU64,
+    pub(crate) latency_hist: [AtomicU64; LATENCY_BUCKETS],
 }
 
 /// The newest estimate: a seqlock over atomics (one writer, the reader thread).
@@ -103,10 +103,10 @@ struct Shared {
 
 /// Where to find the device.
 #[derive(Debug, Clone)]
-pub struct PortSpec {
-    pub path: String,
-    pub vid_pid: Option<(u16, u16)>,
-    pub baud: u32,
+pub(crate) struct PortSpec {
+    pub(crate) path: String,
+    pub(crate) vid_pid: Option<(u16, u16)>,
+    pub(crate) baud: u32,
 }
 
 impl PortSpec {
@@ -213,12 +213,13 @@ impl SerialHandle {
         }
     }
 
-    /// Arrival time of the newest frame [ns].
+    /// Arrival time of the newest frame \[ns\].
     pub fn last_arrival_ns(&self) -> u64 {
         self.shared.slot.load().1
     }
 }
 
+/// The real robot over its serial link: a reader thread decodes frames into a slot the tick reads without a lock.
 pub struct SerialDriver {
     shared: Arc<Shared>,
     reader: Option<JoinHandle<()>>,
@@ -231,6 +232,7 @@ pub struct SerialDriver {
 }
 
 impl SerialDriver {
+    /// Open the port `cfg.driver` names and start the reader thread.
     pub fn new(cfg: &Config) -> Result<SerialDriver, String> {
         let d = &cfg.driver;
         let spec = PortSpec {
@@ -271,6 +273,7 @@ impl SerialDriver {
         })
     }
 
+    /// A handle on the link for the service thread (status, pacing).
     pub fn handle(&self) -> SerialHandle {
         SerialHandle {
             shared: self.shared.clone(),

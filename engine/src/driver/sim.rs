@@ -7,11 +7,13 @@ use super::{Driver, Reading};
 use crate::config::{Config, EstimateKind, PlantKind};
 use poise_control::sim::{self, SimConfig, SimulatedRobot};
 
+/// The simulated Balboa (poise-control's plant and sensor models) behind the driver interface.
 pub struct SimDriver {
     robot: SimulatedRobot,
 }
 
 impl SimDriver {
+    /// The simulation `cfg.sim` describes.
     pub fn new(cfg: &Config) -> Result<SimDriver, String> {
         let s = &cfg.sim;
         let sc = SimConfig {
