@@ -25,71 +25,109 @@ pub const TRANSFER_FADE: f64 = 0.904_837_418_035_959_6;
 pub trait Stepper: Send {
     /// Bumpless start from the current state.
     fn reset(&mut self, x: &[f64; 4], r_rad: f64) -> Result<(), StepFault>;
+    /// One tick: the command u \[V\] for `input` under `gains`.
     fn step(&mut self, input: &PoiseStepInput, gains: &PoiseGains) -> Result<f64, StepFault>;
 }
 
 /// A controller instance with the identity published in every sample.
 pub struct ControllerSlot {
+    /// The controller itself.
     pub stepper: Box<dyn Stepper>,
+    /// Its id, published in every sample.
     pub id: u32,
+    /// Its name (the plugin's).
     pub name: String,
 }
 
 /// A gain set on its way to (or from) the tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GainSlot {
+    /// The gain values and their id.
     pub gains: PoiseGains,
+    /// Where the set came from.
     pub source: GainSource,
 }
 
 /// Trial-swap bounds: revert when |θ| or |u| passes them before `ticks` have elapsed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrialSpec {
+    /// Ticks the trial runs before the set is kept.
     pub ticks: u64,
+    /// Revert when |θ| passes this \[rad\].
     pub theta_max_rad: f64,
+    /// Revert when |u| passes this \[V\].
     pub u_max_v: f64,
 }
 
 /// What the service thread sends to the tick.
 pub enum Command {
+    /// Run a new gain set from this tick on, on trial if `trial` is set.
     SetGains {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
+        /// The new set.
         gains: Box<GainSlot>,
+        /// Trial bounds: revert to the running set when passed.
         trial: Option<TrialSpec>,
     },
+    /// Switch to a new controller and its gains (bumpless).
     SwitchController {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
+        /// The new controller, created and reset off the real-time thread.
         controller: Box<ControllerSlot>,
+        /// Its gains.
         gains: Box<GainSlot>,
     },
+    /// Ask the supervisor to arm.
     Arm {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
     },
+    /// Ask the supervisor to disarm.
     Disarm {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
     },
+    /// A new reference r(t), its time starting at this tick.
     SetReference {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
+        /// The new reference.
         reference: Reference,
     },
+    /// New supervisor limits.
     SetLimits {
+        /// The service's request number, echoed in `Event::Applied`.
         request: u64,
+        /// The new limits.
         limits: Limits,
     },
 }
 
 /// Something retired by the tick, to be dropped off the real-time thread.
 pub enum Retired {
+    /// A gain set no longer in use.
     Gains(Box<GainSlot>),
+    /// A controller no longer in use.
     Controller(Box<ControllerSlot>),
 }
 
 /// Why a trial ended.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum TrialOutcome {
+    /// The trial ran its ticks within bounds: the set stays.
     Kept,
-    RevertedTheta { theta_deg: f64 },
-    RevertedU { u_v: f64 },
+    /// |θ| passed the trial's bound: reverted.
+    RevertedTheta {
+        /// θ at the revert \[deg\].
+        theta_deg: f64,
+    },
+    /// |u| passed the trial's bound: reverted.
+    RevertedU {
+        /// u at the revert \[V\].
+        u_v: f64,
+    },
 }
 
 /// What the tick reports back.
@@ -98,44 +136,62 @@ pub enum TrialOutcome {
 pub enum Event {
     /// A command took effect at `tick`.
     Applied {
+        /// The command's request number.
         request: u64,
+        /// The tick it took effect at.
         tick: u64,
+        /// The gain set running after it.
         gain_id: u64,
+        /// The controller running after it.
         controller_id: u32,
         /// Controller switch: the applied u minus what the old controller would have
-        /// applied at this tick [V] (0 for other commands).
+        /// applied at this tick \[V\] (0 for other commands).
         u_step_v: f64,
         /// Controller switch: the gap between the old and the new law at this tick, carried
-        /// as an offset on u that fades out (bumpless transfer) [V].
+        /// as an offset on u that fades out (bumpless transfer) \[V\].
         transfer_v: f64,
     },
+    /// The supervisor armed, disarmed or refused to arm.
     Supervisor(Transition),
+    /// A trial ended, kept or reverted.
     TrialEnded {
+        /// The set on trial.
         gain_id: u64,
+        /// The set running from the next tick on (the tried one if kept).
         restored_gain_id: u64,
+        /// The tick the trial ended.
         tick: u64,
+        /// Kept or why reverted.
         outcome: TrialOutcome,
     },
+    /// An object to drop off the real-time thread.
     Retired(Retired),
+    /// Loop statistics, about once a second.
     Stats(poise_ipc::LoopStats),
     /// The controller faulted (first tick of a run of faults), with why.
     Fault {
+        /// The first faulting tick.
         tick: u64,
+        /// What the plugin reported.
         fault: StepFault,
     },
 }
 
 /// Where the samples go (shared memory in the daemon, memory in tests and experiments).
 pub trait SampleSink {
+    /// Take one tick's sample (called on the real-time thread: no blocking).
     fn publish(&mut self, sample: &StateSample);
 }
 
 /// Queues between the tick and the service thread, and the flags both read.
 pub struct Mailbox {
+    /// Service thread → tick.
     pub commands: ArrayQueue<Command>,
+    /// Tick → service thread.
     pub events: ArrayQueue<Event>,
+    /// Set to stop the runners after the current tick.
     pub shutdown: AtomicBool,
-    /// CLOCK_MONOTONIC of the last completed tick [ns]; the watchdog reads it.
+    /// CLOCK_MONOTONIC of the last completed tick \[ns\]; the watchdog reads it.
     pub heartbeat_ns: AtomicU64,
     /// The last completed tick number.
     pub last_tick: AtomicU64,
@@ -160,11 +216,11 @@ pub struct Latest {
 /// A copy of [`Latest`] as plain values.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LatestSnapshot {
-    /// State estimate [φ, θ, φ̇, θ̇] [rad, rad, rad/s, rad/s].
+    /// State estimate \[φ, θ, φ̇, θ̇\] \[rad, rad, rad/s, rad/s\].
     pub x: [f64; 4],
-    /// Reference r [rad].
+    /// Reference r \[rad\].
     pub r_rad: f64,
-    /// Applied motor command u [V].
+    /// Applied motor command u \[V\].
     pub u_v: f64,
     /// Supervisor flags (`poise_ipc::state_flags`).
     pub flags: u32,
@@ -201,6 +257,7 @@ impl Latest {
 }
 
 impl Mailbox {
+    /// An empty mailbox with its queues allocated.
     pub fn new() -> Arc<Self> {
         Arc::new(Self {
             commands: ArrayQueue::new(64),
@@ -236,7 +293,7 @@ pub struct Engine {
     stats: crate::stats::LoopStatsAcc,
     /// A switch applied at this tick: its request and the old controller's u at this tick.
     pending_switch: Option<(u64, f64)>,
-    /// Bumpless transfer: offset on the controller's u [V], fading by `TRANSFER_FADE`.
+    /// Bumpless transfer: offset on the controller's u \[V\], fading by `TRANSFER_FADE`.
     transfer_v: f64,
     /// Flags that belong to the next tick's sample (a trial reverted at this tick runs the
     /// previous set from the next one on: that is where GAINS_CHANGED goes).
@@ -252,29 +309,38 @@ pub struct Engine {
 /// How the tick was woken.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Wake {
-    /// Time of this tick [ns]: the real wake-up, or virtual time in lockstep.
+    /// Time of this tick \[ns\]: the real wake-up, or virtual time in lockstep.
     pub now_ns: u64,
-    /// Wake-up minus deadline [ns] (0 in lockstep).
+    /// Wake-up minus deadline \[ns\] (0 in lockstep).
     pub latency_ns: i64,
     /// Deadlines missed since the previous tick.
     pub missed: u64,
 }
 
+/// What an engine is made of (see `build::build` for the usual way to make one).
 pub struct EngineParts {
+    /// The plant.
     pub driver: Box<dyn Driver>,
+    /// The first controller.
     pub controller: Box<ControllerSlot>,
+    /// Its gains.
     pub gains: GainSlot,
+    /// Supervisor limits.
     pub limits: Limits,
+    /// Ask to arm at the first tick.
     pub arm_at_start: bool,
+    /// The period Δt \[s\].
     pub dt_s: f64,
-    /// σ of a Gaussian excitation added to u while armed [V], and its seed.
+    /// σ of a Gaussian excitation added to u while armed \[V\], and its seed.
     pub excitation: Option<(f64, u64)>,
+    /// Lockstep: virtual time, no wall-clock figures in the samples.
     pub virtual_clock: bool,
     /// The reference r(t) in force from tick 0.
     pub reference: Reference,
 }
 
 impl Engine {
+    /// An engine at tick 0, reading and reporting through `mailbox`.
     pub fn new(mailbox: Arc<Mailbox>, parts: EngineParts) -> Self {
         let mut supervisor = Supervisor::new(parts.limits);
         if parts.arm_at_start {
@@ -311,6 +377,7 @@ impl Engine {
         }
     }
 
+    /// Ticks run so far.
     pub fn tick_count(&self) -> u64 {
         self.tick
     }
@@ -633,5 +700,420 @@ impl Engine {
             .heartbeat_ns
             .store(wake.now_ns, Ordering::Release);
         self.tick += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The tick against a fake plant whose state the test sets, and laws whose output it
+    //! knows, so every figure below is computed by hand.
+
+    use super::*;
+    use crate::driver::Reading;
+    use crate::supervisor::{ArmRefusal, DisarmCause};
+    use std::sync::Mutex;
+
+    /// What the fake plant shows the tick, and what the tick last wrote to it.
+    #[derive(Debug, Clone, Copy)]
+    struct Plant {
+        x: [f64; 4],
+        age_ticks: u32,
+        u_v: f64,
+        armed: bool,
+    }
+
+    struct FakeDriver(Arc<Mutex<Plant>>);
+
+    impl Driver for FakeDriver {
+        fn read(&mut self, _tick: u64) -> Reading {
+            let p = self.0.lock().unwrap();
+            Reading {
+                x: p.x,
+                x_true: p.x,
+                age_ticks: p.age_ticks,
+            }
+        }
+        fn write(&mut self, u_v: f64, armed: bool) {
+            let mut p = self.0.lock().unwrap();
+            p.u_v = u_v;
+            p.armed = armed;
+        }
+    }
+
+    /// u = −K·(x − \[r, 0, 0, 0\]) with the gains the tick passes.
+    struct Law;
+
+    impl Stepper for Law {
+        fn reset(&mut self, _x: &[f64; 4], _r: f64) -> Result<(), StepFault> {
+            Ok(())
+        }
+        fn step(&mut self, i: &PoiseStepInput, g: &PoiseGains) -> Result<f64, StepFault> {
+            let e = [i.x[0] - i.r_rad, i.x[1], i.x[2], i.x[3]];
+            Ok(-(0..4).map(|j| g.values[j] * e[j]).sum::<f64>())
+        }
+    }
+
+    /// A constant output, faulting on the ticks in `faults`.
+    struct Constant {
+        u_v: f64,
+        faults: std::ops::Range<u64>,
+    }
+
+    impl Stepper for Constant {
+        fn reset(&mut self, _x: &[f64; 4], _r: f64) -> Result<(), StepFault> {
+            Ok(())
+        }
+        fn step(&mut self, i: &PoiseStepInput, _g: &PoiseGains) -> Result<f64, StepFault> {
+            if self.faults.contains(&i.tick) {
+                Err(StepFault::Status(poise_plugin::abi::POISE_STATUS_FAULT))
+            } else {
+                Ok(self.u_v)
+            }
+        }
+    }
+
+    const LIMITS: Limits = Limits {
+        arm_max_rad: 0.087, // 5°
+        fall_rad: 0.785,    // 45°
+        u_max_v: 6.0,
+        stale_ticks: 5,
+    };
+
+    struct Rig {
+        engine: Engine,
+        mailbox: Arc<Mailbox>,
+        plant: Arc<Mutex<Plant>>,
+        samples: Vec<StateSample>,
+    }
+
+    fn slot(stepper: Box<dyn Stepper>, id: u32) -> Box<ControllerSlot> {
+        Box::new(ControllerSlot {
+            stepper,
+            id,
+            name: format!("c{id}"),
+        })
+    }
+
+    fn gains(id: u64, k: &[f64]) -> GainSlot {
+        GainSlot {
+            gains: PoiseGains::new(id, k).unwrap(),
+            source: GainSource::Config,
+        }
+    }
+
+    fn rig(stepper: Box<dyn Stepper>, k: &[f64], age_ticks: u32) -> Rig {
+        let plant = Arc::new(Mutex::new(Plant {
+            x: [0.0; 4],
+            age_ticks,
+            u_v: f64::NAN,
+            armed: false,
+        }));
+        let mailbox = Mailbox::new();
+        let engine = Engine::new(
+            mailbox.clone(),
+            EngineParts {
+                driver: Box::new(FakeDriver(plant.clone())),
+                controller: slot(stepper, 1),
+                gains: gains(1, k),
+                limits: LIMITS,
+                arm_at_start: true,
+                dt_s: 0.01,
+                excitation: None,
+                virtual_clock: true,
+                reference: Reference::Hold { value_rad: 0.0 },
+            },
+        );
+        Rig {
+            engine,
+            mailbox,
+            plant,
+            samples: Vec::new(),
+        }
+    }
+
+    impl Rig {
+        fn tick(&mut self) -> StateSample {
+            let k = self.engine.tick_count();
+            let wake = Wake {
+                now_ns: k * 10_000_000,
+                latency_ns: 0,
+                missed: 0,
+            };
+            self.engine.tick(wake, &mut self.samples);
+            *self.samples.last().unwrap()
+        }
+        fn set_x(&self, x: [f64; 4]) {
+            self.plant.lock().unwrap().x = x;
+        }
+        fn events(&self) -> Vec<Event> {
+            std::iter::from_fn(|| self.mailbox.events.pop()).collect()
+        }
+        fn send(&self, c: Command) {
+            assert!(self.mailbox.commands.push(c).is_ok());
+        }
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-12
+    }
+
+    #[test]
+    fn a_trial_swap_that_exceeds_its_u_bound_reverts_at_once() {
+        // K₁ = −1 on φ: with φ = 0.5 rad the running set commands u = 0.5 V.
+        let mut r = rig(Box::new(Law), &[-1.0, 0.0, 0.0, 0.0], 0);
+        r.set_x([0.5, 0.0, 0.0, 0.0]);
+        let s = r.tick();
+        assert!(s.has(flags::ARMED));
+        assert!(close(s.u_v, 0.5), "{}", s.u_v);
+        r.events();
+
+        // The trial set K₁ = −4 gives 2 V, past the trial's 1 V bound.
+        r.send(Command::SetGains {
+            request: 7,
+            gains: Box::new(gains(2, &[-4.0, 0.0, 0.0, 0.0])),
+            trial: Some(TrialSpec {
+                ticks: 100,
+                theta_max_rad: 0.2,
+                u_max_v: 1.0,
+            }),
+        });
+        let s = r.tick();
+        assert_eq!(s.tick, 1);
+        assert_eq!(s.gain_id, 2, "the tried set ran this tick");
+        assert!(close(s.u_v, 2.0), "{}", s.u_v);
+        assert!(s.has(flags::GAINS_CHANGED | flags::TRIAL_REVERTED));
+        let ev = r.events();
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            Event::Applied {
+                request: 7,
+                tick: 1,
+                gain_id: 2,
+                ..
+            }
+        )));
+        let ended: Vec<_> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::TrialEnded {
+                    gain_id,
+                    restored_gain_id,
+                    tick,
+                    outcome,
+                } => Some((*gain_id, *restored_gain_id, *tick, *outcome)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(ended, vec![(2, 1, 1, TrialOutcome::RevertedU { u_v: 2.0 })]);
+
+        // From the next tick on the previous set runs again, marked as changed once.
+        let s = r.tick();
+        assert_eq!(s.gain_id, 1);
+        assert!(close(s.u_v, 0.5), "{}", s.u_v);
+        assert!(s.has(flags::GAINS_CHANGED));
+        assert!(!s.has(flags::TRIAL_ACTIVE | flags::TRIAL_REVERTED));
+        let s = r.tick();
+        assert_eq!(s.flags & flags::GAINS_CHANGED, 0);
+    }
+
+    #[test]
+    fn a_trial_within_its_bounds_is_kept_after_its_ticks() {
+        let mut r = rig(Box::new(Law), &[-1.0, 0.0, 0.0, 0.0], 0);
+        r.set_x([0.5, 0.0, 0.0, 0.0]);
+        r.tick();
+        r.send(Command::SetGains {
+            request: 1,
+            gains: Box::new(gains(2, &[-1.5, 0.0, 0.0, 0.0])),
+            trial: Some(TrialSpec {
+                ticks: 3,
+                theta_max_rad: 0.2,
+                u_max_v: 1.0,
+            }),
+        });
+        for k in 1..4 {
+            let s = r.tick();
+            assert!(s.has(flags::TRIAL_ACTIVE), "tick {k}");
+            assert!(close(s.u_v, 0.75));
+        }
+        let s = r.tick();
+        assert_eq!(s.tick, 4);
+        assert!(!s.has(flags::TRIAL_ACTIVE));
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            Event::TrialEnded {
+                gain_id: 2,
+                restored_gain_id: 2,
+                tick: 4,
+                outcome: TrialOutcome::Kept
+            }
+        )));
+        assert_eq!(r.tick().gain_id, 2);
+    }
+
+    #[test]
+    fn a_controller_switch_is_bumpless_and_the_gap_fades_out() {
+        let mut r = rig(
+            Box::new(Constant {
+                u_v: 2.0,
+                faults: 0..0,
+            }),
+            &[0.0; 4],
+            0,
+        );
+        assert!(close(r.tick().u_v, 2.0));
+        r.send(Command::SwitchController {
+            request: 3,
+            controller: slot(
+                Box::new(Constant {
+                    u_v: -1.0,
+                    faults: 0..0,
+                }),
+                2,
+            ),
+            gains: Box::new(gains(5, &[0.0; 4])),
+        });
+        // At the switch the new law's −1 V plus the 3 V gap: the motors still see 2 V.
+        let s = r.tick();
+        assert_eq!((s.controller_id, s.gain_id), (2, 5));
+        assert!(s.has(flags::CONTROLLER_CHANGED | flags::GAINS_CHANGED));
+        assert!(close(s.u_raw_v, -1.0));
+        assert!(close(s.u_v, 2.0), "{}", s.u_v);
+        let applied: Vec<_> = r
+            .events()
+            .into_iter()
+            .filter_map(|e| match e {
+                Event::Applied {
+                    request: 3,
+                    tick,
+                    u_step_v,
+                    transfer_v,
+                    ..
+                } => Some((tick, u_step_v, transfer_v)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(applied.len(), 1);
+        let (tick, step, transfer) = applied[0];
+        assert_eq!(tick, 1);
+        assert!(step.abs() < 1e-12, "a {step} V step");
+        assert!(close(transfer, 3.0));
+        // Then the gap decays by e^(−1/10) per tick.
+        let mut gap = 3.0;
+        for _ in 0..50 {
+            gap *= TRANSFER_FADE;
+            let s = r.tick();
+            assert!(
+                (s.u_v - (-1.0 + gap)).abs() < 1e-9,
+                "{} vs {}",
+                s.u_v,
+                -1.0 + gap
+            );
+        }
+        assert!(
+            gap < 0.03 * 1.0,
+            "under 1 % of the 3 V gap after 50 ticks: {gap}"
+        );
+        // The offset is dropped once below 1 µV: the new law alone.
+        for _ in 0..150 {
+            r.tick();
+        }
+        assert_eq!(r.tick().u_v, -1.0);
+    }
+
+    #[test]
+    fn a_plugin_fault_disarms_and_stays_latched_until_armed_again() {
+        let mut r = rig(
+            Box::new(Constant {
+                u_v: 1.5,
+                faults: 5..8,
+            }),
+            &[0.0; 4],
+            0,
+        );
+        for _ in 0..5 {
+            let s = r.tick();
+            assert!(s.has(flags::ARMED) && close(s.u_v, 1.5));
+        }
+        r.events();
+        for k in 5..8 {
+            let s = r.tick();
+            assert_eq!(s.tick, k);
+            assert!(s.has(flags::PLUGIN_FAULT), "tick {k}");
+            assert!(!s.has(flags::ARMED));
+            assert_eq!(s.u_v, 0.0);
+            assert!(r.plant.lock().unwrap().u_v == 0.0 && !r.plant.lock().unwrap().armed);
+        }
+        let ev = r.events();
+        let faults = ev
+            .iter()
+            .filter(|e| matches!(e, Event::Fault { .. }))
+            .count();
+        assert_eq!(faults, 1, "one report per run of faults");
+        assert!(ev.iter().any(|e| matches!(e, Event::Fault { tick: 5, .. })));
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            Event::Supervisor(Transition::Disarmed {
+                tick: 5,
+                cause: DisarmCause::PluginFault
+            })
+        )));
+        // The plugin works again, but the motors stay off: nobody asked to arm.
+        for _ in 8..30 {
+            let s = r.tick();
+            assert!(!s.has(flags::ARMED) && !s.has(flags::PLUGIN_FAULT));
+            assert!(close(s.u_raw_v, 1.5));
+            assert_eq!(s.u_v, 0.0);
+        }
+        r.send(Command::Arm { request: 9 });
+        let s = r.tick();
+        assert!(s.has(flags::ARMED));
+        assert!(close(s.u_v, 1.5));
+    }
+
+    #[test]
+    fn a_stale_sensor_refuses_arming_and_disarms_an_armed_loop() {
+        // Stale from the start: the arm at start is refused, naming the sensor's age.
+        let mut r = rig(
+            Box::new(Constant {
+                u_v: 1.0,
+                faults: 0..0,
+            }),
+            &[0.0; 4],
+            7,
+        );
+        let s = r.tick();
+        assert!(s.has(flags::STALE_SENSOR) && !s.has(flags::ARMED));
+        assert_eq!(s.u_v, 0.0);
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            Event::Supervisor(Transition::ArmRefused {
+                tick: 0,
+                why: ArmRefusal::StaleSensor { age_ticks: 7 }
+            })
+        )));
+
+        // Fresh again and armed on request; then the frames stop arriving.
+        r.plant.lock().unwrap().age_ticks = 0;
+        r.send(Command::Arm { request: 1 });
+        let s = r.tick();
+        assert!(s.has(flags::ARMED) && close(s.u_v, 1.0));
+        for age in 1..5 {
+            r.plant.lock().unwrap().age_ticks = age;
+            let s = r.tick();
+            assert!(s.has(flags::ARMED), "age {age} is under the limit of 5");
+        }
+        r.events();
+        r.plant.lock().unwrap().age_ticks = 5;
+        let s = r.tick();
+        assert!(s.has(flags::STALE_SENSOR) && !s.has(flags::ARMED));
+        assert_eq!(s.u_v, 0.0);
+        assert!(!r.plant.lock().unwrap().armed);
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            Event::Supervisor(Transition::Disarmed {
+                cause: DisarmCause::StaleSensor,
+                ..
+            })
+        )));
     }
 }
