@@ -38,14 +38,17 @@ fn count_one() {
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         count_one();
+        // SAFETY: the caller's layout contract is passed on unchanged.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         count_one();
+        // SAFETY: `ptr` came from `alloc` above with this layout (the caller's contract).
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
         count_one();
+        // SAFETY: as for dealloc; `new` is the caller's valid size.
         unsafe { System.realloc(ptr, layout, new) }
     }
 }
