@@ -92,9 +92,11 @@ fn an_experiment_on_the_running_daemon_switches_its_controller_and_records_the_s
     for (i, name) in ["k1", "k2", "k3", "k4"].iter().enumerate() {
         assert!(c[*name].iter().all(|x| *x == k[i]), "{name}");
     }
-    let t0 = c["millis"][0];
-    for (t, r) in c["millis"].iter().zip(&c["ref"]) {
-        let s = (t - t0) * 1e-3;
+    // The scenario's clock is the tick count (a slot a loaded machine skipped is not loop
+    // time), so the expected r is read off the tick column, not the wall clock.
+    let k0 = c["tick"][0];
+    for (k, r) in c["tick"].iter().zip(&c["ref"]) {
+        let s = (k - k0) * 0.01;
         let want = if s <= 10.0 { 0.0 } else { 2.5 * (s - 10.0) };
         // One tick of slack at the corner: the scenario's clock is the tick's.
         assert!(
