@@ -40,8 +40,6 @@ pub mod design;
 pub mod error;
 pub mod estimator;
 pub mod integral;
-// Documented by the helper that owns the firmware log reader (issue 11).
-#[allow(missing_docs)]
 pub mod log;
 pub mod lqr;
 pub mod metrics;

@@ -23,28 +23,31 @@ pub const FIELDS: [&str; 8] = [
 pub struct FirmwareLog {
     /// File name (or the name given to `parse_log`), for messages.
     pub name: String,
-    /// Arduino `millis()` [ms], strictly increasing.
+    /// Arduino `millis()` \[ms\], strictly increasing.
     pub millis: Vec<u64>,
+    /// The firmware's state estimate x = \[φ, θ, φ̇, θ̇\] per line \[rad, rad, rad/s, rad/s\].
     pub x: Vec<[f64; 4]>,
-    /// Motor voltage command `ua` [V], including the firmware's ±c friction offset.
+    /// Motor voltage command `ua` \[V\], including the firmware's ±c friction offset.
     pub u_v: Vec<f64>,
-    /// The `ref` column: a wheel-angle reference [rad] or an excitation voltage [V],
+    /// The `ref` column: a wheel-angle reference \[rad\] or an excitation voltage \[V\],
     /// depending on the run.
     pub ref_col: Vec<f64>,
-    /// Controller tag (the settling time of the pole set) [s].
+    /// Controller tag (the settling time of the pole set) \[s\].
     pub tag: Vec<f64>,
 }
 
 impl FirmwareLog {
+    /// Lines (samples) in the log.
     pub fn len(&self) -> usize {
         self.millis.len()
     }
 
+    /// Whether the log has no sample.
     pub fn is_empty(&self) -> bool {
         self.millis.is_empty()
     }
 
-    /// Time since the first sample [s], from `millis`. The firmware's clock slips (ticks
+    /// Time since the first sample \[s\], from `millis`. The firmware's clock slips (ticks
     /// of 8–12 ms), so this is the time base that matches the recorded reference profile,
     /// not `index × 10 ms`.
     pub fn t_s(&self) -> Vec<f64> {
