@@ -324,12 +324,4 @@ impl Service {
     }
 }
 
-/// The supervisor limits of a configuration.
-pub fn limits_of(cfg: &Config) -> Limits {
-    Limits {
-        arm_max_rad: cfg.safety.arm_max_deg.to_radians(),
-        fall_rad: cfg.safety.fall_deg.to_radians(),
-        u_max_v: cfg.safety.u_max_v,
-        stale_ticks: cfg.driver.stale_ticks,
-    }
-}
+pub use poise_engine::build::limits_of;
