@@ -1,16 +1,20 @@
-//! The state estimate of the serial driver, from the raw readings of one SENSOR frame at a
-//! time: encoders → φ, φ̇ by differencing; gyro → θ̇, and θ from a complementary filter that
-//! integrates the gyro (trapezoidal) and pulls toward the accelerometer's pitch with time
-//! constant τ. The filter and its constants are specified in `firmware/PROTOCOL.md`.
+//! The state estimate of the serial driver: one SENSOR frame at a time, through the
+//! complementary filter of `poise_control::estimator` — the same code the simulation and
+//! the offline tools use. Encoders → φ, φ̇ by differencing; gyro → θ̇; θ from a filter
+//! that integrates the gyro (trapezoidal) and pulls toward the accelerometer's pitch with
+//! time constant τ. The filter and its constants are specified in `firmware/PROTOCOL.md`.
 
+use poise_control::estimator::{Complementary, EstimatorError, RawMeasurement};
 use poise_protocol::Sensor;
 
-/// Constants of the estimate (from `\[driver\]`).
+/// Constants of the estimate (from `[driver]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EstimatorConfig {
+    /// Encoder resolution \[counts/rad\].
     pub counts_per_rad: f64,
     /// Gyro scale \[rad/s per LSB\].
     pub gyro_radps_per_lsb: f64,
+    /// Gyro bias \[rad/s\], subtracted.
     pub gyro_bias_radps: f64,
     /// Time constant of the accelerometer correction \[s\].
     pub accel_tau_s: f64,
@@ -20,81 +24,48 @@ pub struct EstimatorConfig {
     pub period_s: f64,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Last {
-    board_time_us: u32,
-    raw_counts: [i32; 2],
-    phi_rad: f64,
-    omega_radps: f64,
-    theta_rad: f64,
-}
-
+/// The serial driver's estimator: frames in, x̂ out.
 #[derive(Debug, Clone)]
 pub struct Estimator {
-    cfg: EstimatorConfig,
-    /// Unwrapped encoder counts (the wire's i32 wraps).
-    counts: [i64; 2],
-    last: Option<Last>,
+    gyro_radps_per_lsb: f64,
+    filter: Complementary,
 }
 
 impl Estimator {
-    pub fn new(cfg: EstimatorConfig) -> Self {
-        Self {
-            cfg,
-            counts: [0; 2],
-            last: None,
-        }
+    /// An estimator with these constants.
+    ///
+    /// # Errors
+    /// [`EstimatorError`] naming a constant that is not positive and finite.
+    pub fn new(cfg: EstimatorConfig) -> Result<Self, EstimatorError> {
+        let shared = poise_control::EstimatorConfig {
+            counts_per_rad: cfg.counts_per_rad,
+            period_s: cfg.period_s,
+            gyro_bias_radps: cfg.gyro_bias_radps,
+            pitch_zero_rad: cfg.pitch_zero_rad,
+            accel_tau_s: cfg.accel_tau_s,
+            ..Default::default()
+        };
+        Ok(Self {
+            gyro_radps_per_lsb: cfg.gyro_radps_per_lsb,
+            filter: Complementary::new(&shared)?,
+        })
     }
 
     /// Start over at the next frame (after a reconnect or a robot restart).
     pub fn reset(&mut self) {
-        self.last = None;
+        self.filter.reset();
     }
 
     /// The estimate \[φ, θ, φ̇, θ̇\] after frame `s`.
     pub fn update(&mut self, s: &Sensor) -> [f64; 4] {
-        let c = &self.cfg;
-        let omega = s.gyro[1] as f64 * c.gyro_radps_per_lsb - c.gyro_bias_radps;
-        let theta_acc = (s.accel[0] as f64).atan2(s.accel[2] as f64) - c.pitch_zero_rad;
-        let Some(last) = self.last else {
-            self.counts = [s.encoder[0] as i64, s.encoder[1] as i64];
-            let phi = self.phi();
-            self.last = Some(Last {
-                board_time_us: s.board_time_us,
-                raw_counts: s.encoder,
-                phi_rad: phi,
-                omega_radps: omega,
-                theta_rad: theta_acc,
-            });
-            return [phi, theta_acc, 0.0, omega];
-        };
-        for i in 0..2 {
-            self.counts[i] += s.encoder[i].wrapping_sub(last.raw_counts[i]) as i64;
-        }
-        let phi = self.phi();
-        let dt_us = s.board_time_us.wrapping_sub(last.board_time_us);
-        // A zero or absurd step (board reset, wrap confusion) falls back to the nominal period.
-        let dt = if (100..=500_000).contains(&dt_us) {
-            dt_us as f64 * 1e-6
-        } else {
-            c.period_s
-        };
-        let predicted = last.theta_rad + 0.5 * (last.omega_radps + omega) * dt;
-        let alpha = (dt / c.accel_tau_s).min(1.0);
-        let theta = predicted + alpha * (theta_acc - predicted);
-        let phi_dot = (phi - last.phi_rad) / dt;
-        self.last = Some(Last {
-            board_time_us: s.board_time_us,
-            raw_counts: s.encoder,
-            phi_rad: phi,
-            omega_radps: omega,
-            theta_rad: theta,
-        });
-        [phi, theta, phi_dot, omega]
-    }
-
-    fn phi(&self) -> f64 {
-        0.5 * (self.counts[0] + self.counts[1]) as f64 / self.cfg.counts_per_rad
+        let m = RawMeasurement::from_lsb(
+            s.board_time_us,
+            s.encoder,
+            s.gyro[1],
+            [s.accel[0], s.accel[2]],
+            self.gyro_radps_per_lsb,
+        );
+        self.filter.update(&m)
     }
 }
 
@@ -129,7 +100,7 @@ mod tests {
 
     #[test]
     fn encoders_give_phi_and_its_rate_across_the_wrap() {
-        let mut e = Estimator::new(cfg());
+        let mut e = Estimator::new(cfg()).unwrap();
         let start = i32::MAX - 5;
         e.update(&frame(0, start, 0, 0.0));
         let x = e.update(&frame(1, start.wrapping_add(10), 0, 0.0));
@@ -144,7 +115,7 @@ mod tests {
         // 1 deg/s of uncorrected bias at rest upright: pure integration would drift 60° in a
         // minute; the correction holds the error at bias·τ = 2°.
         let bias_lsb = (1.0 / 0.035f64) as i16;
-        let mut e = Estimator::new(cfg());
+        let mut e = Estimator::new(cfg()).unwrap();
         let mut x = [0.0; 4];
         for k in 0..6000 {
             x = e.update(&frame(k, 0, bias_lsb, 0.0));
@@ -156,7 +127,7 @@ mod tests {
 
     #[test]
     fn the_first_frame_takes_the_accelerometer_pitch() {
-        let mut e = Estimator::new(cfg());
+        let mut e = Estimator::new(cfg()).unwrap();
         let x = e.update(&frame(0, 0, 0, 0.05));
         assert!((x[1] - 0.05).abs() < 1e-3, "{x:?}");
         e.reset();
@@ -172,7 +143,8 @@ mod tests {
         let mut e = Estimator::new(EstimatorConfig {
             pitch_zero_rad: zero,
             ..cfg()
-        });
+        })
+        .unwrap();
         let x = e.update(&frame(0, 0, 0, zero));
         assert!(x[1].abs() < 1e-3, "{x:?}");
         let mut x = x;

@@ -248,6 +248,7 @@ impl SerialDriver {
             pitch_zero_rad: d.pitch_zero_deg.to_radians(),
             period_s: 1.0 / cfg.loop_.rate_hz,
         };
+        let est = Estimator::new(est).map_err(|e| format!("driver: {e}"))?;
         let shared = Arc::new(Shared {
             slot: Slot::default(),
             stats: LinkStats::default(),
@@ -367,12 +368,12 @@ struct Link {
     last_arrival_ns: Option<u64>,
 }
 
-fn reader_thread(sh: &Shared, spec: &PortSpec, est: EstimatorConfig, period_ns: u64) {
+fn reader_thread(sh: &Shared, spec: &PortSpec, est: Estimator, period_ns: u64) {
     let mut link = Link {
         deframer: Deframer::new(),
         seq: SeqTracker::default(),
         hello_ok: false,
-        est: Estimator::new(est),
+        est,
         last_arrival_ns: None,
     };
     let mut ever_connected = false;
