@@ -3,54 +3,46 @@
 //! process lacks the right.
 
 use crate::config::RealtimeConfig;
+use nix::errno::Errno;
+use nix::sched::{CpuSet, sched_setaffinity};
+use nix::sys::mman::{MlockAllFlags, mlockall};
+use nix::sys::time::TimeSpec;
+use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
+use nix::unistd::Pid;
 
 /// CLOCK_MONOTONIC now \[ns\].
 pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: ts is a valid out-pointer; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+    // CLOCK_MONOTONIC always exists on Linux, so this cannot fail; nix returns the
+    // timespec by value (no allocation on the tick's path).
+    let ts = clock_gettime(ClockId::CLOCK_MONOTONIC).expect("CLOCK_MONOTONIC");
+    ts.tv_sec() as u64 * 1_000_000_000 + ts.tv_nsec() as u64
 }
 
 /// Sleep until the absolute CLOCK_MONOTONIC time `deadline_ns` (TIMER_ABSTIME, so the
 /// period does not drift with the time spent in the tick). Retries on EINTR.
 pub fn sleep_until_ns(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
-    loop {
-        // SAFETY: ts is valid; a null remainder is allowed with TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        if rc != libc::EINTR {
-            return;
-        }
-    }
+    let ts = TimeSpec::new(
+        (deadline_ns / 1_000_000_000) as libc::time_t,
+        (deadline_ns % 1_000_000_000) as libc::c_long,
+    );
+    while let Err(Errno::EINTR) = clock_nanosleep(
+        ClockId::CLOCK_MONOTONIC,
+        ClockNanosleepFlags::TIMER_ABSTIME,
+        &ts,
+    ) {}
 }
 
 /// Apply the process-wide part of the real-time set-up (memory locking). Returns the
 /// warnings for what could not be done.
 pub fn setup_process(cfg: &RealtimeConfig) -> Vec<String> {
     let mut warnings = Vec::new();
-    if cfg.mlockall {
-        // SAFETY: plain syscall with flag constants.
-        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-        if rc != 0 {
-            warnings.push(format!(
-                "realtime.mlockall requested but mlockall failed: {} (needs CAP_IPC_LOCK or a LimitMEMLOCK)",
-                std::io::Error::last_os_error()
-            ));
-        }
+    if cfg.mlockall
+        && let Err(e) = mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE)
+    {
+        warnings.push(format!(
+            "realtime.mlockall requested but mlockall failed: {} (needs CAP_IPC_LOCK or a LimitMEMLOCK)",
+            std::io::Error::from(e)
+        ));
     }
     warnings
 }
@@ -62,7 +54,8 @@ pub fn setup_thread(cfg: &RealtimeConfig) -> Vec<String> {
         let param = libc::sched_param {
             sched_priority: cfg.priority,
         };
-        // SAFETY: 0 = the calling thread; param is valid.
+        // SAFETY: neither nix nor rustix wraps sched_setscheduler; pid 0 is the calling
+        // thread and `param` is a valid, initialised sched_param that outlives the call.
         let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
         if rc != 0 {
             warnings.push(format!(
@@ -73,17 +66,17 @@ pub fn setup_thread(cfg: &RealtimeConfig) -> Vec<String> {
         }
     }
     if cfg.cpu >= 0 {
-        // SAFETY: cpu_set_t is plain data; CPU_SET indexes within it.
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cfg.cpu as usize, &mut set);
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-        };
-        if rc != 0 {
+        // Pid 0 is the calling thread. A CPU beyond the set's 1024 is EINVAL, as the
+        // kernel says for one that does not exist.
+        let mut set = CpuSet::new();
+        if let Err(e) = set
+            .set(cfg.cpu as usize)
+            .and_then(|()| sched_setaffinity(Pid::from_raw(0), &set))
+        {
             warnings.push(format!(
                 "realtime.cpu = {} but sched_setaffinity failed: {}",
                 cfg.cpu,
-                std::io::Error::last_os_error()
+                std::io::Error::from(e)
             ));
         }
     }

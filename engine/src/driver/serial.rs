@@ -10,11 +10,14 @@
 use super::estimator::{Estimator, EstimatorConfig};
 use super::{Driver, Reading};
 use crate::config::Config;
+use nix::errno::Errno;
+use nix::fcntl::{FcntlArg, OFlag, fcntl};
+use nix::poll::{PollFd, PollFlags, poll};
 use poise_protocol::{
     Command, Deframer, Frame, MAX_ENCODED, Payload, SeqCheck, SeqTracker, cmd_flags, encode,
 };
-use serialport::SerialPort;
-use std::os::fd::AsRawFd;
+use serialport::{SerialPort, TTYPort};
+use std::os::fd::{AsRawFd, BorrowedFd};
 use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering, fence};
 use std::sync::{Arc, OnceLock};
 use std::thread::{JoinHandle, Thread};
@@ -333,14 +336,15 @@ impl Driver for SerialDriver {
         let fd = sh.fd.load(Ordering::SeqCst);
         let written = if fd >= 0 {
             // SAFETY: fd stays open while `writing` is set (the reader waits for it before
-            // closing); the buffer is valid for n bytes. The fd is non-blocking.
-            unsafe { libc::write(fd, out.as_ptr().cast(), n) }
+            // closing), and the borrow ends within this block. The fd is non-blocking.
+            let port = unsafe { BorrowedFd::borrow_raw(fd) };
+            nix::unistd::write(port, &out[..n]).ok()
         } else {
-            -1
+            None
         };
         sh.writing.store(false, Ordering::SeqCst);
         let stats = &sh.stats;
-        if written == n as isize {
+        if written == Some(n) {
             stats.commands_written.fetch_add(1, Ordering::Relaxed);
             if let Some(arrival) = self.fresh_arrival_ns.take() {
                 let lat = crate::rt::now_ns().saturating_sub(arrival);
@@ -396,11 +400,13 @@ fn reader_thread(sh: &Shared, spec: &PortSpec, est: EstimatorConfig, period_ns: 
             }
         };
         last_error.clear();
-        let fd = port.as_raw_fd();
-        // SAFETY: fcntl on the port's own fd: non-blocking, so neither thread ever blocks.
-        unsafe {
-            let fl = libc::fcntl(fd, libc::F_GETFL);
-            libc::fcntl(fd, libc::F_SETFL, fl | libc::O_NONBLOCK);
+        let fd = port_fd(&port);
+        // Non-blocking, so neither thread ever blocks on the port.
+        if let Ok(fl) = fcntl(fd, FcntlArg::F_GETFL) {
+            let _ = fcntl(
+                fd,
+                FcntlArg::F_SETFL(OFlag::from_bits_retain(fl) | OFlag::O_NONBLOCK),
+            );
         }
         if ever_connected {
             sh.stats.reconnects.fetch_add(1, Ordering::Relaxed);
@@ -412,7 +418,7 @@ fn reader_thread(sh: &Shared, spec: &PortSpec, est: EstimatorConfig, period_ns: 
         link.hello_ok = false;
         link.est.reset();
         link.last_arrival_ns = None;
-        sh.fd.store(fd, Ordering::SeqCst);
+        sh.fd.store(fd.as_raw_fd(), Ordering::SeqCst);
         sh.stats.connected.store(true, Ordering::Relaxed);
         let mut out = [0u8; MAX_ENCODED];
         let n = encode(
@@ -424,11 +430,9 @@ fn reader_thread(sh: &Shared, spec: &PortSpec, est: EstimatorConfig, period_ns: 
             },
             &mut out,
         );
-        // SAFETY: as in `write`; a leading delimiter resynchronises the robot's deframer.
-        unsafe {
-            libc::write(fd, [0u8].as_ptr().cast(), 1);
-            libc::write(fd, out.as_ptr().cast(), n);
-        }
+        // A leading delimiter resynchronises the robot's deframer.
+        let _ = nix::unistd::write(fd, &[0u8]);
+        let _ = nix::unistd::write(fd, &out[..n]);
         let why = read_until_gone(sh, fd, &mut link, period_ns);
         tracing::warn!("serial: link lost ({why}); reopening");
         sh.stats.connected.store(false, Ordering::Relaxed);
@@ -441,46 +445,39 @@ fn reader_thread(sh: &Shared, spec: &PortSpec, est: EstimatorConfig, period_ns: 
     }
 }
 
+/// The port's fd, borrowed for as long as the port lives (serialport's `TTYPort` offers
+/// only `AsRawFd`, so the borrow is asserted here, once, and nix's calls are safe after it).
+fn port_fd(port: &TTYPort) -> BorrowedFd<'_> {
+    // SAFETY: the fd is the port's own and stays open until the port is dropped; the
+    // returned borrow cannot outlive `port`.
+    unsafe { BorrowedFd::borrow_raw(port.as_raw_fd()) }
+}
+
 /// Read and decode until the device goes away (or shutdown); why it ended.
-fn read_until_gone(sh: &Shared, fd: i32, link: &mut Link, period_ns: u64) -> String {
+fn read_until_gone(sh: &Shared, fd: BorrowedFd<'_>, link: &mut Link, period_ns: u64) -> String {
     let mut buf = [0u8; 512];
     while !sh.shutdown.load(Ordering::Acquire) {
-        let mut pfd = libc::pollfd {
-            fd,
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        // SAFETY: one valid pollfd.
-        let rc = unsafe { libc::poll(&mut pfd, 1, 50) };
-        if rc < 0 {
-            let e = std::io::Error::last_os_error();
-            if e.kind() == std::io::ErrorKind::Interrupted {
-                continue;
-            }
-            return format!("poll: {e}");
+        let mut pfd = [PollFd::new(fd, PollFlags::POLLIN)];
+        match poll(&mut pfd, 50u16) {
+            Ok(0) | Err(Errno::EINTR) => continue,
+            Ok(_) => {}
+            Err(e) => return format!("poll: {}", std::io::Error::from(e)),
         }
-        if rc == 0 {
-            continue;
-        }
-        if pfd.revents & libc::POLLIN == 0 && pfd.revents & (libc::POLLHUP | libc::POLLERR) != 0 {
+        let revents = pfd[0].revents().unwrap_or(PollFlags::empty());
+        if !revents.contains(PollFlags::POLLIN)
+            && revents.intersects(PollFlags::POLLHUP | PollFlags::POLLERR)
+        {
             return "hang-up".into();
         }
-        // SAFETY: reading into our buffer from the open fd.
-        let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
-        if n == 0 {
-            return "end of file".into();
-        }
-        if n < 0 {
-            let e = std::io::Error::last_os_error();
-            if e.kind() == std::io::ErrorKind::WouldBlock
-                || e.kind() == std::io::ErrorKind::Interrupted
-            {
-                continue;
-            }
-            return format!("read: {e}");
-        }
+        let n = match nix::unistd::read(fd, &mut buf) {
+            Ok(0) => return "end of file".into(),
+            Ok(n) => n,
+            // EWOULDBLOCK is EAGAIN on Linux.
+            Err(Errno::EAGAIN | Errno::EINTR) => continue,
+            Err(e) => return format!("read: {}", std::io::Error::from(e)),
+        };
         let arrival = crate::rt::now_ns();
-        for &b in &buf[..n as usize] {
+        for &b in &buf[..n] {
             if let Some(r) = link.deframer.push(b) {
                 handle_frame(sh, link, r, arrival, period_ns);
             }
