@@ -13,6 +13,7 @@
 //! - [`error`]: the one error type the commands return.
 
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 // The doc comments of the argument structs are also clap's `--help` text, where a unit in
 // brackets ("[s]", "[Hz]") and a placeholder ("poise/<instance>/<topic>") are what a reader
 // of `--help` expects; rustdoc would take them for a link and an HTML tag.

@@ -3,6 +3,8 @@
 //! that prints data takes `--json`; every rejection exits non-zero. The work is done by the
 //! `poise_tools` library; this file parses, dispatches and maps errors to exit codes.
 
+#![forbid(unsafe_code)]
+
 use poise_tools::cli;
 use std::process::ExitCode;
 

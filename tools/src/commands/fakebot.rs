@@ -15,6 +15,10 @@
 //! `quit`.
 
 use crate::error::CliError;
+use nix::fcntl::{FcntlArg, OFlag, fcntl};
+use nix::pty::{PtyMaster, grantpt, posix_openpt, ptsname_r, unlockpt};
+use nix::sys::stat::Mode;
+use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
 use poise_control::sim::{SimConfig, SimulatedRobot};
 use poise_protocol::{
     Command, Deframer, Frame, Hello, MAX_ENCODED, Payload, Sensor, SeqCheck, SeqTracker, cmd_flags,
@@ -23,9 +27,8 @@ use poise_protocol::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use serialport::{SerialPort, TTYPort};
 use std::io::{BufRead, Write};
-use std::os::fd::AsRawFd;
+use std::os::fd::{AsFd, OwnedFd};
 use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -127,19 +130,36 @@ fn parse_ctl(line: &str) -> Result<Ctl, String> {
 /// The pty pair; the slave end is held open too, so the line stays configured (raw) while
 /// no daemon has it open.
 struct Pty {
-    master: TTYPort,
-    _slave: TTYPort,
+    master: PtyMaster,
+    _slave: OwnedFd,
+}
+
+/// A pty pair as serialport's `TTYPort::pair` made it: the slave opened without becoming
+/// our controlling terminal and put in raw mode; the master non-blocking.
+fn pty_pair() -> nix::Result<(PtyMaster, OwnedFd, String)> {
+    let master = posix_openpt(OFlag::O_RDWR)?;
+    grantpt(&master)?;
+    unlockpt(&master)?;
+    let path = ptsname_r(&master)?;
+    let slave = nix::fcntl::open(
+        path.as_str(),
+        OFlag::O_RDWR | OFlag::O_NOCTTY | OFlag::O_NONBLOCK,
+        Mode::empty(),
+    )?;
+    let mut raw = tcgetattr(&slave)?;
+    cfmakeraw(&mut raw);
+    tcsetattr(&slave, SetArg::TCSANOW, &raw)?;
+    fcntl(&slave, FcntlArg::F_SETFL(OFlag::empty()))?;
+    let fl = fcntl(&master, FcntlArg::F_GETFL)?;
+    fcntl(
+        &master,
+        FcntlArg::F_SETFL(OFlag::from_bits_retain(fl) | OFlag::O_NONBLOCK),
+    )?;
+    Ok((master, slave, path))
 }
 
 fn open_pty(link: Option<&PathBuf>) -> Result<(Pty, String), String> {
-    let (master, slave) = TTYPort::pair().map_err(|e| format!("cannot open a pty pair: {e}"))?;
-    let fd = master.as_raw_fd();
-    // SAFETY: fcntl on our own open fd.
-    unsafe {
-        let fl = libc::fcntl(fd, libc::F_GETFL);
-        libc::fcntl(fd, libc::F_SETFL, fl | libc::O_NONBLOCK);
-    }
-    let path = slave.name().ok_or("the pty slave has no name")?.to_string();
+    let (master, slave, path) = pty_pair().map_err(|e| format!("cannot open a pty pair: {e}"))?;
     if let Some(l) = link {
         let tmp = l.with_extension("tmp-link");
         let _ = std::fs::remove_file(&tmp);
@@ -164,19 +184,13 @@ fn announce(path: &str) {
 }
 
 fn mono_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid out-pointer.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+    poise_engine::rt::now_ns()
 }
 
-fn write_all_nonblocking(fd: i32, bytes: &[u8]) {
-    // SAFETY: writing from a valid buffer to our own fd; a full buffer drops the rest,
-    // as a USB endpoint nobody reads would.
-    unsafe { libc::write(fd, bytes.as_ptr().cast(), bytes.len()) };
+/// One non-blocking write; a full buffer drops the rest, as a USB endpoint nobody reads
+/// would.
+fn write_all_nonblocking(fd: impl AsFd, bytes: &[u8]) {
+    let _ = nix::unistd::write(fd, bytes);
 }
 
 fn sat_i16(v: f64) -> i16 {
@@ -290,16 +304,15 @@ pub fn run(args: FakebotArgs) -> Result<(), CliError> {
                 Ctl::Quit => return Ok(()),
             }
         }
-        let fd = pty.master.as_raw_fd();
+        let fd = pty.master.as_fd();
         // Commands: read what is there.
         if !closed {
             loop {
-                // SAFETY: reading into our own buffer from our own non-blocking fd.
-                let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
-                if n <= 0 {
-                    break;
-                }
-                for &b in &buf[..n as usize] {
+                let n = match nix::unistd::read(fd, &mut buf) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => n,
+                };
+                for &b in &buf[..n] {
                     match deframer.push(b) {
                         None => {}
                         Some(Err(_)) => rx_error = true,

@@ -14,6 +14,7 @@ use std::collections::{HashMap, VecDeque};
 use std::io::{BufWriter, IsTerminal, Write};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, LazyLock};
 use std::time::{Duration, Instant};
 
 /// `poise record --out FILE [--format csv|mcap] [--duration S | --ticks N]`.
@@ -57,16 +58,14 @@ pub fn out_format(a: &RecordArgs) -> OutFormat {
     }
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::Release);
-}
+/// Set by SIGINT or SIGTERM: finish the file and exit.
+static STOP: LazyLock<Arc<AtomicBool>> = LazyLock::new(|| Arc::new(AtomicBool::new(false)));
 
 fn install_signal_handlers() {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-        unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    for sig in [SIGINT, SIGTERM] {
+        // Only a signal that may not be caught (SIGKILL, SIGSTOP) fails to register.
+        let _ = signal_hook::flag::register(sig, Arc::clone(&STOP));
     }
 }
 

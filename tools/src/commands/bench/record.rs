@@ -6,6 +6,11 @@
 
 use crate::commands::experiment::{ExperimentArgs, Plant, Scenario, run_lockstep};
 use crate::error::CliError;
+use nix::sys::resource::{UsageWho, getrusage};
+use nix::sys::signal::{Signal, kill};
+use nix::sys::time::TimeVal;
+use nix::sys::wait::{WaitStatus, waitpid};
+use nix::unistd::Pid;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -125,13 +130,13 @@ fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, CliError> {
         .stderr(Stdio::piped())
         .spawn()
         .map_err(|e| format!("cannot start poise record: {e}"))?;
-    let pid = rec.id() as libc::pid_t;
+    let pid = Pid::from_raw(rec.id() as i32);
+    // wait4's rusage of the one child, as the growth of RUSAGE_CHILDREN across reaping it
+    // (nothing else is reaped meanwhile: the daemon is still running).
+    let before = getrusage(UsageWho::RUSAGE_CHILDREN).map_err(std::io::Error::from)?;
     let t0 = Instant::now();
-    let mut status = 0;
-    // SAFETY: rusage is plain data; wait4 on our own child fills it.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: waiting for our own child, with valid pointers.
-    let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    let status = waitpid(pid, None);
+    let after = getrusage(UsageWho::RUSAGE_CHILDREN).map_err(std::io::Error::from)?;
     let wall = t0.elapsed().as_secs_f64();
     let (mut stdout, mut stderr) = (String::new(), String::new());
     {
@@ -143,12 +148,11 @@ fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, CliError> {
             let _ = s.read_to_string(&mut stderr);
         }
     }
-    // SAFETY: plain kill(2) on our own child.
-    unsafe { libc::kill(daemon.id() as i32, libc::SIGTERM) };
+    let _ = kill(Pid::from_raw(daemon.id() as i32), Signal::SIGTERM);
     let _ = daemon.wait();
     let _ = poise_ipc::IpcConfig::isolated(&instance, &prefix, &root).remove_private_shm();
     let _ = std::fs::remove_file(&out);
-    if r != pid || !libc::WIFEXITED(status) || libc::WEXITSTATUS(status) != 0 {
+    if status != Ok(WaitStatus::Exited(pid, 0)) {
         return Err(format!(
             "poise record at {rate_hz} Hz failed: {}",
             stderr.lines().last().unwrap_or("")
@@ -157,15 +161,15 @@ fn one_rate(dir: &Path, rate_hz: f64, seconds: f64) -> Result<Value, CliError> {
     }
     let v: Value = serde_json::from_str(stdout.trim())
         .map_err(|e| format!("poise record at {rate_hz} Hz: {e}: {stdout}"))?;
-    let cpu_s = usage.ru_utime.tv_sec as f64
-        + usage.ru_utime.tv_usec as f64 * 1e-6
-        + usage.ru_stime.tv_sec as f64
-        + usage.ru_stime.tv_usec as f64 * 1e-6;
+    let secs = |t: TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
+    let cpu_s = secs(after.user_time() - before.user_time())
+        + secs(after.system_time() - before.system_time());
     Ok(json!({
         "rate_hz": rate_hz, "samples": v["samples"], "lost_ticks": v["lost_ticks"],
         "gaps": v["gaps"].as_array().map_or(0, Vec::len),
         "cpu_s": cpu_s, "wall_s": wall, "cpu_percent_of_a_core": 100.0 * cpu_s / wall,
-        "voluntary_switches": usage.ru_nvcsw, "involuntary_switches": usage.ru_nivcsw,
+        "voluntary_switches": after.voluntary_context_switches() - before.voluntary_context_switches(),
+        "involuntary_switches": after.involuntary_context_switches() - before.involuntary_context_switches(),
     }))
 }
 

@@ -98,8 +98,10 @@ impl OwnDaemon {
 
 impl Drop for OwnDaemon {
     fn drop(&mut self) {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.child.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
         let t0 = Instant::now();
         while self.child.try_wait().ok().flatten().is_none() && t0.elapsed().as_secs() < 10 {
             std::thread::sleep(Duration::from_millis(20));
