@@ -11,6 +11,7 @@
 //! `--check-config`, and the [`logging`] setup.
 
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 mod access;
 mod bench;

@@ -1,6 +1,8 @@
 //! `poised`: the poise control daemon. Without arguments it runs the embedded default — the
 //! simulated Balboa balanced by the LQR plugin — with a live status line.
 
+#![forbid(unsafe_code)]
+
 use clap::Parser;
 use poise_daemon::{ConfigSource, RunOptions, Signals, run};
 use poise_engine::Config;

@@ -3,6 +3,10 @@
 //! and root directory (so tests run side by side without seeing each other), runs
 //! `poised` and `poise` as real processes, reads raw sample files, and cleans up.
 
+#![forbid(unsafe_code)]
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use poise_ipc::{IpcConfig, StateSample};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -248,8 +252,7 @@ impl Daemon {
     /// SIGTERM and wait.
     pub fn stop(&mut self) -> std::process::ExitStatus {
         let child = self.child.as_mut().expect("running");
-        // SAFETY: plain kill(2) on our own child's pid.
-        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
         self.wait(Duration::from_secs(20))
     }
 
@@ -264,8 +267,7 @@ impl Daemon {
 impl Drop for Daemon {
     fn drop(&mut self) {
         if let Some(mut c) = self.child.take() {
-            // SAFETY: as in `stop`.
-            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+            let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
             let t0 = Instant::now();
             while c.try_wait().ok().flatten().is_none() && t0.elapsed() < Duration::from_secs(5) {
                 std::thread::sleep(Duration::from_millis(20));

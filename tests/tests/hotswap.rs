@@ -5,6 +5,8 @@
 //! a forced destabilizing trial that reverts by itself, reference commands, and the CLI's
 //! message and exit code when no daemon answers.
 
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use poise_ipc::{ControlKind, ControlReply, ControlRequest, StateSample, state_flags as flags};
 use poise_tests::{Recorder, World, assert_contiguous, bin_dir, max_abs_theta_deg, ticks};
 use serde_json::Value;
@@ -826,12 +828,10 @@ fn without_a_daemon_the_cli_says_so_and_exits_non_zero() {
     // A daemon that is there but does not answer (stopped): the request times out.
     let mut d = w.spawn_daemon("", &[]);
     w.wait_ready(&mut d);
-    let pid = d.child.as_ref().unwrap().id() as i32;
-    // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    let pid = Pid::from_raw(d.child.as_ref().unwrap().id() as i32);
+    let _ = kill(pid, Signal::SIGSTOP);
     let out = w.poise().args(["--json", "status"]).output().unwrap();
-    // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(pid, libc::SIGCONT) };
+    let _ = kill(pid, Signal::SIGCONT);
     assert!(!out.status.success());
     let v = poise_tests::parse_json(&out);
     let e = v["error"].as_str().unwrap();

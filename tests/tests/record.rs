@@ -3,6 +3,8 @@
 //! daemon's own raw sample file), the MCAP file reads back through the `mcap` crate with
 //! its schemas, and a recording stopped with SIGTERM is complete.
 
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use poise_ipc::{StateSample, state_flags};
 use poise_tests::{World, parse_json, read_samples};
 use std::collections::HashMap;
@@ -31,8 +33,7 @@ fn finish(c: Child) -> serde_json::Value {
 }
 
 fn sigterm(c: &Child) {
-    // SAFETY: plain kill(2) on our own child.
-    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
 }
 
 /// The CSV rows as (sample, k), parsed here independently of the tool.

@@ -4,6 +4,8 @@
 //! `--check-config`, `poise status` telling what the daemon runs with, journal-friendly
 //! logs, control access for a second Unix user, and `systemd-analyze verify` on the units.
 
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use poise_ipc::state_flags as flags;
 use poise_tests::{Daemon, World, bin_dir, read_samples};
 use std::os::unix::net::UnixDatagram;
@@ -29,9 +31,8 @@ fn spawn_with_env(w: &World, extra: &str, args: &[&str], env: &[(&str, &str)]) -
 }
 
 fn hup(d: &Daemon) {
-    let pid = d.child.as_ref().expect("running").id() as i32;
-    // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(pid, libc::SIGHUP) };
+    let pid = Pid::from_raw(d.child.as_ref().expect("running").id() as i32);
+    let _ = kill(pid, Signal::SIGHUP);
 }
 
 /// Wait until the daemon's log contains `needle` `count` times.
@@ -365,8 +366,7 @@ fn logs_carry_levels_without_colour_and_journal_priorities_under_systemd() {
 
 /// A second Unix user, created for the test: (name, uid, gid), or why it cannot be.
 fn second_user() -> Result<(String, u32, u32), String> {
-    // SAFETY: getuid cannot fail.
-    if unsafe { libc::getuid() } != 0 {
+    if !nix::unistd::getuid().is_root() {
         return Err("not root: cannot create a second user or run processes as one".into());
     }
     let name = "poise-t2";
