@@ -3,7 +3,8 @@
 //! thread — including gain swaps, a controller switch, arming and reference changes
 //! arriving through the mailbox. Every command's acknowledgement is checked (the tick it
 //! applied at, the gain set and controller it left active), so the test fails if the mailbox
-//! were ignored. Its own test binary, so no other test allocates meanwhile.
+//! were ignored. The real-time loop's clock and absolute sleep are counted too. Its own
+//! test binary, so no other test allocates meanwhile.
 
 use crossbeam_queue::ArrayQueue;
 use poise_daemon::{QueueSink, limits_of};
@@ -233,6 +234,21 @@ fn thousands_of_ticks_with_swaps_allocate_nothing() {
     }
     assert_eq!(sink.dropped(), 0);
     assert_eq!(total, 0, "the tick allocated {total} times over 5000 ticks");
+}
+
+/// The real-time loop's own calls on every tick: the clock and the absolute sleep (nix).
+#[test]
+fn the_clock_and_the_absolute_sleep_allocate_nothing() {
+    use poise_engine::rt::{now_ns, sleep_until_ns};
+    let ((), n) = counted(|| {
+        for _ in 0..100 {
+            sleep_until_ns(now_ns() + 100_000);
+        }
+    });
+    assert_eq!(
+        n, 0,
+        "now_ns/sleep_until_ns allocated {n} times over 100 periods"
+    );
 }
 
 #[test]
