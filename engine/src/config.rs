@@ -79,7 +79,8 @@ pub struct DriverConfig {
     pub pid: Option<u16>,
     /// Serial baud rate.
     pub baud: u32,
-    /// Pace the loop by the arriving serial frames instead of its own clock.
+    /// Serial: tick on each arriving frame (the default: minimal frame → command delay)
+    /// instead of on the daemon's own clock (see `run::run_paced`).
     pub paced_by_frames: bool,
     /// Ticks without a fresh sensor frame before the supervisor disarms.
     pub stale_ticks: u32,
@@ -135,6 +136,9 @@ pub struct SimSection {
     pub measurement_noise_deg: f64,
     /// Zero error of the measured pitch \[deg\].
     pub pitch_offset_deg: f64,
+    /// Dead time from the command to the motors \[ms\] (0 = none; a fraction of a tick
+    /// holds the previous command for that part of it).
+    pub input_delay_ms: f64,
     /// Linear plant: σ of the process noise on every state per tick \[deg, deg/s\].
     pub process_noise_deg: f64,
     /// Sensor model: gyro noise σ \[deg/s\].
@@ -523,6 +527,7 @@ impl Config {
             -45.0,
             45.0,
         )?;
+        range("sim.input_delay_ms", self.sim.input_delay_ms, 0.0, 1000.0)?;
         range("sim.disturbance_nm", self.sim.disturbance_nm, 0.0, 1.0)?;
         range("sim.gyro_noise_dps", self.sim.gyro_noise_dps, 0.0, 100.0)?;
         range("sim.gyro_bias_dps", self.sim.gyro_bias_dps, -100.0, 100.0)?;

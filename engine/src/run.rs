@@ -95,7 +95,19 @@ pub fn run_lockstep(
 
 /// Tick once per arriving serial frame (woken by the reader thread, no lock), or after 1.5
 /// periods without one, so a silent robot still ticks and the supervisor sees it go stale.
-/// The sample's wake latency is the time from the frame's arrival to the wake-up.
+///
+/// This is the serial driver's default (`[driver] paced_by_frames = true`): the command
+/// follows its sensor frame by one wake-up and one tick, as on the reference firmware,
+/// which computes u right after reading its sensors. A clock of the daemon's own, even one
+/// phase-locked to the frames, would have to wait a margin past the expected arrival for
+/// the frame's jitter (USB, the reader thread's wake-up) and would still drift against the
+/// robot's crystal between corrections; the robot's timer is the plant's clock, so the loop
+/// follows it.
+///
+/// The sample's wake latency is the time from the frame's arrival to the wake-up (from the
+/// 1.5-period deadline on a tick without a frame). A frame that arrived while the loop was
+/// still busy with an earlier one never gets its own tick: those are the overruns, as
+/// missed deadlines are in [`run_realtime`].
 pub fn run_paced(
     engine: &mut Engine,
     mailbox: &Mailbox,
@@ -112,18 +124,24 @@ pub fn run_paced(
         let generation = link.wait_frame(seen, last_tick_ns + period_ns * 3 / 2);
         let now = now_ns();
         let fresh = generation != seen;
+        // Frames superseded before the loop got to them (none counted before the first).
+        let missed = if fresh && seen != 0 {
+            generation - seen - 1
+        } else {
+            0
+        };
         seen = generation;
         let latency_ns = if fresh {
             now.saturating_sub(link.last_arrival_ns()) as i64
         } else {
-            (now - last_tick_ns) as i64 - period_ns as i64
+            (now - last_tick_ns) as i64 - (period_ns * 3 / 2) as i64
         };
         last_tick_ns = now;
         engine.tick(
             Wake {
                 now_ns: now,
                 latency_ns,
-                missed: 0,
+                missed,
             },
             sink,
         );

@@ -22,6 +22,9 @@ pub struct LinearPlant {
     dt_s: f64,
     noise: Normal<f64>,
     rng: ChaCha8Rng,
+    /// An input delay of a fraction of a sample: the input columns of the old and the
+    /// new command, Φ(Δt−δ)·Γ(δ) and Γ(Δt−δ) (see [`set_input_split`](Self::set_input_split)).
+    b_split: Option<(Vector4<f64>, Vector4<f64>)>,
 }
 
 impl LinearPlant {
@@ -63,6 +66,7 @@ impl LinearPlant {
             dt_s: sys.dt_s,
             noise: gaussian(noise_sigma_deg.to_radians(), "noise sigma [rad]")?,
             rng: seeded_rng(seed, PLANT_STREAM),
+            b_split: None,
         })
     }
 
@@ -72,6 +76,29 @@ impl LinearPlant {
         let u = if u_v.is_finite() { u_v } else { 0.0 };
         let n = Vector4::from_fn(|_, _| self.noise.sample(&mut self.rng));
         self.x = self.a * self.x + self.b * u + n;
+        self.state()
+    }
+
+    /// Make [`step_split`](Self::step_split) hold the old input for the first `first.dt_s`
+    /// of a sample and the new one for the rest: `first` and `rest` are the model
+    /// discretized over those two parts (they add up to the sample), so
+    /// x⁺ = A_d x + Φ_rest Γ_first u_old + Γ_rest u_new.
+    pub fn set_input_split(&mut self, first: &DiscreteStateSpace, rest: &DiscreteStateSpace) {
+        let g1 = Vector4::from_fn(|i, _| first.b[(i, 0)]);
+        let phi2 = Matrix4::from_fn(|i, j| rest.a[(i, j)]);
+        let g2 = Vector4::from_fn(|i, _| rest.b[(i, 0)]);
+        self.b_split = Some((phi2 * g1, g2));
+    }
+
+    /// One sample whose input changes within it (see [`set_input_split`](Self::set_input_split));
+    /// without a split set, [`step`](Self::step) with `u_new`.
+    pub fn step_split(&mut self, u_old: f64, u_new: f64) -> [f64; 4] {
+        let Some((b_old, b_new)) = self.b_split else {
+            return self.step(u_new);
+        };
+        let fin = |u: f64| if u.is_finite() { u } else { 0.0 };
+        let n = Vector4::from_fn(|_, _| self.noise.sample(&mut self.rng));
+        self.x = self.a * self.x + b_old * fin(u_old) + b_new * fin(u_new) + n;
         self.state()
     }
 

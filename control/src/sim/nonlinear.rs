@@ -202,20 +202,38 @@ impl NonlinearPlant {
     /// One tick with motor voltage `u_v` \[V\] held; returns the new state
     /// \[φ, θ, φ̇, θ̇\]. A non-finite voltage gives no torque (see [`MotorModel::torque_nm`]).
     pub fn step(&mut self, u_v: f64) -> [f64; 4] {
-        self.advance(Drive::Voltage(u_v))
+        self.advance(Drive::Voltage(u_v), Drive::Voltage(u_v), 0)
+    }
+
+    /// One tick whose command changes within it: `u_old_v` \[V\] held for the first
+    /// `old_substeps` RK4 sub-steps, `u_new_v` for the rest (an input delay of a fraction of
+    /// a tick); `old_substeps` = 0 is [`step`](Self::step) with `u_new_v`.
+    pub fn step_split(&mut self, u_old_v: f64, u_new_v: f64, old_substeps: usize) -> [f64; 4] {
+        self.advance(
+            Drive::Voltage(u_old_v),
+            Drive::Voltage(u_new_v),
+            old_substeps,
+        )
+    }
+
+    /// Sub-steps per tick.
+    pub fn substeps(&self) -> usize {
+        self.substeps
     }
 
     /// One tick with motor torque `tau_nm` \[N m\] held, bypassing the motor model (no
     /// saturation, back-EMF or friction); a non-finite torque is taken as 0.
     pub fn step_torque(&mut self, tau_nm: f64) -> [f64; 4] {
-        self.advance(Drive::Torque(if tau_nm.is_finite() { tau_nm } else { 0.0 }))
+        let d = Drive::Torque(if tau_nm.is_finite() { tau_nm } else { 0.0 });
+        self.advance(d, d, 0)
     }
 
-    fn advance(&mut self, drive: Drive) -> [f64; 4] {
+    /// One tick: `first` drives the first `split` sub-steps, `drive` the rest.
+    fn advance(&mut self, first: Drive, drive: Drive, split: usize) -> [f64; 4] {
         let body_nm = self.disturbance.sample(&mut self.rng);
         let mech = self.mech;
         let motor = self.motor;
-        let f = |x: &[f64; 4]| {
+        let f = |x: &[f64; 4], drive: Drive| {
             let tau = match drive {
                 Drive::Voltage(u) => motor.torque_nm(u, x[2]),
                 Drive::Torque(t) => t,
@@ -226,7 +244,9 @@ impl NonlinearPlant {
         self.body_nm = body_nm;
         let h = self.h_s;
         let mut x = self.x;
-        for _ in 0..self.substeps {
+        for i in 0..self.substeps {
+            let d = if i < split { first } else { drive };
+            let f = |x: &[f64; 4]| f(x, d);
             let k1 = f(&x);
             let k2 = f(&axpy(&x, 0.5 * h, &k1));
             let k3 = f(&axpy(&x, 0.5 * h, &k2));

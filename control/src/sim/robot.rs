@@ -86,6 +86,11 @@ pub struct SimConfig {
     pub imu_height_m: f64,
     /// Gaussian jitter on the encoder count before rounding \[counts\] (0: none).
     pub encoder_sigma_counts: f64,
+    /// Dead time between the command and the motors \[s\] (0: none): a command given at a
+    /// tick starts acting this long later, as a loop that computes u some time after its
+    /// sensors were sampled. Whole ticks shift the command; a fraction of one holds the
+    /// previous command for that part of the tick.
+    pub input_delay_s: f64,
 }
 
 impl Default for SimConfig {
@@ -115,6 +120,7 @@ impl Default for SimConfig {
             accel_bias_g: sensors.accel_bias_g,
             imu_height_m: sensors.imu_height_m,
             encoder_sigma_counts: sensors.encoder_sigma_counts,
+            input_delay_s: 0.0,
         }
     }
 }
@@ -201,6 +207,13 @@ pub struct SimulatedRobot {
     tick: u64,
     /// Tick length \[µs\], for the board time.
     dt_us: f64,
+    /// The input delay: the last commands, newest at `delay_head` (allocated once; 0 V
+    /// before the first), the whole ticks of delay, and the nonlinear plant's sub-steps
+    /// (or for the linear plant 1) of the fraction: the old command's share of a tick.
+    delay_line: Box<[f64]>,
+    delay_head: usize,
+    delay_ticks: usize,
+    delay_split: usize,
 }
 
 impl SimulatedRobot {
@@ -238,6 +251,38 @@ impl SimulatedRobot {
                 )?)
             }
         };
+        require(
+            cfg.input_delay_s.is_finite() && (0.0..=1.0).contains(&cfg.input_delay_s),
+            "input_delay_s",
+            cfg.input_delay_s,
+            "within 0 to 1 s",
+        )?;
+        let mut plant = plant;
+        let delay = cfg.input_delay_s / cfg.dt_s;
+        // A delay within a microsecond of whole ticks is whole ticks.
+        let mut delay_ticks = (delay + 1e-6 / cfg.dt_s).floor();
+        let frac = (delay - delay_ticks).max(0.0);
+        let delay_split = match &mut plant {
+            Plant::Nonlinear(p) => {
+                let n = (frac * p.substeps() as f64).round() as usize;
+                if n == p.substeps() {
+                    delay_ticks += 1.0;
+                    0
+                } else {
+                    n
+                }
+            }
+            Plant::Linear(p) if frac * cfg.dt_s > 1e-6 => {
+                let m = cfg.params.model();
+                p.set_input_split(
+                    &c2d(&m, frac * cfg.dt_s)?,
+                    &c2d(&m, (1.0 - frac) * cfg.dt_s)?,
+                );
+                1
+            }
+            Plant::Linear(_) => 0,
+        };
+        let delay_ticks = delay_ticks as usize;
         let sensors = Sensors::new(&cfg.sensors(), cfg.seed, &x0)?;
         require(
             cfg.pitch_offset_deg.abs() <= 45.0,
@@ -281,6 +326,10 @@ impl SimulatedRobot {
             lin_v: 0.0,
             tick: 0,
             dt_us: cfg.dt_s * 1e6,
+            delay_line: vec![0.0; delay_ticks + 2].into_boxed_slice(),
+            delay_head: 0,
+            delay_ticks,
+            delay_split,
         };
         robot.reading = robot.measured(robot.sensors.last_reading(), x0);
         robot.raw = robot.raw_of(robot.reading, x0, true);
@@ -333,12 +382,21 @@ impl SimulatedRobot {
 
     /// One tick with motor voltage `u_v` \[V\] held; returns the reading at the tick's end.
     pub fn step(&mut self, u_v: f64) -> SensorReading {
+        let (u_old, u_new) = self.delayed(u_v);
+        let split = self.delay_split;
         let x = match &mut self.plant {
-            Plant::Nonlinear(p) => p.step(u_v),
+            Plant::Nonlinear(p) if split > 0 => p.step_split(u_old, u_new, split),
+            Plant::Nonlinear(p) => p.step(u_new),
             Plant::Linear(p) => {
-                let v = self.motor.model_voltage_v(u_v, p.state()[2]);
+                let w = p.state()[2];
+                let v = self.motor.model_voltage_v(u_new, w);
                 self.lin_v = v;
-                p.step(v)
+                if split > 0 {
+                    let v_old = self.motor.model_voltage_v(u_old, w);
+                    p.step_split(v_old, v)
+                } else {
+                    p.step(v)
+                }
             }
         };
         let clean = self.sensors.read(&x);
@@ -346,6 +404,16 @@ impl SimulatedRobot {
         self.tick += 1;
         self.raw = self.raw_of(clean, x, false);
         self.reading
+    }
+
+    /// Push command `u_v` into the delay line; the commands that act over this tick:
+    /// (the one before, for the delay's fraction of a tick; the one for the rest).
+    fn delayed(&mut self, u_v: f64) -> (f64, f64) {
+        let n = self.delay_line.len();
+        self.delay_head = (self.delay_head + 1) % n;
+        self.delay_line[self.delay_head] = u_v;
+        let back = |k: usize| self.delay_line[(self.delay_head + n - k) % n];
+        (back(self.delay_ticks + 1), back(self.delay_ticks))
     }
 
     /// The newest raw measurement, in the form of the firmware's SENSOR frame: the
@@ -401,6 +469,8 @@ impl SimulatedRobot {
             p.hold();
         }
         self.lin_v = 0.0;
+        // Commands given before the pick-up do not reach the motors after it.
+        self.delay_line.fill(0.0);
         let clean = self.sensors.reset(&self.plant.state());
         self.reading = self.measured(clean, self.plant.state());
         self.raw = self.raw_of(clean, self.plant.state(), true);
@@ -604,6 +674,59 @@ mod tests {
             assert_eq!(a, bits(&trajectory(&cfg)), "{kind:?}");
             let other = SimConfig { seed: 2025, ..cfg };
             assert_ne!(a, bits(&trajectory(&other)), "{kind:?}");
+        }
+    }
+
+    #[test]
+    fn an_input_delay_of_d_ticks_shifts_the_applied_command_by_d_ticks() {
+        for plant in [PlantKind::Linear, PlantKind::Nonlinear] {
+            let cfg = SimConfig {
+                plant,
+                theta0_deg: 1.0,
+                ..SimConfig::default()
+            };
+            let d = 3;
+            let mut now = SimulatedRobot::new(&cfg).unwrap();
+            let mut late = SimulatedRobot::new(&SimConfig {
+                input_delay_s: d as f64 * cfg.dt_s,
+                ..cfg
+            })
+            .unwrap();
+            let u: Vec<f64> = (0..40).map(|k| ((k * 7 % 11) as f64 - 5.0) * 0.3).collect();
+            for k in 0..u.len() {
+                // The delayed robot is given u[k] at tick k; it must move as the prompt
+                // one given u[k - d] (0 V before the first command).
+                late.step(u[k]);
+                now.step(if k >= d { u[k - d] } else { 0.0 });
+                assert_eq!(late.true_state(), now.true_state(), "{plant:?} tick {k}");
+            }
+            assert!(
+                now.true_state()[2].abs() > 0.0,
+                "the commands moved the wheels"
+            );
+        }
+    }
+
+    #[test]
+    fn half_a_tick_of_input_delay_lies_between_none_and_a_whole_tick() {
+        for plant in [PlantKind::Linear, PlantKind::Nonlinear] {
+            let cfg = SimConfig {
+                plant,
+                ..SimConfig::default()
+            };
+            let wheel_rate = |delay_ticks: f64| {
+                let mut r = SimulatedRobot::new(&SimConfig {
+                    input_delay_s: delay_ticks * cfg.dt_s,
+                    ..cfg
+                })
+                .unwrap();
+                // A 3 V step at tick 0: the wheel speed one tick later.
+                r.step(3.0);
+                r.true_state()[2]
+            };
+            let (w0, w_half, w1) = (wheel_rate(0.0), wheel_rate(0.5), wheel_rate(1.0));
+            assert_eq!(w1, 0.0, "{plant:?}: a whole tick late, nothing yet");
+            assert!(w0 > w_half && w_half > 0.0, "{plant:?}: {w0} {w_half} {w1}");
         }
     }
 

@@ -18,12 +18,58 @@ use poise_protocol::{
 };
 use serialport::{SerialPort, TTYPort};
 use std::os::fd::{AsRawFd, BorrowedFd};
-use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering, fence};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU32, AtomicU64, Ordering, fence};
 use std::sync::{Arc, OnceLock};
 use std::thread::{JoinHandle, Thread};
 
 /// Buckets of the latency histogram: bucket i counts latencies in [2^i, 2^(i+1)) µs.
 const LATENCY_BUCKETS: usize = 24;
+
+/// Frame → command latencies kept for the exact percentiles: the last 1024 (about 10 s
+/// at 100 Hz).
+pub(crate) const LATENCY_WINDOW: usize = 1024;
+
+/// The last [`LATENCY_WINDOW`] frame → command latencies \[ns, saturated at u32\], written
+/// by the tick (one writer, one relaxed store, allocated once at start) and copied and
+/// sorted by the service thread when status is asked: exact percentiles with nothing on
+/// the tick but a store. A copy racing the tick may mix two neighbouring windows, which a
+/// percentile over a thousand values does not notice.
+pub(crate) struct LatencyRing {
+    slots: Box<[AtomicU32]>,
+}
+
+impl Default for LatencyRing {
+    fn default() -> Self {
+        LatencyRing {
+            slots: (0..LATENCY_WINDOW).map(|_| AtomicU32::new(0)).collect(),
+        }
+    }
+}
+
+impl LatencyRing {
+    /// Store latency number `k` (0-based, the count before this one).
+    fn put(&self, k: u64, lat_ns: u64) {
+        let i = (k % self.slots.len() as u64) as usize;
+        self.slots[i].store(lat_ns.min(u32::MAX as u64) as u32, Ordering::Relaxed);
+    }
+
+    /// The latencies held after `count` stores, sorted \[ns\] (service side: allocates).
+    fn sorted(&self, count: u64) -> Vec<u64> {
+        let n = (count as usize).min(self.slots.len());
+        let mut v: Vec<u64> = self.slots[..n]
+            .iter()
+            .map(|a| a.load(Ordering::Relaxed) as u64)
+            .collect();
+        v.sort_unstable();
+        v
+    }
+}
+
+/// The q-quantile of sorted values, nearest rank as the loop statistics pick it.
+pub(crate) fn quantile_sorted(sorted: &[u64], q: f64) -> Option<u64> {
+    let n = sorted.len();
+    (n > 0).then(|| sorted[((q * (n - 1) as f64).round() as usize).min(n - 1)])
+}
 
 /// Counters of the link, written by the reader thread and the tick, read by the service.
 #[derive(Default)]
@@ -49,6 +95,7 @@ pub(crate) struct LinkStats {
     pub(crate) latency_max_ns: AtomicU64,
     pub(crate) latency_last_ns: AtomicU64,
     pub(crate) latency_hist: [AtomicU64; LATENCY_BUCKETS],
+    pub(crate) latency_ring: LatencyRing,
 }
 
 /// The newest estimate: a seqlock over atomics (one writer, the reader thread).
@@ -140,7 +187,7 @@ impl SerialHandle {
     pub fn stats_json(&self) -> serde_json::Value {
         let s = &self.shared.stats;
         let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        let count = g(&s.latency_count);
+        let count = s.latency_count.load(Ordering::Acquire);
         let hist: Vec<u64> = s.latency_hist.iter().map(g).collect();
         let quantile_us = |q: f64| -> Option<u64> {
             if count == 0 {
@@ -157,8 +204,13 @@ impl SerialHandle {
             }
             None
         };
+        let recent = s.latency_ring.sorted(count);
+        // To 0.1 µs: the status reply is one fixed-size text (REPLY_TEXT_LEN) that this
+        // object shares with the daemon's own lines.
+        let us = |ns: u64| (ns as f64 / 100.0).round() / 10.0;
+        let exact_us = |q: f64| quantile_sorted(&recent, q).map(us);
         let mean_us = if count > 0 {
-            g(&s.latency_sum_ns) as f64 / count as f64 / 1e3
+            us(g(&s.latency_sum_ns) / count)
         } else {
             0.0
         };
@@ -182,8 +234,13 @@ impl SerialHandle {
             "latency": {
                 "count": count,
                 "mean_us": mean_us,
-                "max_us": g(&s.latency_max_ns) as f64 / 1e3,
-                "last_us": g(&s.latency_last_ns) as f64 / 1e3,
+                "max_us": us(g(&s.latency_max_ns)),
+                "last_us": us(g(&s.latency_last_ns)),
+                // Exact, over the last `window` latencies.
+                "window": recent.len(),
+                "p50_us": exact_us(0.5),
+                "p99_us": exact_us(0.99),
+                // Since start, as histogram bucket upper edges (kept for old readers).
                 "p50_us_le": quantile_us(0.5),
                 "p99_us_le": quantile_us(0.99),
             },
@@ -349,7 +406,11 @@ impl Driver for SerialDriver {
             stats.commands_written.fetch_add(1, Ordering::Relaxed);
             if let Some(arrival) = self.fresh_arrival_ns.take() {
                 let lat = crate::rt::now_ns().saturating_sub(arrival);
-                stats.latency_count.fetch_add(1, Ordering::Relaxed);
+                // The tick is the only writer: the ring slot first, then the count that
+                // shows it to the service thread.
+                let k = stats.latency_count.load(Ordering::Relaxed);
+                stats.latency_ring.put(k, lat);
+                stats.latency_count.store(k + 1, Ordering::Release);
                 stats.latency_sum_ns.fetch_add(lat, Ordering::Relaxed);
                 stats.latency_max_ns.fetch_max(lat, Ordering::Relaxed);
                 stats.latency_last_ns.store(lat, Ordering::Relaxed);
@@ -567,6 +628,77 @@ fn handle_frame(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_latency_ring_gives_exact_percentiles_of_the_last_window() {
+        let ring = LatencyRing::default();
+        assert!(ring.sorted(0).is_empty());
+        assert_eq!(quantile_sorted(&[], 0.5), None);
+        // 1..=100 µs in a scrambled order.
+        for k in 0..100u64 {
+            ring.put(k, (k * 37 % 100 + 1) * 1000);
+        }
+        let v = ring.sorted(100);
+        assert_eq!(v.len(), 100);
+        assert_eq!(quantile_sorted(&v, 0.5), Some(51_000));
+        assert_eq!(quantile_sorted(&v, 0.99), Some(99_000));
+        assert_eq!(quantile_sorted(&v, 1.0), Some(100_000));
+        // Past the window the oldest are overwritten: 5 s latencies saturate at u32.
+        let n = LATENCY_WINDOW as u64;
+        for k in 100..100 + n {
+            ring.put(k, if k % 2 == 0 { 2_000 } else { 5_000_000_000 });
+        }
+        let v = ring.sorted(100 + n);
+        assert_eq!(v.len(), LATENCY_WINDOW);
+        assert_eq!(v[0], 2_000);
+        assert_eq!(*v.last().unwrap(), u32::MAX as u64);
+    }
+
+    #[test]
+    fn the_link_figures_fit_the_status_reply_beside_the_daemon_lines() {
+        let shared = Shared {
+            slot: Slot::default(),
+            stats: LinkStats::default(),
+            fd: AtomicI32::new(-1),
+            writing: AtomicBool::new(false),
+            shutdown: AtomicBool::new(false),
+            rt_thread: OnceLock::new(),
+        };
+        let s = &shared.stats;
+        // A year at 100 Hz on every counter, and latencies with every digit.
+        let big = 3_153_600_000u64;
+        for a in [
+            &s.frames_ok,
+            &s.crc_errors,
+            &s.framing_errors,
+            &s.seq_gaps,
+            &s.replays,
+            &s.late_frames,
+            &s.hellos,
+            &s.version_mismatches,
+            &s.before_hello,
+            &s.other_frames,
+            &s.reconnects,
+            &s.stale_events,
+            &s.commands_written,
+            &s.write_errors,
+            &s.latency_last_ns,
+            &s.latency_max_ns,
+        ] {
+            a.store(big, Ordering::Relaxed);
+        }
+        s.latency_sum_ns.store(u64::MAX / 3, Ordering::Relaxed);
+        for k in 0..LATENCY_WINDOW as u64 {
+            s.latency_ring.put(k, 4_294_967_295 - k * 7_919);
+        }
+        s.latency_count.store(big, Ordering::Relaxed);
+        let h = SerialHandle {
+            shared: Arc::new(shared),
+        };
+        let text = format!("serial={}\n", h.stats_json());
+        // The daemon's own lines take about 250 of the reply's 1024 bytes.
+        assert!(text.len() <= 720, "{} bytes: {text}", text.len());
+    }
 
     #[test]
     fn the_slot_hands_over_whole_estimates() {

@@ -36,6 +36,7 @@ impl SimDriver {
             counts_per_rad: s.encoder_ticks_per_rad,
             gyro_sigma_degps: s.gyro_noise_dps,
             gyro_bias_degps: s.gyro_bias_dps,
+            input_delay_s: s.input_delay_ms * 1e-3,
             ..SimConfig::default()
         };
         let robot = SimulatedRobot::new(&sc).map_err(|e| format!("[sim]: {e}"))?;

@@ -57,6 +57,10 @@ pub struct ExperimentArgs {
     /// run's robot shows 8.5°.
     #[arg(long)]
     pub pitch_offset_deg: Option<f64>,
+    /// Dead time from the command to the motors [ms] (default: the config's 0): what a
+    /// loop that computes u some time after its sensors were read costs.
+    #[arg(long)]
+    pub input_delay_ms: Option<f64>,
     /// σ of the linear plant's process noise w, added to every state each tick [deg,
     /// deg/s] (default: the config's 0.05).
     #[arg(long)]
@@ -163,6 +167,9 @@ pub fn lockstep_config(a: &ExperimentArgs) -> Result<Config, CliError> {
     if let Some(s) = a.pitch_offset_deg {
         cfg.sim.pitch_offset_deg = s;
     }
+    if let Some(d) = a.input_delay_ms {
+        cfg.sim.input_delay_ms = d;
+    }
     if let Some(s) = a.process_noise_deg {
         if cfg.sim.plant != PlantKind::Linear {
             return Err(
@@ -194,6 +201,7 @@ pub fn lockstep_config(a: &ExperimentArgs) -> Result<Config, CliError> {
         e.replace("sim.measurement_noise_deg", "--noise-deg")
             .replace("sim.process_noise_deg", "--process-noise-deg")
             .replace("sim.pitch_offset_deg", "--pitch-offset-deg")
+            .replace("sim.input_delay_ms", "--input-delay-ms")
             .replace("sim.excitation_v", "--excite-v")
     })?;
     // The supervisor judges "near upright" on θ̂, which the offset moves: arm within the
@@ -301,6 +309,7 @@ fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, CliError> {
         (a.estimate.is_some(), "--estimate"),
         (a.plant.is_some(), "--plant"),
         (a.pitch_offset_deg.is_some(), "--pitch-offset-deg"),
+        (a.input_delay_ms.is_some(), "--input-delay-ms"),
         (a.excite_v.is_some(), "--excite-v"),
         (a.seed.is_some(), "--seed"),
     ] {

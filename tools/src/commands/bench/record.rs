@@ -34,6 +34,7 @@ pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), CliErro
         noise_deg: Some(0.5),
         process_noise_deg: None,
         pitch_offset_deg: None,
+        input_delay_ms: None,
         excite_v: None,
         seed: Some(1),
         lockstep: true,
