@@ -641,6 +641,10 @@ mod tests {
             Some(&ParamValue::Float(4.0))
         );
         assert!(c.safety.arm_at_start);
+        // The serial driver ticks on the robot's frames unless told otherwise; the
+        // simulation has no input delay.
+        assert!(c.driver.paced_by_frames);
+        assert_eq!(c.sim.input_delay_ms, 0.0);
         assert_eq!(c.period_ns(), 10_000_000);
         // What --print-config prints parses back to the same thing.
         assert_eq!(Config::from_toml(&c.to_toml(), "round trip").unwrap(), c);

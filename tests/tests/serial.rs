@@ -362,3 +362,29 @@ fn a_stall_disarms_within_stale_ticks_and_a_reopened_pty_reconnects_disarmed() {
         "disarmed after {frozen} ticks of a frozen estimate"
     );
 }
+
+#[test]
+fn bench_serial_prints_paced_and_free_running_latencies_as_json() {
+    let out = Command::new(poise_tests::bin_dir().join("poise"))
+        .args(["--json", "bench", "serial", "--seconds", "1.5"])
+        .output()
+        .expect("run poise bench serial");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v = poise_tests::parse_json(&out);
+    assert_eq!(v["seconds"].as_f64(), Some(1.5), "{v}");
+    for (mode, paced) in [("paced", true), ("free_running", false)] {
+        let m = &v[mode];
+        assert_eq!(m["paced_by_frames"], paced, "{v}");
+        assert!(m["commands"].as_u64().unwrap() > 0, "{v}");
+        assert!(m["window"].as_u64().unwrap() > 0, "{v}");
+        for k in ["p50_us", "p99_us", "max_us", "mean_us"] {
+            assert!(m[k].as_f64().unwrap() >= 0.0, "{mode}.{k}: {v}");
+        }
+        assert!(m["p50_us"].as_f64() <= m["p99_us"].as_f64(), "{v}");
+        assert!(m["p99_us"].as_f64() <= m["max_us"].as_f64(), "{v}");
+    }
+}

@@ -1,9 +1,11 @@
 //! `poise bench`: the benchmarks — wake-up latency of the loop next to cyclictest
 //! ([`latency`]), the latency of a gain swap ([`swap`]), and the wall time of lockstep
-//! experiments and the recorder's cost ([`record`]).
+//! experiments and the recorder's cost ([`record`]), and the robot path's frame → command
+//! latency on the emulated robot ([`serial`]).
 
 pub mod latency;
 pub mod record;
+pub mod serial;
 pub mod swap;
 
 use crate::client::Target;
@@ -47,6 +49,13 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 40.0)]
         seconds: f64,
     },
+    /// Frame arrival -> command written on `poise fakebot`, paced by frames and
+    /// free-running, side by side.
+    Serial {
+        /// Length of each run [s].
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+    },
     /// CPU use of `poise record` against a real-time poised, and the loss-free rates.
     Record {
         /// Recording length per rate [s].
@@ -88,6 +97,7 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd) -> Result<(), CliError> {
         )?,
         BenchCmd::Experiment { runs, seconds } => record::experiment(json_out, runs, seconds)?,
         BenchCmd::Record { seconds, rates } => record::record(json_out, seconds, &rates)?,
+        BenchCmd::Serial { seconds } => serial::run(json_out, seconds)?,
     }
     Ok(())
 }
