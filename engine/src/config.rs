@@ -265,7 +265,7 @@ pub struct TrialConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RealtimeConfig {
-    /// Run the loop thread SCHED_FIFO.
+    /// Run the loop thread (and the serial reader) SCHED_FIFO.
     pub sched_fifo: bool,
     /// Its SCHED_FIFO priority.
     pub priority: i32,

@@ -9,7 +9,7 @@
 
 use super::estimator::{Estimator, EstimatorConfig};
 use super::{Driver, Reading};
-use crate::config::Config;
+use crate::config::{Config, RealtimeConfig};
 use nix::errno::Errno;
 use nix::fcntl::{FcntlArg, OFlag, fcntl};
 use nix::poll::{PollFd, PollFlags, poll};
@@ -319,9 +319,23 @@ impl SerialDriver {
         });
         let period_ns = cfg.period_ns();
         let sh = shared.clone();
+        // The reader is the first half of the frame → command path (the loop, paced, the
+        // second): with `realtime.sched_fifo` it runs in the loop's class and priority, so
+        // neither waits behind ordinary threads, and the loop never spins on a half-written
+        // slot behind a preempted reader. Not pinned: the CPU is the loop's.
+        let rt = RealtimeConfig {
+            cpu: -1,
+            mlockall: false,
+            ..cfg.realtime.clone()
+        };
         let reader = std::thread::Builder::new()
             .name("poise-serial".into())
-            .spawn(move || reader_thread(&sh, &spec, est, period_ns))
+            .spawn(move || {
+                for w in crate::rt::setup_thread(&rt) {
+                    tracing::warn!("serial reader: {w}");
+                }
+                reader_thread(&sh, &spec, est, period_ns)
+            })
             .map_err(|e| format!("cannot start the serial reader thread: {e}"))?;
         Ok(SerialDriver {
             shared,

@@ -55,6 +55,9 @@ pub enum BenchCmd {
         /// Length of each run [s].
         #[arg(long, default_value_t = 20.0)]
         seconds: f64,
+        /// Run the daemon with `[realtime] sched_fifo = true`.
+        #[arg(long)]
+        fifo: bool,
     },
     /// CPU use of `poise record` against a real-time poised, and the loss-free rates.
     Record {
@@ -97,7 +100,7 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd) -> Result<(), CliError> {
         )?,
         BenchCmd::Experiment { runs, seconds } => record::experiment(json_out, runs, seconds)?,
         BenchCmd::Record { seconds, rates } => record::record(json_out, seconds, &rates)?,
-        BenchCmd::Serial { seconds } => serial::run(json_out, seconds)?,
+        BenchCmd::Serial { seconds, fifo } => serial::run(json_out, seconds, fifo)?,
     }
     Ok(())
 }

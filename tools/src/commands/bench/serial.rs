@@ -4,6 +4,8 @@
 //! (its own instance and private iceoryx2 files), lets it balance for `--seconds`, and
 //! reads the driver's frame arrival → command written latency from `poise status --json`
 //! (`serial.latency`: p50/p99 exact over the last 1024 commands, mean and max since start).
+//! `--fifo` runs the daemon with `[realtime] sched_fifo = true` (its loop and serial
+//! reader threads SCHED_FIFO; needs the right, else the daemon warns and runs SCHED_OTHER).
 
 use super::record::poised_path;
 use crate::error::CliError;
@@ -68,7 +70,7 @@ fn status(instance: &str, prefix: &str, root: &Path) -> Option<Value> {
 }
 
 /// One run with `paced_by_frames = paced`: the `serial.latency` figures and the link's.
-fn one_run(dir: &Path, paced: bool, seconds: f64) -> Result<Value, CliError> {
+fn one_run(dir: &Path, paced: bool, seconds: f64, fifo: bool) -> Result<Value, CliError> {
     let tag = if paced { "paced" } else { "free" };
     let pid = std::process::id();
     let instance = format!("bench-serial-{pid}-{tag}");
@@ -80,7 +82,7 @@ fn one_run(dir: &Path, paced: bool, seconds: f64) -> Result<Value, CliError> {
     std::fs::write(
         &cfg,
         format!(
-            "instance = \"{instance}\"\n[loop]\nstatus_line = false\n[driver]\nkind = \"serial\"\npath = \"{}\"\npaced_by_frames = {paced}\n[ipc]\nprefix = \"{prefix}\"\nroot = \"{}\"\n",
+            "instance = \"{instance}\"\n[loop]\nstatus_line = false\n[driver]\nkind = \"serial\"\npath = \"{}\"\npaced_by_frames = {paced}\n[realtime]\nsched_fifo = {fifo}\n[ipc]\nprefix = \"{prefix}\"\nroot = \"{}\"\n",
             link.display(),
             root.display()
         ),
@@ -131,20 +133,20 @@ fn one_run(dir: &Path, paced: bool, seconds: f64) -> Result<Value, CliError> {
 ///
 /// # Errors
 /// A non-positive `--seconds`, or a run that failed (its message says which).
-pub fn run(json_out: bool, seconds: f64) -> Result<(), CliError> {
+pub fn run(json_out: bool, seconds: f64, fifo: bool) -> Result<(), CliError> {
     if !(seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0) {
         return Err(format!("--seconds {seconds}: must be in (0, 3600]").into());
     }
     let dir = tempfile::Builder::new()
         .prefix("poise-bench-serial-")
         .tempdir()?;
-    let paced = one_run(dir.path(), true, seconds)?;
+    let paced = one_run(dir.path(), true, seconds, fifo)?;
     std::thread::sleep(Duration::from_millis(200));
-    let free = one_run(dir.path(), false, seconds)?;
+    let free = one_run(dir.path(), false, seconds, fifo)?;
     if json_out {
         println!(
             "{}",
-            json!({"seconds": seconds, "paced": paced, "free_running": free})
+            json!({"seconds": seconds, "sched_fifo": fifo, "paced": paced, "free_running": free})
         );
         return Ok(());
     }
@@ -153,7 +155,8 @@ pub fn run(json_out: bool, seconds: f64) -> Result<(), CliError> {
         None => format!("{:>10}", "—"),
     };
     println!(
-        "frame arrival → command written, poise fakebot on a pty, {seconds} s each (p50/p99 over the last {} commands):",
+        "frame arrival → command written, poise fakebot on a pty, {seconds} s each{} (p50/p99 over the last {} commands):",
+        if fifo { ", SCHED_FIFO" } else { "" },
         paced["window"]
     );
     println!("{:<14}{:>14}{:>14}", "µs", "paced", "free-running");
