@@ -209,11 +209,7 @@ impl SerialHandle {
         // object shares with the daemon's own lines.
         let us = |ns: u64| (ns as f64 / 100.0).round() / 10.0;
         let exact_us = |q: f64| quantile_sorted(&recent, q).map(us);
-        let mean_us = if count > 0 {
-            us(g(&s.latency_sum_ns) / count)
-        } else {
-            0.0
-        };
+        let mean_us = g(&s.latency_sum_ns).checked_div(count).map_or(0.0, us);
         serde_json::json!({
             "frames_ok": g(&s.frames_ok),
             "crc_errors": g(&s.crc_errors),
