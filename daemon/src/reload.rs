@@ -43,9 +43,9 @@ impl ConfigSource {
         if let Some(s) = self.seed {
             cfg.sim.seed = s;
         }
-        cfg.validate().map_err(|message| ConfigError {
-            source: self.describe(),
-            message,
+        cfg.validate().map_err(|error| ConfigError::Invalid {
+            origin: self.describe(),
+            error,
         })?;
         Ok(cfg)
     }
@@ -119,7 +119,7 @@ fn applies_at_run_time(key: &str) -> bool {
 }
 
 /// Why a reload changed nothing.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum ReloadError {
     /// The file does not parse, or a value is out of range.
     #[error(transparent)]
@@ -144,7 +144,7 @@ pub enum ReloadError {
 }
 
 /// What a reload did, for the log and systemd's STATUS.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug)]
 pub enum Outcome {
     /// Nothing to do, or nothing applicable.
     Unchanged,

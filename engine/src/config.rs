@@ -362,21 +362,120 @@ pub struct ControlSection {
     pub groups: Vec<String>,
 }
 
-/// A configuration error: which file, which key, what was wrong.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ConfigError {
-    /// The file (or `embedded default`) the configuration came from.
-    pub source: String,
-    /// What was wrong, naming the key.
-    pub message: String,
+/// A configuration error: which file, and what was wrong in it.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{origin}: cannot read: {error}")]
+    Read {
+        /// The file.
+        origin: String,
+        /// What the OS said.
+        #[source]
+        error: std::io::Error,
+    },
+    /// The text is not TOML, or not a configuration (a syntax error points into the text).
+    #[error("{origin}: {error}")]
+    Syntax {
+        /// The file (or `embedded default`) the configuration came from.
+        origin: String,
+        /// What the TOML parser said, naming the key and the line.
+        #[source]
+        error: toml::de::Error,
+    },
+    /// The file laid over the default does not fit the types (an unknown key, a bad
+    /// variant). The parser's message has no useful span here, so it is said on one line.
+    #[error("{origin}: {}", one_line(error))]
+    Schema {
+        /// The file the configuration came from.
+        origin: String,
+        /// What the TOML parser said, naming the key.
+        #[source]
+        error: toml::de::Error,
+    },
+    /// A value is out of range.
+    #[error("{origin}: {error}")]
+    Invalid {
+        /// The file (or `embedded default`) the configuration came from.
+        origin: String,
+        /// Which key, which value, which rule.
+        #[source]
+        error: InvalidKey,
+    },
 }
 
-impl std::fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: {}", self.source, self.message)
+impl ConfigError {
+    /// The key and rule, when a value was out of range.
+    pub fn invalid_key(&self) -> Option<&InvalidKey> {
+        match self {
+            ConfigError::Invalid { error, .. } => Some(error),
+            _ => None,
+        }
     }
 }
-impl std::error::Error for ConfigError {}
+
+fn one_line(e: &toml::de::Error) -> String {
+    e.to_string().trim().replace('\n', " ")
+}
+
+/// One value [`Config::validate`] refused: `key = value: problem`, or `key: problem` when the
+/// rule is about the key as a whole.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key}{}: {problem}", value.as_ref().map(|v| format!(" = {v}")).unwrap_or_default())]
+pub struct InvalidKey {
+    /// The dotted key, e.g. `safety.fall_deg` (or a CLI flag a command put in its place).
+    pub key: String,
+    /// The value as written in the message, when the rule is about the value.
+    pub value: Option<String>,
+    /// The rule the value breaks.
+    pub problem: Problem,
+}
+
+impl InvalidKey {
+    fn new(key: impl Into<String>, value: Option<String>, problem: Problem) -> Self {
+        InvalidKey {
+            key: key.into(),
+            value,
+            problem,
+        }
+    }
+
+    /// The same error said under another name (a command's flag for the key it sets).
+    pub fn renamed(self, key: impl Into<String>) -> Self {
+        InvalidKey {
+            key: key.into(),
+            ..self
+        }
+    }
+}
+
+/// The rule a configuration value breaks.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Problem {
+    /// Not a finite number in `[lo, hi]`.
+    #[error("must be a number in [{lo}, {hi}]")]
+    OutOfRange {
+        /// Lower bound.
+        lo: f64,
+        /// Upper bound.
+        hi: f64,
+    },
+    /// Not a finite positive number.
+    #[error("must be a positive number")]
+    NotPositive,
+    /// `controller.gains` has the wrong length.
+    #[error("{given} values given, K has 4")]
+    GainCount {
+        /// How many gains the file gives.
+        given: usize,
+    },
+    /// A `control.users`/`control.groups` entry cannot be a name.
+    #[error("{0:?} is not a user or group name")]
+    NotAName(String),
+    /// Any other rule, said in full.
+    #[error("{0}")]
+    Rule(&'static str),
+}
 
 impl Default for Config {
     fn default() -> Self {
@@ -407,23 +506,25 @@ fn overlay(base: &mut toml::Table, over: toml::Table, path: &str) {
 impl Config {
     /// Parse a complete configuration (every key present) and validate it.
     pub fn from_toml(text: &str, source: &str) -> Result<Config, ConfigError> {
-        let err = |message: String| ConfigError {
-            source: source.to_string(),
-            message,
-        };
-        let cfg: Config = toml::from_str(text).map_err(|e| err(e.to_string()))?;
-        cfg.validate().map_err(err)?;
+        let cfg: Config = toml::from_str(text).map_err(|error| ConfigError::Syntax {
+            origin: source.to_string(),
+            error,
+        })?;
+        cfg.validate().map_err(|error| ConfigError::Invalid {
+            origin: source.to_string(),
+            error,
+        })?;
         Ok(cfg)
     }
 
     /// Parse a partial configuration laid over the embedded default, and validate it.
     pub fn from_partial_toml(text: &str, source: &str) -> Result<Config, ConfigError> {
-        let err = |message: String| ConfigError {
-            source: source.to_string(),
-            message,
-        };
+        let origin = || source.to_string();
         // Parse the user's text on its own first, so syntax errors point into it.
-        let user: toml::Table = toml::from_str(text).map_err(|e| err(e.to_string()))?;
+        let user: toml::Table = toml::from_str(text).map_err(|error| ConfigError::Syntax {
+            origin: origin(),
+            error,
+        })?;
         let mut merged: toml::Table = toml::from_str(DEFAULT_TOML).expect("default parses");
         // A different plugin without params must not inherit the default plugin's params.
         if let Some(toml::Value::Table(c)) = user.get("controller")
@@ -434,18 +535,22 @@ impl Config {
             mc.insert("params".into(), toml::Value::Table(toml::Table::new()));
         }
         overlay(&mut merged, user, "");
-        let cfg: Config = merged
-            .try_into()
-            .map_err(|e: toml::de::Error| err(e.to_string().trim().replace('\n', " ")))?;
-        cfg.validate().map_err(err)?;
+        let cfg: Config = merged.try_into().map_err(|error| ConfigError::Schema {
+            origin: origin(),
+            error,
+        })?;
+        cfg.validate().map_err(|error| ConfigError::Invalid {
+            origin: origin(),
+            error,
+        })?;
         Ok(cfg)
     }
 
     /// Read a partial configuration file over the embedded default, and validate it.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            source: path.display().to_string(),
-            message: format!("cannot read: {e}"),
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
+            origin: path.display().to_string(),
+            error,
         })?;
         Config::from_partial_toml(&text, &path.display().to_string())
     }
@@ -456,38 +561,60 @@ impl Config {
     }
 
     /// Range checks; the message names the key and the rule.
-    pub fn validate(&self) -> Result<(), String> {
-        fn range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
+    ///
+    /// # Errors
+    /// The first [`InvalidKey`], in file order.
+    pub fn validate(&self) -> Result<(), InvalidKey> {
+        fn range(key: &'static str, v: f64, lo: f64, hi: f64) -> Result<(), InvalidKey> {
             if v.is_finite() && v >= lo && v <= hi {
                 Ok(())
             } else {
-                Err(format!("{key} = {v}: must be a number in [{lo}, {hi}]"))
+                Err(InvalidKey::new(
+                    key,
+                    Some(v.to_string()),
+                    Problem::OutOfRange { lo, hi },
+                ))
             }
         }
-        fn positive(key: &str, v: f64) -> Result<(), String> {
+        fn positive(key: &'static str, v: f64) -> Result<(), InvalidKey> {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(format!("{key} = {v}: must be a positive number"))
+                Err(InvalidKey::new(
+                    key,
+                    Some(v.to_string()),
+                    Problem::NotPositive,
+                ))
             }
         }
+        // A rule about the key as a whole: `key: rule`.
+        let whole =
+            |key: &'static str, rule: &'static str| InvalidKey::new(key, None, Problem::Rule(rule));
+        // A rule about its value: `key = value: rule`.
+        let value = |key: &str, v: String, rule: &'static str| {
+            InvalidKey::new(key, Some(v), Problem::Rule(rule))
+        };
         poise_ipc_instance_ok(&self.instance)
-            .map_err(|m| format!("instance = {:?}: {m}", self.instance))?;
+            .map_err(|rule| value("instance", format!("{:?}", self.instance), rule))?;
         range("loop.rate_hz", self.loop_.rate_hz, 1.0, 10_000.0)?;
         if self.driver.kind == DriverKind::Serial
             && self.driver.path.is_empty()
             && (self.driver.vid.is_none() || self.driver.pid.is_none())
         {
-            return Err(
-                "driver.path: a serial driver needs a path or both driver.vid and driver.pid"
-                    .into(),
-            );
+            return Err(whole(
+                "driver.path",
+                "a serial driver needs a path or both driver.vid and driver.pid",
+            ));
         }
         if self.driver.baud == 0 {
-            return Err("driver.baud = 0: must be positive".into());
+            return Err(value("driver.baud", "0".into(), "must be positive"));
         }
         if self.driver.stale_ticks == 0 {
-            return Err("driver.stale_ticks = 0: must be at least 1".into());
+            return Err(value(
+                "driver.stale_ticks",
+                "0".into(),
+                "must be at least 1",
+            ));
         }
         positive("driver.counts_per_rad", self.driver.counts_per_rad)?;
         positive("driver.gyro_dps_per_lsb", self.driver.gyro_dps_per_lsb)?;
@@ -529,17 +656,22 @@ impl Config {
         positive("sim.encoder_ticks_per_rad", self.sim.encoder_ticks_per_rad)?;
         range("sim.excitation_v", self.sim.excitation_v, 0.0, 10.0)?;
         if self.controller.plugin.is_empty() {
-            return Err("controller.plugin: must name a plugin".into());
+            return Err(whole("controller.plugin", "must name a plugin"));
         }
         if let Some(g) = &self.controller.gains {
             if g.len() != 4 {
-                return Err(format!(
-                    "controller.gains: {} values given, K has 4",
-                    g.len()
+                return Err(InvalidKey::new(
+                    "controller.gains",
+                    None,
+                    Problem::GainCount { given: g.len() },
                 ));
             }
             if let Some(i) = g.iter().position(|v| !v.is_finite()) {
-                return Err(format!("controller.gains[{i}] = {}: must be finite", g[i]));
+                return Err(value(
+                    &format!("controller.gains[{i}]"),
+                    g[i].to_string(),
+                    "must be finite",
+                ));
             }
         }
         range("safety.arm_max_deg", self.safety.arm_max_deg, 0.0, 90.0)?;
@@ -556,15 +688,17 @@ impl Config {
         positive("trial.theta_max_deg", self.trial.theta_max_deg)?;
         positive("trial.u_max_v", self.trial.u_max_v)?;
         if self.realtime.sched_fifo && !(1..=99).contains(&self.realtime.priority) {
-            return Err(format!(
-                "realtime.priority = {}: SCHED_FIFO takes 1..=99",
-                self.realtime.priority
+            return Err(value(
+                "realtime.priority",
+                self.realtime.priority.to_string(),
+                "SCHED_FIFO takes 1..=99",
             ));
         }
         if !self.reference.value_rad.is_finite() {
-            return Err(format!(
-                "reference.value_rad = {}: must be finite",
-                self.reference.value_rad
+            return Err(value(
+                "reference.value_rad",
+                self.reference.value_rad.to_string(),
+                "must be finite",
             ));
         }
         for (key, names) in [
@@ -575,11 +709,11 @@ impl Config {
                 .iter()
                 .find(|n| n.is_empty() || n.contains(['\0', ':', '/']))
             {
-                return Err(format!("{key}: {n:?} is not a user or group name"));
+                return Err(InvalidKey::new(key, None, Problem::NotAName(n.clone())));
             }
         }
         if self.ipc.prefix.len() > 32 {
-            return Err("ipc.prefix: at most 32 characters".into());
+            return Err(whole("ipc.prefix", "at most 32 characters"));
         }
         Ok(())
     }
@@ -607,15 +741,15 @@ impl Config {
 }
 
 /// Instance names become part of shared-memory names: keep them to a safe alphabet.
-fn poise_ipc_instance_ok(name: &str) -> Result<(), String> {
+fn poise_ipc_instance_ok(name: &str) -> Result<(), &'static str> {
     if name.is_empty() || name.len() > 32 {
-        return Err("must be 1 to 32 characters".into());
+        return Err("must be 1 to 32 characters");
     }
     if !name
         .chars()
         .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
     {
-        return Err("only letters, digits, '-' and '_'".into());
+        return Err("only letters, digits, '-' and '_'");
     }
     Ok(())
 }

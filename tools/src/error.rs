@@ -40,6 +40,12 @@ pub enum CliError {
         #[source]
         source: ParamError,
     },
+    /// A configuration file could not be loaded.
+    #[error(transparent)]
+    Config(#[from] poise_engine::config::ConfigError),
+    /// A configuration value (or the flag that set it) is out of range.
+    #[error(transparent)]
+    InvalidConfig(#[from] poise_engine::config::InvalidKey),
     /// A computation of `poise-control` refused its input.
     #[error(transparent)]
     Control(#[from] poise_control::ControlError),

@@ -190,11 +190,10 @@ pub fn lockstep_config(a: &ExperimentArgs) -> Result<Config, CliError> {
     };
     cfg.reference.value_rad = 0.0;
     cfg.safety.arm_at_start = true;
-    cfg.validate().map_err(|e| {
-        e.replace("sim.measurement_noise_deg", "--noise-deg")
-            .replace("sim.process_noise_deg", "--process-noise-deg")
-            .replace("sim.pitch_offset_deg", "--pitch-offset-deg")
-            .replace("sim.excitation_v", "--excite-v")
+    // A refused value the user gave as a flag is named by that flag.
+    cfg.validate().map_err(|e| match flag_of(&e.key) {
+        Some(flag) => e.renamed(flag),
+        None => e,
     })?;
     // The supervisor judges "near upright" on θ̂, which the offset moves: arm within the
     // usual band around the offset, as a robot held at its balance point reads. (After
@@ -204,6 +203,17 @@ pub fn lockstep_config(a: &ExperimentArgs) -> Result<Config, CliError> {
         return Err(format!("--duration {}: must be in (0, 3600] s", a.duration).into());
     }
     Ok(cfg)
+}
+
+/// The flag of [`lockstep_config`] that sets a configuration key.
+fn flag_of(key: &str) -> Option<&'static str> {
+    Some(match key {
+        "sim.measurement_noise_deg" => "--noise-deg",
+        "sim.process_noise_deg" => "--process-noise-deg",
+        "sim.pitch_offset_deg" => "--pitch-offset-deg",
+        "sim.excitation_v" => "--excite-v",
+        _ => return None,
+    })
 }
 
 /// Run the experiment in-process in lockstep (`poise_engine::lockstep`).
