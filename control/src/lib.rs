@@ -68,7 +68,7 @@ pub use metrics::{Metrics, Window, metrics};
 pub use model::{BalboaParams, DiscreteStateSpace, StateSpace, balboa_reference};
 pub use place::{place, place_continuous, place_discrete};
 pub use poles::{PoleSpec, PoleTable, to_discrete};
-pub use reference::Reference;
+pub use reference::{Reference, ReferenceError};
 pub use sim::{
     LinearPlant, MotorModel, NonlinearPlant, NonlinearPlantConfig, Plant, PlantKind, SensorConfig,
     SensorReading, Sensors, SimConfig, SimulatedRobot,

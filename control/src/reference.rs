@@ -53,6 +53,25 @@ pub enum Reference {
 /// Length of the thesis-tracking scenario \[s\].
 pub const THESIS_TRACKING_S: f64 = 40.0;
 
+/// Why [`Reference::validate`] refused a reference; each names the parameter and value.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ReferenceError {
+    /// A parameter is NaN or infinite.
+    #[error("reference {name} is {value}: it must be finite")]
+    NotFinite {
+        /// The parameter (`value`, `from`, `to`, `at`, `rate`, `offset`, `amplitude`, `period`).
+        name: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// A ramp that never moves.
+    #[error("reference ramp rate is 0: it must be non-zero")]
+    ZeroRate,
+    /// A periodic reference with a period that is not positive \[s\].
+    #[error("reference period is {0} s: it must be positive")]
+    Period(f64),
+}
+
 impl Reference {
     /// r(t) \[rad\] at `t_s` seconds since the profile started.
     pub fn at(&self, t_s: f64) -> f64 {
@@ -100,8 +119,8 @@ impl Reference {
     /// real-time path. The error names the first offending parameter.
     ///
     /// # Errors
-    /// A message naming the first offending parameter and its value.
-    pub fn validate(&self) -> Result<(), String> {
+    /// A [`ReferenceError`] naming the first offending parameter and its value.
+    pub fn validate(&self) -> Result<(), ReferenceError> {
         let finite: &[(&str, f64)] = match self {
             Reference::Hold { value_rad } => &[("value", *value_rad)],
             Reference::Step {
@@ -130,19 +149,17 @@ impl Reference {
                 ("period", *period_s),
             ],
         };
-        if let Some((name, v)) = finite.iter().find(|(_, v)| !v.is_finite()) {
-            return Err(format!("reference {name} is {v}: it must be finite"));
+        if let Some(&(name, value)) = finite.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(ReferenceError::NotFinite { name, value });
         }
         match *self {
             Reference::Ramp {
                 rate_radps: 0.0, ..
-            } => Err("reference ramp rate is 0: it must be non-zero".into()),
+            } => Err(ReferenceError::ZeroRate),
             Reference::Sine { period_s, .. } | Reference::Square { period_s, .. }
                 if period_s <= 0.0 =>
             {
-                Err(format!(
-                    "reference period is {period_s} s: it must be positive"
-                ))
+                Err(ReferenceError::Period(period_s))
             }
             _ => Ok(()),
         }

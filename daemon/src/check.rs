@@ -14,11 +14,11 @@ use poise_engine::validate::{GainError, check_gains};
 use std::path::PathBuf;
 
 /// What makes a configuration one the daemon would not run as asked; each names the key.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum CheckError {
     /// The simulated driver cannot be built.
     #[error("driver: {0}")]
-    Driver(String),
+    Driver(poise_engine::driver::DriverError),
     /// The serial device does not exist.
     #[error("driver.path = {0:?}: no such device")]
     NoDevice(String),
@@ -32,7 +32,7 @@ pub enum CheckError {
     },
     /// `controller.params` is not `key=value` pairs.
     #[error("controller.params: {0}")]
-    Params(String),
+    Params(poise_plugin::ParamError),
     /// The plugin does not resolve, load, create or design.
     #[error("controller.plugin = {plugin:?} in {}: {source}", dir.display())]
     Plugin {
@@ -55,7 +55,7 @@ pub enum CheckError {
     },
     /// The reference is invalid.
     #[error("reference: {0}")]
-    Reference(String),
+    Reference(poise_control::ReferenceError),
     /// A `[control]` name does not resolve.
     #[error(transparent)]
     Access(#[from] AccessError),

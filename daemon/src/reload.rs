@@ -134,7 +134,7 @@ pub enum ReloadError {
     },
     /// The new reference is invalid.
     #[error("reference: {0}")]
-    Reference(String),
+    Reference(poise_control::ReferenceError),
     /// `[control]` names a user or group that does not resolve.
     #[error(transparent)]
     Access(#[from] AccessError),

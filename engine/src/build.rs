@@ -41,7 +41,7 @@ pub struct BuildOptions {
 pub enum BuildError {
     /// `controller.params` is not a list of key=value pairs.
     #[error("{0}")]
-    Params(String),
+    Params(#[from] poise_plugin::ParamError),
     /// The configured plugin could not be loaded, created or designed.
     #[error("controller `{plugin}`: {reason}")]
     Load {
@@ -60,13 +60,13 @@ pub enum BuildError {
     },
     /// The gain vector does not fit a gain set.
     #[error("{0}")]
-    GainSet(String),
+    GainSet(#[from] poise_plugin::GainSetError),
     /// The driver could not be opened.
     #[error("{0}")]
-    Driver(String),
+    Driver(#[from] crate::driver::DriverError),
     /// The configured reference is invalid.
     #[error("reference: {0}")]
-    Reference(String),
+    Reference(#[from] poise_control::ReferenceError),
 }
 
 /// The first controller, as the engine starts with it.
@@ -113,9 +113,7 @@ pub fn build(cfg: &Config, opts: BuildOptions) -> Result<Built, BuildError> {
     let (slot, controller) = initial_controller(cfg, &models, opts.on_load_failure)?;
     let gains = PoiseGains::new(1, &controller.k).map_err(BuildError::GainSet)?;
     let reference = cfg.reference.to_reference();
-    reference
-        .validate()
-        .map_err(|e| BuildError::Reference(e.to_string()))?;
+    reference.validate()?;
     let (driver, serial) = make_driver(cfg)?;
     let mailbox = Mailbox::new();
     let engine = Engine::new(

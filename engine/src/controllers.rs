@@ -4,7 +4,9 @@
 
 use crate::engine::{ControllerSlot, Stepper};
 use crate::model::Models;
-use poise_plugin::{Instance, Plugin, PoiseGains, PoiseStepInput, StepFault, resolve_plugin};
+use poise_plugin::{
+    Instance, ParamError, Plugin, PoiseGains, PoiseStepInput, StepFault, resolve_plugin, split_pair,
+};
 use std::path::Path;
 
 impl Stepper for Instance {
@@ -90,16 +92,15 @@ pub fn design_request(models: &Models, params: &[(String, String)]) -> String {
     .to_string()
 }
 
-/// Parse "key=value" lines or `;`/whitespace-separated pairs.
-pub fn parse_pairs(text: &str) -> Result<Vec<(String, String)>, String> {
+/// Parse "key=value" lines or `;`/whitespace-separated pairs (each read by
+/// [`poise_plugin::split_pair`]).
+///
+/// # Errors
+/// [`ParamError::NotAPair`] naming the first item that is not `key=value`.
+pub fn parse_pairs(text: &str) -> Result<Vec<(String, String)>, ParamError> {
     text.split(|c: char| c == '\n' || c == ';' || c.is_whitespace())
         .filter(|p| !p.trim().is_empty())
-        .map(|p| match p.split_once('=') {
-            Some((k, v)) if !k.trim().is_empty() => {
-                Ok((k.trim().to_string(), v.trim().to_string()))
-            }
-            _ => Err(format!("parameter `{p}` is not key=value")),
-        })
+        .map(|p| split_pair(p).map(|(k, v)| (k.to_string(), v.to_string())))
         .collect()
 }
 
@@ -186,7 +187,12 @@ mod tests {
         let p = parse_pairs("ts=0.6\ndiscrete=true; friction_c=0.4").unwrap();
         assert_eq!(p.len(), 3);
         assert_eq!(p[0], ("ts".into(), "0.6".into()));
-        assert!(parse_pairs("oops").unwrap_err().contains("oops"));
+        assert!(
+            parse_pairs("oops")
+                .unwrap_err()
+                .to_string()
+                .contains("oops")
+        );
     }
 
     #[test]

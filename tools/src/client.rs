@@ -32,10 +32,11 @@ impl Target {
     }
 
     /// An iceoryx2 node named `name` under the target's configuration.
-    pub fn node(&self, name: &str) -> Result<IpcNode, String> {
-        self.ipc
-            .open_node(name)
-            .map_err(|e| format!("cannot open iceoryx2 node: {e}"))
+    ///
+    /// # Errors
+    /// [`ClientError::Node`] with what iceoryx2 said.
+    pub fn node(&self, name: &str) -> Result<IpcNode, ClientError> {
+        self.ipc.open_node(name).map_err(ClientError::Node)
     }
 }
 
@@ -48,13 +49,17 @@ pub struct Control {
 
 impl Control {
     /// Connect to the control service of `t`, waiting up to 1.5 s for the daemon.
-    pub fn connect(t: &Target) -> Result<Control, String> {
+    ///
+    /// # Errors
+    /// A [`ClientError`]: no node, no control service, or no daemon answering.
+    pub fn connect(t: &Target) -> Result<Control, ClientError> {
         let node = t.node(&format!("poise-cli-{}", std::process::id()))?;
-        let client = node
-            .control_client()
-            .map_err(|e| format!("cannot open the control service: {e}"))?;
+        let client = node.control_client().map_err(ClientError::Service)?;
         if !client.wait_for_server(Duration::from_millis(1500)) {
-            return Err(no_daemon(&t.instance));
+            return Err(ClientError::NoDaemon {
+                instance: t.instance.clone(),
+                cause: None,
+            });
         }
         Ok(Control {
             _node: node,
@@ -64,20 +69,44 @@ impl Control {
     }
 
     /// Send a request; a reply that says "not ok" is still `Ok` here (the caller prints it).
-    pub fn request(&self, req: &ControlRequest) -> Result<ControlReply, String> {
+    ///
+    /// # Errors
+    /// [`ClientError::NoDaemon`] when nobody answers in time, [`ClientError::Request`]
+    /// otherwise.
+    pub fn request(&self, req: &ControlRequest) -> Result<ControlReply, ClientError> {
         self.client
             .request(req, REQUEST_TIMEOUT)
             .map_err(|e| match e {
-                IpcError::NoServer { .. } | IpcError::Timeout { .. } => {
-                    format!("{} ({e})", no_daemon(&self.instance))
-                }
-                other => other.to_string(),
+                IpcError::NoServer { .. } | IpcError::Timeout { .. } => ClientError::NoDaemon {
+                    instance: self.instance.clone(),
+                    cause: Some(e),
+                },
+                other => ClientError::Request(other),
             })
     }
 }
 
-fn no_daemon(instance: &str) -> String {
-    format!(
-        "no daemon answers on poise/{instance}/control: is poised running with instance `{instance}` (and the same iceoryx2 configuration)?"
-    )
+/// Why the CLI could not reach the daemon.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// The iceoryx2 node could not be opened.
+    #[error("cannot open iceoryx2 node: {0}")]
+    Node(#[source] IpcError),
+    /// The control service could not be opened.
+    #[error("cannot open the control service: {0}")]
+    Service(#[source] IpcError),
+    /// Nobody serves the instance's control service (or it did not answer in time).
+    #[error(
+        "no daemon answers on poise/{instance}/control: is poised running with instance `{instance}` (and the same iceoryx2 configuration)?{}",
+        cause.as_ref().map(|e| format!(" ({e})")).unwrap_or_default()
+    )]
+    NoDaemon {
+        /// The instance asked for.
+        instance: String,
+        /// What the request saw (no server, or a timeout); none when connecting.
+        cause: Option<IpcError>,
+    },
+    /// The request failed otherwise.
+    #[error(transparent)]
+    Request(IpcError),
 }

@@ -46,6 +46,27 @@ pub enum CliError {
     /// A configuration value (or the flag that set it) is out of range.
     #[error(transparent)]
     InvalidConfig(#[from] poise_engine::config::InvalidKey),
+    /// The daemon could not be reached.
+    #[error(transparent)]
+    Client(#[from] crate::client::ClientError),
+    /// `poise bench swap` stopped.
+    #[error(transparent)]
+    Swap(#[from] crate::commands::bench::swap::SwapError),
+    /// A `--vary` that is not `NAME=FROM:TO:COUNT`.
+    #[error(transparent)]
+    Vary(#[from] crate::commands::sweep::VaryError),
+    /// One run of a sweep failed.
+    #[error("{name} = {value}, seed {seed}: {source}")]
+    SweepRun {
+        /// The swept parameter.
+        name: String,
+        /// Its value in the failed run.
+        value: f64,
+        /// The run's seed.
+        seed: u64,
+        /// Why the run failed.
+        source: Box<CliError>,
+    },
     /// A computation of `poise-control` refused its input.
     #[error(transparent)]
     Control(#[from] poise_control::ControlError),

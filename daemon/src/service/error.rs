@@ -20,7 +20,7 @@ pub enum RequestError {
     RevertCheck(GainError),
     /// The gain set could not be built.
     #[error("{0}")]
-    Gains(String),
+    Gains(poise_plugin::GainSetError),
     /// The command queue to the tick is full.
     #[error("the loop's mailbox is full; try again")]
     MailboxFull,
@@ -46,7 +46,7 @@ pub enum RequestError {
     },
     /// Controller parameters that are not `key=value`.
     #[error("{0}")]
-    Params(String),
+    Params(poise_plugin::ParamError),
     /// The new controller could not be loaded.
     #[error("controller switch refused: {0}")]
     SwitchLoad(LoadError),
@@ -68,7 +68,7 @@ pub enum RequestError {
     },
     /// An invalid reference.
     #[error("{0}")]
-    Reference(String),
+    Reference(poise_control::ReferenceError),
     /// A scenario name the daemon does not know.
     #[error("unknown scenario `{0}` (known: thesis-tracking)")]
     UnknownScenario(String),

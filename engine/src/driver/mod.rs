@@ -6,6 +6,17 @@ pub(crate) mod estimator;
 pub mod serial;
 pub mod sim;
 
+/// Why a driver could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum DriverError {
+    /// `[sim]` describes no plant poise-control can simulate.
+    #[error("[sim]: {0}")]
+    Sim(#[source] poise_control::ControlError),
+    /// The serial link's reader thread could not be started.
+    #[error("cannot start the serial reader thread: {0}")]
+    ReaderThread(#[source] std::io::Error),
+}
+
 /// One tick's view of the plant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reading {

@@ -233,7 +233,7 @@ pub struct SerialDriver {
 
 impl SerialDriver {
     /// Open the port `cfg.driver` names and start the reader thread.
-    pub fn new(cfg: &Config) -> Result<SerialDriver, String> {
+    pub fn new(cfg: &Config) -> Result<SerialDriver, super::DriverError> {
         let d = &cfg.driver;
         let spec = PortSpec {
             path: d.path.clone(),
@@ -261,7 +261,7 @@ impl SerialDriver {
         let reader = std::thread::Builder::new()
             .name("poise-serial".into())
             .spawn(move || reader_thread(&sh, &spec, est, period_ns))
-            .map_err(|e| format!("cannot start the serial reader thread: {e}"))?;
+            .map_err(super::DriverError::ReaderThread)?;
         Ok(SerialDriver {
             shared,
             reader: Some(reader),

@@ -3,7 +3,7 @@
 //! the previous period; `write` holds the command over the next one and steps the plant,
 //! like a real robot between two ticks.
 
-use super::{Driver, Reading};
+use super::{Driver, DriverError, Reading};
 use crate::config::{Config, EstimateKind, PlantKind};
 use poise_control::sim::{self, SimConfig, SimulatedRobot};
 
@@ -14,7 +14,10 @@ pub struct SimDriver {
 
 impl SimDriver {
     /// The simulation `cfg.sim` describes.
-    pub fn new(cfg: &Config) -> Result<SimDriver, String> {
+    ///
+    /// # Errors
+    /// [`DriverError::Sim`] when poise-control refuses the plant.
+    pub fn new(cfg: &Config) -> Result<SimDriver, DriverError> {
         let s = &cfg.sim;
         let sc = SimConfig {
             plant: match s.plant {
@@ -38,7 +41,7 @@ impl SimDriver {
             gyro_bias_degps: s.gyro_bias_dps,
             ..SimConfig::default()
         };
-        let robot = SimulatedRobot::new(&sc).map_err(|e| format!("[sim]: {e}"))?;
+        let robot = SimulatedRobot::new(&sc).map_err(DriverError::Sim)?;
         Ok(SimDriver { robot })
     }
 }

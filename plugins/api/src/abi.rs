@@ -126,20 +126,48 @@ unsafe impl Sync for PoiseControllerV1 {}
 // SAFETY: as for `Sync`: nothing behind the pointers is ever written.
 unsafe impl Send for PoiseControllerV1 {}
 
+/// Why [`PoiseGains::new`] refused the values; each names the set.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum GainSetError {
+    /// More values than a gain set holds.
+    #[error("gain set {id}: {given} values, at most {POISE_MAX_GAINS} fit")]
+    TooMany {
+        /// The set's id.
+        id: u64,
+        /// How many values were given.
+        given: usize,
+    },
+    /// A value is NaN or infinite.
+    #[error("gain set {id}: value {index} is {value}")]
+    NotFinite {
+        /// The set's id.
+        id: u64,
+        /// Which value.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+}
+
 impl PoiseGains {
     /// A gain set from `values` (at most `POISE_MAX_GAINS`, all finite).
     ///
     /// # Errors
-    /// A message naming the set when there are too many values or one is not finite.
-    pub fn new(id: u64, values: &[f64]) -> Result<Self, String> {
+    /// A [`GainSetError`] naming the set when there are too many values or one is not
+    /// finite.
+    pub fn new(id: u64, values: &[f64]) -> Result<Self, GainSetError> {
         if values.len() > POISE_MAX_GAINS {
-            return Err(format!(
-                "gain set {id}: {} values, at most {POISE_MAX_GAINS} fit",
-                values.len()
-            ));
+            return Err(GainSetError::TooMany {
+                id,
+                given: values.len(),
+            });
         }
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(format!("gain set {id}: value {i} is {}", values[i]));
+        if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+            return Err(GainSetError::NotFinite {
+                id,
+                index,
+                value: values[index],
+            });
         }
         let mut g = Self::zeroed(id);
         g.values[..values.len()].copy_from_slice(values);

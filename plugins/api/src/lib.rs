@@ -72,7 +72,9 @@ pub mod params;
 pub mod state_feedback;
 pub mod testing;
 
-pub use abi::{Gains, PoiseGains, PoiseStepInput, PoiseStepOutput, StepInput, StepOutput};
+pub use abi::{
+    GainSetError, Gains, PoiseGains, PoiseStepInput, PoiseStepOutput, StepInput, StepOutput,
+};
 pub use design::{DesignRequest, design_reply};
 pub use export::Controller;
 pub use host::{

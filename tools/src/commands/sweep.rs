@@ -32,24 +32,41 @@ pub struct SweepArgs {
     pub exp: ExperimentArgs,
 }
 
+/// Why a `--vary` was refused; each quotes it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum VaryError {
+    /// Not `NAME=FROM:TO:COUNT` with numbers.
+    #[error("--vary {0:?}: expected NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10")]
+    Syntax(String),
+    /// A bound that is not finite, or a COUNT that cannot span FROM..TO.
+    #[error(
+        "--vary {0:?}: FROM and TO must be finite and COUNT at least 1 (1 only when FROM = TO)"
+    )]
+    Range(String),
+    /// More values than a sweep runs.
+    #[error("--vary {0:?}: at most 10000 values")]
+    TooMany(String),
+}
+
 /// Parse NAME=FROM:TO:COUNT into the name and the COUNT evenly spaced values.
-pub fn parse_vary(text: &str) -> Result<(String, Vec<f64>), String> {
-    let bad = || format!("--vary {text:?}: expected NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10");
-    let (name, range) = text.split_once('=').ok_or_else(bad)?;
+///
+/// # Errors
+/// A [`VaryError`] quoting the text.
+pub fn parse_vary(text: &str) -> Result<(String, Vec<f64>), VaryError> {
+    let bad = || VaryError::Syntax(text.to_string());
+    let (name, range) = poise_plugin::split_pair(text).map_err(|_| bad())?;
     let parts: Vec<&str> = range.split(':').collect();
-    if name.trim().is_empty() || parts.len() != 3 {
+    if parts.len() != 3 {
         return Err(bad());
     }
     let from: f64 = parts[0].trim().parse().map_err(|_| bad())?;
     let to: f64 = parts[1].trim().parse().map_err(|_| bad())?;
     let count: usize = parts[2].trim().parse().map_err(|_| bad())?;
     if !(from.is_finite() && to.is_finite()) || count == 0 || (count == 1 && from != to) {
-        return Err(format!(
-            "--vary {text:?}: FROM and TO must be finite and COUNT at least 1 (1 only when FROM = TO)"
-        ));
+        return Err(VaryError::Range(text.to_string()));
     }
     if count > 10_000 {
-        return Err(format!("--vary {text:?}: at most 10000 values"));
+        return Err(VaryError::TooMany(text.to_string()));
     }
     let values = (0..count)
         .map(|i| {
@@ -60,7 +77,7 @@ pub fn parse_vary(text: &str) -> Result<(String, Vec<f64>), String> {
             }
         })
         .collect();
-    Ok((name.trim().to_string(), values))
+    Ok((name.to_string(), values))
 }
 
 /// The experiment for one value of the swept parameter.
@@ -141,7 +158,14 @@ pub fn run(json_out: bool, a: SweepArgs) -> Result<(), CliError> {
     {
         match r.expect("every job ran") {
             Ok(row) => rows.push(row),
-            Err(e) => return Err(format!("{name} = {value}, seed {seed}: {e}").into()),
+            Err(e) => {
+                return Err(CliError::SweepRun {
+                    name,
+                    value,
+                    seed,
+                    source: Box::new(e),
+                });
+            }
         }
     }
     let table = Table { param: name, rows };

@@ -7,11 +7,11 @@
 //! Requests go out at a random phase of the tick, so the figures cover every phase.
 
 use super::latency::{Figures, percentiles};
-use crate::client::Target;
+use crate::client::{ClientError, Target};
 use poise_control::BalboaParams;
 use poise_control::design::{Method, Spec, design};
 use poise_engine::rt::now_ns;
-use poise_ipc::{ControlRequest, IpcConfig, StateSubscriber};
+use poise_ipc::{ControlRequest, IpcConfig, IpcError, StateSubscriber};
 use serde_json::json;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -29,6 +29,91 @@ pub struct SwapArgs {
     pub attach: bool,
 }
 
+/// Why the swap benchmark stopped; each names the file, program, swap or tick at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum SwapError {
+    /// `--count 0`.
+    #[error("--count must be at least 1")]
+    NoSwaps,
+    /// The running executable's path is unknown.
+    #[error("current exe: {0}")]
+    CurrentExe(#[source] std::io::Error),
+    /// No `poised` beside `poise`.
+    #[error(
+        "{} not found: build it (cargo build --release -p poise-daemon) or use --attach",
+        .0.display()
+    )]
+    NoPoised(PathBuf),
+    /// The daemon's directory or configuration could not be written.
+    #[error("{}: {source}", path.display())]
+    File {
+        /// The path.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A program (the daemon, or `poise` for a CLI swap) could not be started.
+    #[error("cannot {verb} {}: {source}", exe.display())]
+    Spawn {
+        /// `start` (the daemon) or `run` (the CLI).
+        verb: &'static str,
+        /// The program.
+        exe: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The LQR design of a swapped set failed.
+    #[error("design failed: {0}")]
+    Design(#[source] poise_control::ControlError),
+    /// The node could not be opened.
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// The control service could not be opened.
+    #[error("cannot open the control service: {0}")]
+    Service(#[source] IpcError),
+    /// Nobody serves the control service within 10 s.
+    #[error("no daemon answers on poise/{0}/control")]
+    NoDaemon(String),
+    /// The state stream could not be subscribed to.
+    #[error("cannot subscribe to poise/{instance}/state: {source}")]
+    Subscribe {
+        /// The instance.
+        instance: String,
+        /// What iceoryx2 said.
+        source: IpcError,
+    },
+    /// Receiving a sample or building a request failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// The sample of the tick that applied a swap never came.
+    #[error("the sample of tick {0} never arrived")]
+    SampleMissing(u64),
+    /// A swap request failed.
+    #[error("swap {index}: {source}")]
+    Swap {
+        /// Which swap.
+        index: usize,
+        /// What the request saw.
+        source: IpcError,
+    },
+    /// The daemon refused a swap.
+    #[error("swap {index} refused: {reason}")]
+    Refused {
+        /// Which swap.
+        index: usize,
+        /// The daemon's reply.
+        reason: String,
+    },
+    /// `poise gains set` exited with failure.
+    #[error("CLI swap {index} failed: {output}")]
+    CliFailed {
+        /// Which swap.
+        index: usize,
+        /// Its stdout and stderr.
+        output: String,
+    },
+}
+
 /// A daemon this benchmark started: its own instance, private iceoryx2 files, a temp dir.
 struct OwnDaemon {
     child: Child,
@@ -37,18 +122,18 @@ struct OwnDaemon {
 }
 
 impl OwnDaemon {
-    fn start() -> Result<(OwnDaemon, Target), String> {
-        let exe = std::env::current_exe().map_err(|e| format!("current exe: {e}"))?;
+    fn start() -> Result<(OwnDaemon, Target), SwapError> {
+        let exe = std::env::current_exe().map_err(SwapError::CurrentExe)?;
         let poised = exe.with_file_name("poised");
         if !poised.is_file() {
-            return Err(format!(
-                "{} not found: build it (cargo build --release -p poise-daemon) or use --attach",
-                poised.display()
-            ));
+            return Err(SwapError::NoPoised(poised));
         }
         let pid = std::process::id();
         let dir = std::env::temp_dir().join(format!("poise-bench-swap-{pid}"));
-        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        std::fs::create_dir_all(&dir).map_err(|source| SwapError::File {
+            path: dir.clone(),
+            source,
+        })?;
         let instance = format!("benchswap-{pid}");
         let prefix = format!("bs{pid}_");
         let root = dir.join("iox2");
@@ -60,7 +145,10 @@ impl OwnDaemon {
                 root.display()
             ),
         )
-        .map_err(|e| format!("{}: {e}", cfg.display()))?;
+        .map_err(|source| SwapError::File {
+            path: cfg.clone(),
+            source,
+        })?;
         let child = Command::new(&poised)
             .arg("--config")
             .arg(&cfg)
@@ -68,7 +156,11 @@ impl OwnDaemon {
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
-            .map_err(|e| format!("cannot start {}: {e}", poised.display()))?;
+            .map_err(|source| SwapError::Spawn {
+                verb: "start",
+                exe: poised.clone(),
+                source,
+            })?;
         let ipc = IpcConfig::isolated(&instance, &prefix, &root);
         let target = Target {
             instance,
@@ -112,9 +204,9 @@ impl Drop for OwnDaemon {
 }
 
 /// The two sets swapped between: LQR at cost factors 4 and 8 on the physical model.
-fn two_sets() -> Result<[Vec<f64>; 2], String> {
+fn two_sets() -> Result<[Vec<f64>; 2], SwapError> {
     let sys = BalboaParams::default().model();
-    let k = |r: f64| -> Result<Vec<f64>, String> {
+    let k = |r: f64| -> Result<Vec<f64>, SwapError> {
         let d = design(
             &sys,
             &Spec {
@@ -123,7 +215,7 @@ fn two_sets() -> Result<[Vec<f64>; 2], String> {
                 dt_s: poise_control::DT_S,
             },
         )
-        .map_err(|e| format!("design failed: {e}"))?;
+        .map_err(SwapError::Design)?;
         Ok(d.k.iter().copied().collect())
     };
     Ok([k(4.0)?, k(8.0)?])
@@ -148,15 +240,15 @@ struct Times {
 }
 
 impl Times {
-    fn drain(&mut self) -> Result<(), String> {
-        while let Some(s) = self.sub.receive().map_err(|e| e.to_string())? {
+    fn drain(&mut self) -> Result<(), SwapError> {
+        while let Some(s) = self.sub.receive()? {
             self.by_tick.insert(s.tick, s.time_ns);
         }
         Ok(())
     }
 
     /// Wait (up to 1 s) for the sample of `tick`.
-    fn time_of(&mut self, tick: u64) -> Result<u64, String> {
+    fn time_of(&mut self, tick: u64) -> Result<u64, SwapError> {
         let t0 = Instant::now();
         loop {
             self.drain()?;
@@ -164,7 +256,7 @@ impl Times {
                 return Ok(*t);
             }
             if t0.elapsed() > Duration::from_secs(1) {
-                return Err(format!("the sample of tick {tick} never arrived"));
+                return Err(SwapError::SampleMissing(tick));
             }
             let _ = self.sub.wait(Duration::from_millis(5));
         }
@@ -186,17 +278,18 @@ fn direct(
     sets: &[Vec<f64>; 2],
     count: usize,
     period_ns: u64,
-) -> Result<Direct, String> {
+) -> Result<Direct, SwapError> {
     let node = t.node(&format!("poise-bench-swap-{}", std::process::id()))?;
-    let client = node
-        .control_client()
-        .map_err(|e| format!("cannot open the control service: {e}"))?;
+    let client = node.control_client().map_err(SwapError::Service)?;
     if !client.wait_for_server(Duration::from_secs(10)) {
-        return Err(format!("no daemon answers on poise/{}/control", t.instance));
+        return Err(SwapError::NoDaemon(t.instance.clone()));
     }
     let sub = node
         .state_subscriber()
-        .map_err(|e| format!("cannot subscribe to poise/{}/state: {e}", t.instance))?;
+        .map_err(|source| SwapError::Subscribe {
+            instance: t.instance.clone(),
+            source,
+        })?;
     let mut times = Times {
         sub,
         by_tick: HashMap::new(),
@@ -216,17 +309,17 @@ fn direct(
         std::thread::sleep(Duration::from_nanos(
             (phase.next_fraction() * period_ns as f64) as u64,
         ));
-        let req = ControlRequest::set_gains(&sets[i % 2], 0, false).map_err(|e| e.to_string())?;
+        let req = ControlRequest::set_gains(&sets[i % 2], 0, false)?;
         let sent = now_ns();
         let reply = client
             .request(&req, Duration::from_secs(3))
-            .map_err(|e| format!("swap {i}: {e}"))?;
+            .map_err(|source| SwapError::Swap { index: i, source })?;
         let replied = now_ns();
         if !reply.is_ok() {
-            return Err(format!(
-                "swap {i} refused: {}",
-                reply.error().unwrap_or("?")
-            ));
+            return Err(SwapError::Refused {
+                index: i,
+                reason: reply.error().unwrap_or("?").to_string(),
+            });
         }
         let applied = times.time_of(reply.applied_tick)?;
         d.to_applied_us.push((applied as f64 - sent as f64) / 1e3);
@@ -257,7 +350,7 @@ fn cli_round_trips(
     env: &[(&'static str, String)],
     sets: &[Vec<f64>; 2],
     count: usize,
-) -> Result<Vec<f64>, String> {
+) -> Result<Vec<f64>, SwapError> {
     let mut out = Vec::with_capacity(count);
     for i in 0..count {
         let mut cmd = Command::new(exe);
@@ -271,14 +364,21 @@ fn cli_round_trips(
             .stdin(Stdio::null())
             .stderr(Stdio::piped())
             .output()
-            .map_err(|e| format!("cannot run {}: {e}", exe.display()))?;
+            .map_err(|source| SwapError::Spawn {
+                verb: "run",
+                exe: exe.to_path_buf(),
+                source,
+            })?;
         let dt = t0.elapsed();
         if !o.status.success() {
-            return Err(format!(
-                "CLI swap {i} failed: {}{}",
-                String::from_utf8_lossy(&o.stdout),
-                String::from_utf8_lossy(&o.stderr)
-            ));
+            return Err(SwapError::CliFailed {
+                index: i,
+                output: format!(
+                    "{}{}",
+                    String::from_utf8_lossy(&o.stdout),
+                    String::from_utf8_lossy(&o.stderr)
+                ),
+            });
         }
         out.push(dt.as_secs_f64() * 1e6);
     }
@@ -286,9 +386,9 @@ fn cli_round_trips(
 }
 
 /// Measure and print the swap latencies.
-pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), String> {
+pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
     if a.count == 0 {
-        return Err("--count must be at least 1".into());
+        return Err(SwapError::NoSwaps);
     }
     let sets = two_sets()?;
     let (own, target, env) = if a.attach {
@@ -306,7 +406,7 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), String> {
     // the request phase spans 10 ms either way (the figures do not depend on it).
     let period_ns = 10_000_000;
     let d = direct(&target, &sets, a.count, period_ns)?;
-    let exe = std::env::current_exe().map_err(|e| format!("current exe: {e}"))?;
+    let exe = std::env::current_exe().map_err(SwapError::CurrentExe)?;
     let cli = cli_round_trips(&exe, &target, &env, &sets, a.cli_count)?;
     drop(own);
 
