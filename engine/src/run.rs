@@ -11,15 +11,20 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// from `POISE_TEST_STALL_AT_TICK` at start ([`stall_from_env`]); nothing else uses it.
 pub static TEST_STALL_AT_TICK: AtomicU64 = AtomicU64::new(u64::MAX);
 
+/// `POISE_TEST_STALL_AT_TICK` holds something other than a tick number.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("POISE_TEST_STALL_AT_TICK={0}: not a tick number")]
+pub struct StallVarError(pub String);
+
 /// Read `POISE_TEST_STALL_AT_TICK` (a tick number) into [`TEST_STALL_AT_TICK`]; the value,
 /// or an error naming the variable.
-pub fn stall_from_env() -> Result<Option<u64>, String> {
+///
+/// # Errors
+/// [`StallVarError`] when the variable is set but not a tick number.
+pub fn stall_from_env() -> Result<Option<u64>, StallVarError> {
     match std::env::var("POISE_TEST_STALL_AT_TICK") {
         Ok(v) => {
-            let k: u64 = v
-                .trim()
-                .parse()
-                .map_err(|_| format!("POISE_TEST_STALL_AT_TICK={v}: not a tick number"))?;
+            let k: u64 = v.trim().parse().map_err(|_| StallVarError(v.clone()))?;
             TEST_STALL_AT_TICK.store(k, Ordering::Relaxed);
             Ok(Some(k))
         }

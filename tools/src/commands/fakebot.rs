@@ -94,17 +94,29 @@ enum Ctl {
     Quit,
 }
 
-fn parse_ctl(line: &str) -> Result<Ctl, String> {
+/// Why a line on the control input was ignored.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+enum CtlError {
+    #[error("`{line}`: {count:?} is not a count")]
+    NotACount { line: String, count: String },
+    #[error(
+        "unknown command `{0}` (drop|garbage|bitflip|truncate|oversize|badcrc|replay N, stall MS, close, reopen, upright, quit)"
+    )]
+    Unknown(String),
+}
+
+fn parse_ctl(line: &str) -> Result<Ctl, CtlError> {
     let word = line.split_whitespace().next().unwrap_or("");
-    let n = || -> Result<u32, String> {
+    let n = || -> Result<u32, CtlError> {
         match line.split_whitespace().nth(1) {
             None => Ok(1),
-            Some(v) => v
-                .parse()
-                .map_err(|_| format!("`{line}`: {v:?} is not a count")),
+            Some(v) => v.parse().map_err(|_| CtlError::NotACount {
+                line: line.to_string(),
+                count: v.to_string(),
+            }),
         }
     };
-    let fault = |f: Fault| -> Result<Ctl, String> { Ok(Ctl::Fault(f, n()?)) };
+    let fault = |f: Fault| -> Result<Ctl, CtlError> { Ok(Ctl::Fault(f, n()?)) };
     match word {
         "drop" => fault(Fault::Drop),
         "garbage" => fault(Fault::Garbage),
@@ -118,9 +130,7 @@ fn parse_ctl(line: &str) -> Result<Ctl, String> {
         "reopen" => Ok(Ctl::Reopen),
         "upright" => Ok(Ctl::Upright),
         "quit" => Ok(Ctl::Quit),
-        other => Err(format!(
-            "unknown command `{other}` (drop|garbage|bitflip|truncate|oversize|badcrc|replay N, stall MS, close, reopen, upright, quit)"
-        )),
+        other => Err(CtlError::Unknown(other.to_string())),
     }
 }
 
@@ -519,9 +529,9 @@ mod tests {
         assert!(
             matches!(parse_ctl("stall 200"), Ok(Ctl::Stall(d)) if d == Duration::from_millis(200))
         );
-        let e = parse_ctl("drop x").err().unwrap();
+        let e = parse_ctl("drop x").err().unwrap().to_string();
         assert!(e.contains("\"x\""), "{e}");
-        let e = parse_ctl("explode").err().unwrap();
+        let e = parse_ctl("explode").err().unwrap().to_string();
         assert!(e.contains("explode"), "{e}");
     }
 }
