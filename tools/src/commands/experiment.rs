@@ -435,3 +435,36 @@ pub fn run(t: &Target, json_out: bool, a: ExperimentArgs) -> Result<(), CliError
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        a: ExperimentArgs,
+    }
+
+    fn refusal(flags: &[&str]) -> String {
+        let mut argv = vec!["poise", "--controller", "lqr"];
+        argv.extend_from_slice(flags);
+        lockstep_config(&Cli::parse_from(argv).a)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn a_refused_value_is_named_by_its_flag() {
+        assert_eq!(
+            refusal(&["--noise-deg=-1"]),
+            "--noise-deg = -1: must be a number in [0, 45]"
+        );
+        assert_eq!(
+            refusal(&["--excite-v=11"]),
+            "--excite-v = 11: must be a number in [0, 10]"
+        );
+        assert!(refusal(&["--pitch-offset-deg=60"]).starts_with("--pitch-offset-deg = 60:"));
+    }
+}
