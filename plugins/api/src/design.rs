@@ -25,17 +25,69 @@ pub struct DesignRequest {
     pub params: Params,
 }
 
-fn rows(v: &Value, what: &str) -> Result<Vec<Vec<f64>>, String> {
-    let arr = v
-        .as_array()
-        .ok_or_else(|| format!("design request: model.{what} must be an array of rows"))?;
+/// What is wrong with a design request; each names the field or parameter.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DesignRequestError {
+    /// The text does not parse (the parser's message).
+    #[error("design request is not JSON: {0}")]
+    NotJson(String),
+    /// A required field is absent (`"model"`, `model.a`, `model.b`).
+    #[error("design request: no {0}")]
+    Missing(&'static str),
+    /// `model.a` or `model.b` is not an array of rows.
+    #[error("design request: model.{0} must be an array of rows")]
+    NotRows(&'static str),
+    /// A row is not an array.
+    #[error("design request: model.{matrix}[{row}] must be an array")]
+    NotARow {
+        /// `a` or `b`.
+        matrix: &'static str,
+        /// The row.
+        row: usize,
+    },
+    /// An entry is not a finite number (the entry as JSON).
+    #[error("design request: model.{matrix}[{row}] has a non-finite or non-numeric entry {entry}")]
+    BadEntry {
+        /// `a` or `b`.
+        matrix: &'static str,
+        /// The row.
+        row: usize,
+        /// The entry, as JSON.
+        entry: String,
+    },
+    /// `dt_s` is not positive.
+    #[error("design request: dt_s = {0} must be positive")]
+    Period(f64),
+    /// `"params"` is not an object.
+    #[error("design request: \"params\" must be an object")]
+    ParamsNotAnObject,
+    /// A parameter's value is an array or object (as JSON).
+    #[error("design request: parameter `{key}` = {value} is not a scalar")]
+    NotAScalar {
+        /// The parameter.
+        key: String,
+        /// Its value, as JSON.
+        value: String,
+    },
+}
+
+fn rows(v: &Value, matrix: &'static str) -> Result<Vec<Vec<f64>>, DesignRequestError> {
+    let arr = v.as_array().ok_or(DesignRequestError::NotRows(matrix))?;
     arr.iter()
         .enumerate()
-        .map(|(i, r)| {
+        .map(|(row, r)| {
             r.as_array()
-                .ok_or_else(|| format!("design request: model.{what}[{i}] must be an array"))?
+                .ok_or(DesignRequestError::NotARow { matrix, row })?
                 .iter()
-                .map(|e| e.as_f64().filter(|x| x.is_finite()).ok_or_else(|| format!("design request: model.{what}[{i}] has a non-finite or non-numeric entry {e}")))
+                .map(|e| {
+                    e.as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
+                        DesignRequestError::BadEntry {
+                            matrix,
+                            row,
+                            entry: e.to_string(),
+                        }
+                    })
+                })
                 .collect()
         })
         .collect()
@@ -45,31 +97,36 @@ impl DesignRequest {
     /// Parse the JSON request described in the module docs.
     ///
     /// # Errors
-    /// A message naming what is missing or malformed (`model.a`, `dt_s`, a parameter).
-    pub fn parse(text: &str) -> Result<DesignRequest, String> {
+    /// A [`DesignRequestError`] naming what is missing or malformed (`model.a`, `dt_s`, a
+    /// parameter).
+    pub fn parse(text: &str) -> Result<DesignRequest, DesignRequestError> {
         let v: Value =
-            serde_json::from_str(text).map_err(|e| format!("design request is not JSON: {e}"))?;
-        let model = v.get("model").ok_or("design request: no \"model\"")?;
-        let a = rows(model.get("a").ok_or("design request: no model.a")?, "a")?;
-        let b = rows(model.get("b").ok_or("design request: no model.b")?, "b")?;
+            serde_json::from_str(text).map_err(|e| DesignRequestError::NotJson(e.to_string()))?;
+        let model = v
+            .get("model")
+            .ok_or(DesignRequestError::Missing("\"model\""))?;
+        let field = |name: &'static str, missing: &'static str| {
+            model.get(name).ok_or(DesignRequestError::Missing(missing))
+        };
+        let a = rows(field("a", "model.a")?, "a")?;
+        let b = rows(field("b", "model.b")?, "b")?;
         let dt_s = v.get("dt_s").and_then(Value::as_f64).unwrap_or(0.01);
         if !(dt_s.is_finite() && dt_s > 0.0) {
-            return Err(format!("design request: dt_s = {dt_s} must be positive"));
+            return Err(DesignRequestError::Period(dt_s));
         }
         let mut pairs = Vec::new();
         if let Some(p) = v.get("params") {
-            let obj = p
-                .as_object()
-                .ok_or("design request: \"params\" must be an object")?;
+            let obj = p.as_object().ok_or(DesignRequestError::ParamsNotAnObject)?;
             for (k, val) in obj {
                 let s = match val {
                     Value::String(s) => s.clone(),
                     Value::Number(n) => n.to_string(),
                     Value::Bool(b) => b.to_string(),
                     other => {
-                        return Err(format!(
-                            "design request: parameter `{k}` = {other} is not a scalar"
-                        ));
+                        return Err(DesignRequestError::NotAScalar {
+                            key: k.clone(),
+                            value: other.to_string(),
+                        });
                     }
                 };
                 pairs.push((k.clone(), s));
@@ -124,7 +181,7 @@ macro_rules! state_feedback_plugin {
         pub const DESIGN_KEYS: &[&str] = &[$($key),*];
 
         impl $crate::Controller for Plugin {
-            fn create(params: &$crate::Params) -> Result<Self, String> {
+            fn create(params: &$crate::Params) -> Result<Self, $crate::BoxError> {
                 let law = $crate::Params::from_pairs(params.iter().filter(|(k, _)| !DESIGN_KEYS.contains(k)));
                 <$crate::StateFeedback as $crate::Controller>::create(&law).map(Plugin)
             }
@@ -179,7 +236,7 @@ mod tests {
                 "not a scalar",
             ),
         ] {
-            let e = DesignRequest::parse(text).unwrap_err();
+            let e = DesignRequest::parse(text).unwrap_err().to_string();
             assert!(e.contains(why), "{text}: {e}");
         }
     }

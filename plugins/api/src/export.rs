@@ -11,11 +11,19 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use crate::abi::*;
 use crate::params::Params;
 
+/// The error of a plugin's `create` or `design`: any error (a [`crate::ParamError`], a
+/// design library's error, or a `String`), so a plugin can use `?` on all of them. It
+/// crosses the C boundary as its message.
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
 /// A controller a Rust plugin exports. `reset` and `step` run on the real-time thread:
 /// no allocation, no locks, no I/O.
 pub trait Controller: Sized + Send + 'static {
     /// Build an instance from the create parameters (off the real-time thread).
-    fn create(params: &Params) -> Result<Self, String>;
+    ///
+    /// # Errors
+    /// Any error naming the parameter at fault; the host reports its message.
+    fn create(params: &Params) -> Result<Self, BoxError>;
 
     /// Bumpless start from the current state and reference.
     fn reset(&mut self, x: &[f64; 4], r_rad: f64);
@@ -34,9 +42,12 @@ pub trait Controller: Sized + Send + 'static {
     const HAS_DESIGN: bool = false;
 
     /// Offline design: a JSON request (model or recorded data) to a JSON reply (gains).
-    fn design(request: &str) -> Result<String, String> {
+    ///
+    /// # Errors
+    /// Any error naming what the request lacks; the host reports its message.
+    fn design(request: &str) -> Result<String, BoxError> {
         let _ = request;
-        Err("this controller has no offline design".to_owned())
+        Err("this controller has no offline design".into())
     }
 }
 
@@ -102,7 +113,8 @@ pub unsafe extern "C" fn create<T: Controller>(
                 .map_err(|e| format!("parameters are not UTF-8: {e}"))?
         };
         let params = Params::parse(text).map_err(|e| e.to_string())?;
-        let ctrl = T::create(&params)?;
+        // The C side takes the message only.
+        let ctrl = T::create(&params).map_err(|e| e.to_string())?;
         Ok(Box::new(Slot { ctrl, dead: false }))
     }));
     let msg = match built {
@@ -211,7 +223,7 @@ pub unsafe fn design_with(
     request: *const c_char,
     out: *mut c_char,
     out_len: usize,
-    design: impl FnOnce(&str) -> Result<String, String>,
+    design: impl FnOnce(&str) -> Result<String, BoxError>,
 ) -> i32 {
     if request.is_null() || (out.is_null() && out_len > 0) {
         return POISE_E_NULL;
@@ -221,7 +233,7 @@ pub unsafe fn design_with(
         let request = unsafe { CStr::from_ptr(request) }
             .to_str()
             .map_err(|e| format!("request is not UTF-8: {e}"))?;
-        design(request)
+        design(request).map_err(|e| e.to_string())
     }));
     let (code, msg) = match result {
         Ok(Ok(reply)) => {
@@ -266,7 +278,10 @@ pub unsafe extern "C" fn design<T: Controller>(
 /// [`export_controller!`](crate::export_controller)).
 pub trait DesignFunction {
     /// The design: a JSON request to a JSON reply, or a message.
-    fn design(request: &str) -> Result<String, String>;
+    ///
+    /// # Errors
+    /// Any error naming what the request lacks; the host reports its message.
+    fn design(request: &str) -> Result<String, BoxError>;
 }
 
 /// `design` for a [`DesignFunction`].
@@ -300,7 +315,7 @@ pub const fn nul_terminated<const N: usize>(s: &str) -> [u8; N] {
 ///
 /// ```text
 /// poise_plugin::export_controller!(StateFeedback, "lqr", "LQR state feedback", SCHEMA);
-/// // or with a free design function `fn(&str) -> Result<String, String>`:
+/// // or with a free design function `fn(&str) -> Result<String, E>`, `E: Into<BoxError>`:
 /// poise_plugin::export_controller!(StateFeedback, "lqr", "…", SCHEMA, design = lqr_design);
 /// ```
 /// `name`, `description` and `schema` are `&'static str` constant expressions. Without
@@ -329,8 +344,8 @@ macro_rules! export_controller {
             // the expansion holds no `unsafe` block (plugin crates forbid `unsafe_code`).
             struct __PoiseDesign;
             impl $crate::__export::DesignFunction for __PoiseDesign {
-                fn design(request: &str) -> ::std::result::Result<::std::string::String, ::std::string::String> {
-                    ($design)(request)
+                fn design(request: &str) -> ::std::result::Result<::std::string::String, $crate::BoxError> {
+                    ($design)(request).map_err(::std::convert::Into::into)
                 }
             }
             Some($crate::__export::design_by::<__PoiseDesign> as $crate::abi::DesignFn)

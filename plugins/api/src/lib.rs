@@ -15,7 +15,7 @@
 //! from its plugin directory. The gains belong to the daemon and come with every `step`.
 //!
 //! ```
-//! use poise_plugin::{Controller, Gains, Params, StepInput};
+//! use poise_plugin::{BoxError, Controller, Gains, Params, StepInput};
 //!
 //! /// u = −K·(x − x_ref), limited to ±`limit_v`.
 //! struct Clamped {
@@ -23,9 +23,9 @@
 //! }
 //!
 //! impl Controller for Clamped {
-//!     fn create(params: &Params) -> Result<Self, String> {
-//!         params.check_known(&["limit_v"]).map_err(|e| e.to_string())?;
-//!         let limit_v = params.f64_or("limit_v", 6.0).map_err(|e| e.to_string())?;
+//!     fn create(params: &Params) -> Result<Self, BoxError> {
+//!         params.check_known(&["limit_v"])?;
+//!         let limit_v = params.f64_or("limit_v", 6.0)?;
 //!         Ok(Clamped { limit_v })
 //!     }
 //!
@@ -56,7 +56,7 @@
 //! let gains = Gains::new(1, &[-0.25, -5.25, -0.16, -0.5])?;
 //! let input = StepInput { tick: 0, dt_s: 0.01, x: [0.0, 1.0, 0.0, 0.0], r_rad: 0.0 };
 //! assert_eq!(c.step(&input, &gains), 3.0);
-//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! # Ok::<(), BoxError>(())
 //! ```
 //!
 //! A host loads such a library with [`resolve_plugin`] and [`Plugin::load`], then
@@ -75,8 +75,8 @@ pub mod testing;
 pub use abi::{
     GainSetError, Gains, PoiseGains, PoiseStepInput, PoiseStepOutput, StepInput, StepOutput,
 };
-pub use design::{DesignRequest, design_reply};
-pub use export::Controller;
+pub use design::{DesignRequest, DesignRequestError, design_reply};
+pub use export::{BoxError, Controller};
 pub use host::{
     Instance, Plugin, PluginError, StepFault, available_plugins, plugin_file_name, resolve_plugin,
 };

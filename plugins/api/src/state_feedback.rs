@@ -6,7 +6,7 @@
 //! with the friction compensation b, c from the create parameters.
 
 use crate::abi::{Gains, StepInput};
-use crate::export::Controller;
+use crate::export::{BoxError, Controller};
 use crate::params::{ParamError, Params};
 
 /// Motor viscous friction / back-EMF slope b [V/(rad/s)] (DESIGN.md).
@@ -157,8 +157,8 @@ fn non_negative(p: &Params, key: &str, default: f64) -> Result<f64, ParamError> 
 }
 
 impl Controller for StateFeedback {
-    fn create(params: &Params) -> Result<Self, String> {
-        Self::from_params(params).map_err(|e| e.to_string())
+    fn create(params: &Params) -> Result<Self, BoxError> {
+        Ok(Self::from_params(params)?)
     }
 
     fn reset(&mut self, _x: &[f64; 4], _r_rad: f64) {}

@@ -17,7 +17,7 @@ use poise_control::design::{DdMethod, dd_design};
 use poise_control::metrics::Window;
 use poise_control::poles::{PoleSpec, to_discrete};
 use poise_control::{BalboaParams, DataSet, Prefilter, StateSpace, c2d, read_log};
-use poise_plugin::DesignRequest;
+use poise_plugin::{BoxError, DesignRequest};
 use serde_json::json;
 use std::path::Path;
 
@@ -35,21 +35,17 @@ poise_plugin::state_feedback_plugin!(
     design = design_dd,
 );
 
-fn err(e: impl std::fmt::Display) -> String {
-    e.to_string()
-}
-
 /// `design` entry.
 ///
 /// # Errors
 /// A message for a malformed request, an unknown or invalid parameter, a recording that
 /// cannot be read, or a design the data do not support.
-pub fn design_dd(request: &str) -> Result<String, String> {
+pub fn design_dd(request: &str) -> Result<String, BoxError> {
     let req = DesignRequest::parse(request)?;
     let p = req.design_params();
-    p.check_known(DESIGN_KEYS).map_err(err)?;
-    let sys = StateSpace::from_rows(&req.a, &req.b).map_err(err)?;
-    let model_d = c2d(&sys, req.dt_s).map_err(err)?;
+    p.check_known(DESIGN_KEYS)?;
+    let sys = StateSpace::from_rows(&req.a, &req.b)?;
+    let model_d = c2d(&sys, req.dt_s)?;
     if let Some(g) = p.get("gains").filter(|g| !g.is_empty()) {
         let k: Vec<f64> = g
             .split(',')
@@ -59,9 +55,8 @@ pub fn design_dd(request: &str) -> Result<String, String> {
                     .map_err(|_| format!("gains: `{v}` is not a number"))
             })
             .collect::<Result<_, _>>()?;
-        let poles = model_d
-            .closed_loop_poles(&nalgebra::DMatrix::from_row_slice(1, k.len(), &k))
-            .map_err(err)?;
+        let poles =
+            model_d.closed_loop_poles(&nalgebra::DMatrix::from_row_slice(1, k.len(), &k))?;
         let poles: Vec<[f64; 2]> = poles.iter().map(|p| [p.re, p.im]).collect();
         return Ok(
             json!({"k": k, "poles": poles, "discrete": true, "note": "gains given"}).to_string(),
@@ -71,13 +66,13 @@ pub fn design_dd(request: &str) -> Result<String, String> {
         .get("data")
         .filter(|d| !d.is_empty())
         .ok_or("dd: parameter `data` (a recording) is required")?;
-    let method: DdMethod = p.get("method").unwrap_or("place").parse().map_err(err)?;
-    let spec: PoleSpec = p.get("poles").unwrap_or("itae:1").parse().map_err(err)?;
-    let poles_d = to_discrete(&spec.resolve(sys.n_states()).map_err(err)?, req.dt_s);
-    let log = read_log(Path::new(path)).map_err(err)?;
+    let method: DdMethod = p.get("method").unwrap_or("place").parse()?;
+    let spec: PoleSpec = p.get("poles").unwrap_or("itae:1").parse()?;
+    let poles_d = to_discrete(&spec.resolve(sys.n_states())?, req.dt_s);
+    let log = read_log(Path::new(path))?;
     let t = log.t_s();
     let range = match p.get("window").filter(|w| !w.is_empty()) {
-        Some(w) => w.parse::<Window>().map_err(err)?.range(&t),
+        Some(w) => w.parse::<Window>()?.range(&t),
         None => 0..t.len(),
     };
     let params = BalboaParams::default();
@@ -86,15 +81,15 @@ pub fn design_dd(request: &str) -> Result<String, String> {
         "coulomb" | "auto" => Prefilter::coulomb_on_input(&params),
         "none" => Prefilter::None,
         other => {
-            return Err(format!(
-                "prefilter `{other}`: expected motor, coulomb, none or auto"
-            ));
+            return Err(
+                format!("prefilter `{other}`: expected motor, coulomb, none or auto").into(),
+            );
         }
     };
     let data = DataSet::from_trajectory(&log.x[range.clone()], &log.u_v[range.clone()])
         .and_then(|d| d.with_prefilter(prefilter))
         .map_err(|e| format!("{path} window {range:?}: {e}"))?;
-    let r = dd_design(&data, method, &poles_d, &model_d).map_err(err)?;
+    let r = dd_design(&data, method, &poles_d, &model_d)?;
     let k: Vec<f64> = r.k.iter().copied().collect();
     let poles: Vec<[f64; 2]> = r.poles_model.iter().map(|p| [p.re, p.im]).collect();
     Ok(json!({

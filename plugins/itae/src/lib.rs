@@ -7,7 +7,7 @@
 
 use poise_control::design::{Method, Spec, design_flat};
 use poise_control::poles::PoleTable;
-use poise_plugin::{DesignRequest, design_reply};
+use poise_plugin::{BoxError, DesignRequest, design_reply};
 
 poise_plugin::state_feedback_plugin!(
     name = "itae",
@@ -25,12 +25,12 @@ poise_plugin::state_feedback_plugin!(
 /// # Errors
 /// A message for a malformed request, an unknown or invalid parameter, or a design that
 /// fails (see [`poise_control::ControlError`]).
-pub fn design_itae(request: &str) -> Result<String, String> {
+pub fn design_itae(request: &str) -> Result<String, BoxError> {
     let req = DesignRequest::parse(request)?;
     let p = req.design_params();
-    p.check_known(DESIGN_KEYS).map_err(|e| e.to_string())?;
-    let ts_s = p.f64_or("ts", 1.0).map_err(|e| e.to_string())?;
-    let discrete = p.bool_or("discrete", false).map_err(|e| e.to_string())?;
+    p.check_known(DESIGN_KEYS)?;
+    let ts_s = p.f64_or("ts", 1.0)?;
+    let discrete = p.bool_or("discrete", false)?;
     let spec = Spec {
         method: Method::Poles {
             table: PoleTable::Itae,
@@ -39,7 +39,7 @@ pub fn design_itae(request: &str) -> Result<String, String> {
         discrete,
         dt_s: req.dt_s,
     };
-    let (k, poles) = design_flat(&req.a, &req.b, &spec).map_err(|e| e.to_string())?;
+    let (k, poles) = design_flat(&req.a, &req.b, &spec)?;
     Ok(design_reply(
         &k,
         &poles,

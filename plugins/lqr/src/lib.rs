@@ -6,7 +6,7 @@
 #![deny(missing_docs)]
 
 use poise_control::design::{Method, Spec, design_flat};
-use poise_plugin::{DesignRequest, design_reply};
+use poise_plugin::{BoxError, DesignRequest, design_reply};
 
 poise_plugin::state_feedback_plugin!(
     name = "lqr",
@@ -23,18 +23,18 @@ poise_plugin::state_feedback_plugin!(
 /// # Errors
 /// A message for a malformed request, an unknown or invalid parameter, or a design that
 /// fails (see [`poise_control::ControlError`]).
-pub fn design_lqr(request: &str) -> Result<String, String> {
+pub fn design_lqr(request: &str) -> Result<String, BoxError> {
     let req = DesignRequest::parse(request)?;
     let p = req.design_params();
-    p.check_known(DESIGN_KEYS).map_err(|e| e.to_string())?;
-    let cost_factor = p.f64_or("cost_factor", 4.0).map_err(|e| e.to_string())?;
-    let discrete = p.bool_or("discrete", false).map_err(|e| e.to_string())?;
+    p.check_known(DESIGN_KEYS)?;
+    let cost_factor = p.f64_or("cost_factor", 4.0)?;
+    let discrete = p.bool_or("discrete", false)?;
     let spec = Spec {
         method: Method::Lqr { cost_factor },
         discrete,
         dt_s: req.dt_s,
     };
-    let (k, poles) = design_flat(&req.a, &req.b, &spec).map_err(|e| e.to_string())?;
+    let (k, poles) = design_flat(&req.a, &req.b, &spec)?;
     Ok(design_reply(
         &k,
         &poles,

@@ -12,7 +12,7 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
-use poise_plugin::{Controller, Gains, Params, StateFeedback, StepInput};
+use poise_plugin::{BoxError, Controller, Gains, Params, StateFeedback, StepInput};
 
 const SCHEMA: &str = r#"[
  {"name":"panic_in","type":"string","default":"none","unit":"","description":"entry point that panics: none, create, reset, step, destroy"},
@@ -40,26 +40,21 @@ pub struct Testkit {
 }
 
 impl Controller for Testkit {
-    fn create(params: &Params) -> Result<Self, String> {
-        let panic_in = match params
-            .choice_or(
-                "panic_in",
-                &["none", "create", "reset", "step", "destroy"],
-                "none",
-            )
-            .map_err(|e| e.to_string())?
-        {
+    fn create(params: &Params) -> Result<Self, BoxError> {
+        let panic_in = match params.choice_or(
+            "panic_in",
+            &["none", "create", "reset", "step", "destroy"],
+            "none",
+        )? {
             "create" => panic!("testkit: asked to panic in create"),
             "reset" => PanicIn::Reset,
             "step" => PanicIn::Step,
             "destroy" => PanicIn::Destroy,
             _ => PanicIn::None,
         };
-        let panic_at_tick = params
-            .u64_or("panic_at_tick", 0)
-            .map_err(|e| e.to_string())?;
+        let panic_at_tick = params.u64_or("panic_at_tick", 0)?;
         let rest = Params::from_pairs(params.iter().filter(|(k, _)| !k.starts_with("panic_")));
-        let law = StateFeedback::from_params(&rest).map_err(|e| e.to_string())?;
+        let law = StateFeedback::from_params(&rest)?;
         Ok(Self {
             law,
             panic_in,
@@ -86,9 +81,9 @@ impl Controller for Testkit {
 
     const HAS_DESIGN: bool = true;
 
-    fn design(request: &str) -> Result<String, String> {
+    fn design(request: &str) -> Result<String, BoxError> {
         match request {
-            "fail" => Err("testkit: cannot design from `fail`".to_owned()),
+            "fail" => Err("testkit: cannot design from `fail`".into()),
             "panic" => panic!("testkit: asked to panic in design"),
             _ => Ok(format!("{{\"echo\":\"{request}\"}}")),
         }
