@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::{Mutex, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use crate::host::plugin_file_name;
 
@@ -21,6 +21,58 @@ pub const C_TEST_PLUGINS: [&str; 7] = [
 
 /// The fixed gain the `fixed_gain` C plugin applies: `u = −K·(x − [r,0,0,0])`.
 pub const FIXED_GAIN_K: [f64; 4] = [-1.0, -20.0, -0.5, -1.5];
+
+/// Why a test plugin could not be built; each names the program, file or package.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum BuildPluginError {
+    /// The source path has no file stem to name the library by.
+    #[error("{}: no usable file stem", .0.display())]
+    NoStem(PathBuf),
+    /// The compiler or cargo could not be started.
+    #[error("cannot run `{program}`: {source}")]
+    CannotRun {
+        /// `$CC` or `$CARGO`.
+        program: String,
+        /// What the OS said (shared: results are cached per package).
+        source: Arc<std::io::Error>,
+    },
+    /// The C compiler refused the source.
+    #[error("`{cc}` failed on {}: {stderr}", src.display())]
+    Compile {
+        /// The compiler.
+        cc: String,
+        /// The source.
+        src: PathBuf,
+        /// Its diagnostics.
+        stderr: String,
+    },
+    /// The running test is not under `target/<profile>/`.
+    #[error("{}: {what}", dir.display())]
+    Layout {
+        /// The directory.
+        dir: PathBuf,
+        /// `no target dir above it` or `no profile name`.
+        what: &'static str,
+    },
+    /// `cargo build -p` failed.
+    #[error("`cargo build -p {package} --profile {profile}` failed: {stderr}")]
+    Cargo {
+        /// The package.
+        package: String,
+        /// The profile.
+        profile: String,
+        /// Cargo's diagnostics.
+        stderr: String,
+    },
+    /// The build succeeded but the library is not where it should be.
+    #[error("built {package} but {} is missing", path.display())]
+    Missing {
+        /// The package.
+        package: String,
+        /// Where the library should be.
+        path: PathBuf,
+    },
+}
 
 /// Directory holding `poise_plugin.h`.
 pub fn include_dir() -> PathBuf {
@@ -39,13 +91,16 @@ pub fn c_test_plugin_source(name: &str) -> PathBuf {
 /// `resolve_plugin(out_dir, stem)` finds it.
 ///
 /// # Errors
-/// A message with the compiler's output when it fails or cannot be run.
-pub fn build_c_plugin(src: impl AsRef<Path>, out_dir: impl AsRef<Path>) -> Result<PathBuf, String> {
+/// A [`BuildPluginError`] with the compiler's output when it fails or cannot be run.
+pub fn build_c_plugin(
+    src: impl AsRef<Path>,
+    out_dir: impl AsRef<Path>,
+) -> Result<PathBuf, BuildPluginError> {
     let src = src.as_ref();
     let stem = src
         .file_stem()
         .and_then(|s| s.to_str())
-        .ok_or_else(|| format!("{}: no usable file stem", src.display()))?;
+        .ok_or_else(|| BuildPluginError::NoStem(src.to_path_buf()))?;
     let out = out_dir.as_ref().join(plugin_file_name(stem));
     let cc = std::env::var("CC").unwrap_or_else(|_| "cc".to_owned());
     let output = Command::new(&cc)
@@ -58,13 +113,16 @@ pub fn build_c_plugin(src: impl AsRef<Path>, out_dir: impl AsRef<Path>) -> Resul
         .arg(&out)
         .arg(src)
         .output()
-        .map_err(|e| format!("cannot run `{cc}`: {e}"))?;
+        .map_err(|e| BuildPluginError::CannotRun {
+            program: cc.clone(),
+            source: Arc::new(e),
+        })?;
     if !output.status.success() {
-        return Err(format!(
-            "`{cc}` failed on {}: {}",
-            src.display(),
-            String::from_utf8_lossy(&output.stderr)
-        ));
+        return Err(BuildPluginError::Compile {
+            cc,
+            src: src.to_path_buf(),
+            stderr: String::from_utf8_lossy(&output.stderr).into_owned(),
+        });
     }
     Ok(out)
 }
@@ -85,9 +143,9 @@ pub fn target_profile_dir() -> PathBuf {
 /// is never missing or stale. Once per package and process.
 ///
 /// # Errors
-/// A message when `cargo build` fails or the library is not where it should be.
-pub fn workspace_cdylib(package: &str) -> Result<PathBuf, String> {
-    type Built = (String, Result<PathBuf, String>);
+/// A [`BuildPluginError`] when `cargo build` fails or the library is not where it should be.
+pub fn workspace_cdylib(package: &str) -> Result<PathBuf, BuildPluginError> {
+    type Built = (String, Result<PathBuf, BuildPluginError>);
     static BUILT: OnceLock<Mutex<Vec<Built>>> = OnceLock::new();
     let mut built = BUILT
         .get_or_init(|| Mutex::new(Vec::new()))
@@ -101,15 +159,19 @@ pub fn workspace_cdylib(package: &str) -> Result<PathBuf, String> {
     r
 }
 
-fn build_workspace_cdylib(package: &str) -> Result<PathBuf, String> {
+fn build_workspace_cdylib(package: &str) -> Result<PathBuf, BuildPluginError> {
     let profile_dir = target_profile_dir();
+    let layout = |what| BuildPluginError::Layout {
+        dir: profile_dir.clone(),
+        what,
+    };
     let target_dir = profile_dir
         .parent()
-        .ok_or_else(|| format!("{}: no target dir above it", profile_dir.display()))?;
+        .ok_or_else(|| layout("no target dir above it"))?;
     let profile = match profile_dir.file_name().and_then(|n| n.to_str()) {
         Some("debug") => "dev",
         Some(other) => other,
-        None => return Err(format!("{}: no profile name", profile_dir.display())),
+        None => return Err(layout("no profile name")),
     };
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../Cargo.toml");
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
@@ -120,12 +182,16 @@ fn build_workspace_cdylib(package: &str) -> Result<PathBuf, String> {
         .arg("--target-dir")
         .arg(target_dir)
         .output()
-        .map_err(|e| format!("cannot run `{cargo}`: {e}"))?;
+        .map_err(|e| BuildPluginError::CannotRun {
+            program: cargo.clone(),
+            source: Arc::new(e),
+        })?;
     if !output.status.success() {
-        return Err(format!(
-            "`cargo build -p {package} --profile {profile}` failed: {}",
-            String::from_utf8_lossy(&output.stderr)
-        ));
+        return Err(BuildPluginError::Cargo {
+            package: package.to_owned(),
+            profile: profile.to_owned(),
+            stderr: String::from_utf8_lossy(&output.stderr).into_owned(),
+        });
     }
     let stem = package.strip_prefix("poise-plugin-").unwrap_or(package);
     let file = if package.starts_with("poise-plugin-") {
@@ -142,7 +208,10 @@ fn build_workspace_cdylib(package: &str) -> Result<PathBuf, String> {
     if path.is_file() {
         Ok(path)
     } else {
-        Err(format!("built {package} but {} is missing", path.display()))
+        Err(BuildPluginError::Missing {
+            package: package.to_owned(),
+            path,
+        })
     }
 }
 
@@ -150,6 +219,6 @@ fn build_workspace_cdylib(package: &str) -> Result<PathBuf, String> {
 ///
 /// # Errors
 /// As [`workspace_cdylib`].
-pub fn testkit_plugin() -> Result<PathBuf, String> {
+pub fn testkit_plugin() -> Result<PathBuf, BuildPluginError> {
     workspace_cdylib("poise-plugin-testkit")
 }
