@@ -76,6 +76,14 @@ pub enum CliError {
     /// Writing the output failed.
     #[error("{0}")]
     Io(#[from] std::io::Error),
+    /// An I/O operation on a named file or program failed.
+    #[error("{what}: {source}")]
+    IoAt {
+        /// The file or program, and what was being done with it.
+        what: String,
+        /// What the OS said.
+        source: std::io::Error,
+    },
     /// The daemon refused, and the refusal has already been printed as JSON on stdout.
     #[error("{0}")]
     Printed(String),
@@ -85,6 +93,14 @@ pub enum CliError {
 }
 
 impl CliError {
+    /// An I/O error on `what` (a file or program, and what was being done with it).
+    pub fn io_at(what: impl std::fmt::Display, source: std::io::Error) -> Self {
+        CliError::IoAt {
+            what: what.to_string(),
+            source,
+        }
+    }
+
     /// True when the failure has already been printed (as JSON on stdout).
     pub fn is_printed(&self) -> bool {
         matches!(self, CliError::Printed(_))

@@ -271,7 +271,7 @@ pub fn write_recording(
 ) -> Result<(), CliError> {
     use std::io::Write;
     let file = std::fs::File::create(path)
-        .map_err(|e| format!("--out {}: cannot create: {e}", path.display()))?;
+        .map_err(|e| CliError::io_at(format_args!("--out {}: cannot create", path.display()), e))?;
     let mut w = std::io::BufWriter::new(file);
     let mut k4 = [f64::NAN; 4];
     for (d, v) in k4.iter_mut().zip(k) {
@@ -299,8 +299,7 @@ pub fn write_recording(
             csvrec::write_row(&mut w, s, &k4)?;
         }
     }
-    w.flush()
-        .map_err(|e| format!("{}: {e}", path.display()).into())
+    w.flush().map_err(|e| CliError::io_at(path.display(), e))
 }
 
 /// Run against the daemon of `t`: switch the controller, start the scenario, record.

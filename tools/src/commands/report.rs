@@ -34,7 +34,8 @@ enum Kind {
 }
 
 fn kind_of(path: &Path) -> Result<Kind, CliError> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    let bytes = std::fs::read(path)
+        .map_err(|e| CliError::io_at(format_args!("{}: cannot read", path.display()), e))?;
     let text_start = String::from_utf8_lossy(&bytes[..bytes.len().min(64)]).to_string();
     if text_start.trim_start().starts_with('{') {
         let v: Value = serde_json::from_slice(&bytes)

@@ -117,7 +117,7 @@ pub fn run(
     // is not disturbed), from a config file that sets only what differs from the default.
     let pid = std::process::id();
     let root = std::env::temp_dir().join(format!("poise-bench-{pid}"));
-    std::fs::create_dir_all(&root).map_err(|e| format!("{}: {e}", root.display()))?;
+    std::fs::create_dir_all(&root).map_err(|e| crate::error::CliError::io_at(root.display(), e))?;
     cfg.instance = format!("bench-{pid}");
     cfg.ipc.prefix = format!("pb{pid}_");
     cfg.ipc.root = root.join("iox2").display().to_string();
@@ -126,7 +126,8 @@ pub fn run(
         "instance = {:?}\n[loop]\nrate_hz = {rate:?}\nstatus_line = false\n[ipc]\nprefix = {:?}\nroot = {:?}\n",
         cfg.instance, cfg.ipc.prefix, cfg.ipc.root
     );
-    std::fs::write(&cfg_path, text).map_err(|e| format!("{}: {e}", cfg_path.display()))?;
+    std::fs::write(&cfg_path, text)
+        .map_err(|e| crate::error::CliError::io_at(cfg_path.display(), e))?;
     let out = Command::new(super::record::poised_path()?)
         .arg("--config")
         .arg(&cfg_path)
@@ -134,7 +135,7 @@ pub fn run(
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .output()
-        .map_err(|e| format!("poised: {e}"));
+        .map_err(|e| crate::error::CliError::io_at("poised", e));
     let _ = cfg.ipc.ipc_config(&cfg.instance).remove_private_shm();
     let _ = std::fs::remove_dir_all(&root);
     let out = out?;
@@ -161,7 +162,7 @@ pub fn run(
         Some(child) => {
             let out = child
                 .wait_with_output()
-                .map_err(|e| format!("cyclictest: {e}"))?;
+                .map_err(|e| crate::error::CliError::io_at("cyclictest", e))?;
             parse_cyclictest(&String::from_utf8_lossy(&out.stdout))
         }
         None => None,
