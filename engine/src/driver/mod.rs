@@ -12,6 +12,9 @@ pub enum DriverError {
     /// `[sim]` describes no plant poise-control can simulate.
     #[error("[sim]: {0}")]
     Sim(#[source] poise_control::ControlError),
+    /// `[driver]` describes no estimator (a constant out of range).
+    #[error("driver: {0}")]
+    Estimator(#[source] poise_control::EstimatorError),
     /// The serial link's reader thread could not be started.
     #[error("cannot start the serial reader thread: {0}")]
     ReaderThread(#[source] std::io::Error),

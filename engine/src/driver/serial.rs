@@ -112,20 +112,36 @@ pub(crate) struct PortSpec {
     pub(crate) baud: u32,
 }
 
+/// Why the reader could not open the robot's port (it logs it once and retries).
+#[derive(Debug, thiserror::Error)]
+enum PortError {
+    #[error("no driver.path and no driver.vid/pid")]
+    Unnamed,
+    #[error("{0}")]
+    List(#[source] serialport::Error),
+    #[error("no USB serial device {vid:04x}:{pid:04x}")]
+    NoDevice { vid: u16, pid: u16 },
+    #[error("{path}: {source}")]
+    Open {
+        path: String,
+        source: serialport::Error,
+    },
+}
+
 impl PortSpec {
-    fn resolve(&self) -> Result<String, String> {
+    fn resolve(&self) -> Result<String, PortError> {
         if !self.path.is_empty() {
             return Ok(self.path.clone());
         }
-        let (vid, pid) = self.vid_pid.ok_or("no driver.path and no driver.vid/pid")?;
-        let ports = serialport::available_ports().map_err(|e| e.to_string())?;
+        let (vid, pid) = self.vid_pid.ok_or(PortError::Unnamed)?;
+        let ports = serialport::available_ports().map_err(PortError::List)?;
         ports
             .into_iter()
             .find(|p| {
                 matches!(&p.port_type, serialport::SerialPortType::UsbPort(u) if u.vid == vid && u.pid == pid)
             })
             .map(|p| p.port_name)
-            .ok_or_else(|| format!("no USB serial device {vid:04x}:{pid:04x}"))
+            .ok_or(PortError::NoDevice { vid, pid })
     }
 }
 
@@ -251,7 +267,7 @@ impl SerialDriver {
             pitch_zero_rad: d.pitch_zero_deg.to_radians(),
             period_s: 1.0 / cfg.loop_.rate_hz,
         };
-        let est = Estimator::new(est).map_err(|e| format!("driver: {e}"))?;
+        let est = Estimator::new(est).map_err(super::DriverError::Estimator)?;
         let shared = Arc::new(Shared {
             slot: Slot::default(),
             stats: LinkStats::default(),
@@ -387,11 +403,13 @@ fn reader_thread(sh: &Shared, spec: &PortSpec, est: Estimator, period_ns: u64) {
             serialport::new(&p, spec.baud)
                 .timeout(std::time::Duration::from_millis(50))
                 .open_native()
-                .map_err(|e| format!("{p}: {e}"))
+                .map_err(|source| PortError::Open { path: p, source })
         });
         let port = match port {
             Ok(p) => p,
             Err(e) => {
+                // Said once per distinct failure, not every 200 ms.
+                let e = e.to_string();
                 if e != last_error {
                     tracing::warn!("serial: cannot open the robot's port: {e}; retrying");
                     last_error = e;

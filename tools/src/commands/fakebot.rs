@@ -168,14 +168,17 @@ fn pty_pair() -> nix::Result<(PtyMaster, OwnedFd, String)> {
     Ok((master, slave, path))
 }
 
-fn open_pty(link: Option<&PathBuf>) -> Result<(Pty, String), String> {
-    let (master, slave, path) = pty_pair().map_err(|e| format!("cannot open a pty pair: {e}"))?;
+fn open_pty(link: Option<&PathBuf>) -> Result<(Pty, String), CliError> {
+    let (master, slave, path) =
+        pty_pair().map_err(|e| CliError::io_at("cannot open a pty pair", e.into()))?;
     if let Some(l) = link {
         let tmp = l.with_extension("tmp-link");
         let _ = std::fs::remove_file(&tmp);
         std::os::unix::fs::symlink(&path, &tmp)
             .and_then(|_| std::fs::rename(&tmp, l))
-            .map_err(|e| format!("cannot link {} to {path}: {e}", l.display()))?;
+            .map_err(|e| {
+                CliError::io_at(format_args!("cannot link {} to {path}", l.display()), e)
+            })?;
     }
     Ok((
         Pty {
