@@ -40,6 +40,33 @@ pub enum CliError {
         #[source]
         source: ParamError,
     },
+    /// A configuration file could not be loaded.
+    #[error(transparent)]
+    Config(#[from] poise_engine::config::ConfigError),
+    /// A configuration value (or the flag that set it) is out of range.
+    #[error(transparent)]
+    InvalidConfig(#[from] poise_engine::config::InvalidKey),
+    /// The daemon could not be reached.
+    #[error(transparent)]
+    Client(#[from] crate::client::ClientError),
+    /// `poise bench swap` stopped.
+    #[error(transparent)]
+    Swap(#[from] crate::commands::bench::swap::SwapError),
+    /// A `--vary` that is not `NAME=FROM:TO:COUNT`.
+    #[error(transparent)]
+    Vary(#[from] crate::commands::sweep::VaryError),
+    /// One run of a sweep failed.
+    #[error("{name} = {value}, seed {seed}: {source}")]
+    SweepRun {
+        /// The swept parameter.
+        name: String,
+        /// Its value in the failed run.
+        value: f64,
+        /// The run's seed.
+        seed: u64,
+        /// Why the run failed.
+        source: Box<CliError>,
+    },
     /// A computation of `poise-control` refused its input.
     #[error(transparent)]
     Control(#[from] poise_control::ControlError),
@@ -49,6 +76,14 @@ pub enum CliError {
     /// Writing the output failed.
     #[error("{0}")]
     Io(#[from] std::io::Error),
+    /// An I/O operation on a named file or program failed.
+    #[error("{what}: {source}")]
+    IoAt {
+        /// The file or program, and what was being done with it.
+        what: String,
+        /// What the OS said.
+        source: std::io::Error,
+    },
     /// The daemon refused, and the refusal has already been printed as JSON on stdout.
     #[error("{0}")]
     Printed(String),
@@ -58,6 +93,14 @@ pub enum CliError {
 }
 
 impl CliError {
+    /// An I/O error on `what` (a file or program, and what was being done with it).
+    pub fn io_at(what: impl std::fmt::Display, source: std::io::Error) -> Self {
+        CliError::IoAt {
+            what: what.to_string(),
+            source,
+        }
+    }
+
     /// True when the failure has already been printed (as JSON on stdout).
     pub fn is_printed(&self) -> bool {
         matches!(self, CliError::Printed(_))

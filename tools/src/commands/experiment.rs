@@ -197,12 +197,10 @@ pub fn lockstep_config(a: &ExperimentArgs) -> Result<Config, CliError> {
     };
     cfg.reference.value_rad = 0.0;
     cfg.safety.arm_at_start = true;
-    cfg.validate().map_err(|e| {
-        e.replace("sim.measurement_noise_deg", "--noise-deg")
-            .replace("sim.process_noise_deg", "--process-noise-deg")
-            .replace("sim.pitch_offset_deg", "--pitch-offset-deg")
-            .replace("sim.input_delay_ms", "--input-delay-ms")
-            .replace("sim.excitation_v", "--excite-v")
+    // A refused value the user gave as a flag is named by that flag.
+    cfg.validate().map_err(|e| match flag_of(&e.key) {
+        Some(flag) => e.renamed(flag),
+        None => e,
     })?;
     // The supervisor judges "near upright" on θ̂, which the offset moves: arm within the
     // usual band around the offset, as a robot held at its balance point reads. (After
@@ -212,6 +210,18 @@ pub fn lockstep_config(a: &ExperimentArgs) -> Result<Config, CliError> {
         return Err(format!("--duration {}: must be in (0, 3600] s", a.duration).into());
     }
     Ok(cfg)
+}
+
+/// The flag of [`lockstep_config`] that sets a configuration key.
+fn flag_of(key: &str) -> Option<&'static str> {
+    Some(match key {
+        "sim.measurement_noise_deg" => "--noise-deg",
+        "sim.process_noise_deg" => "--process-noise-deg",
+        "sim.pitch_offset_deg" => "--pitch-offset-deg",
+        "sim.input_delay_ms" => "--input-delay-ms",
+        "sim.excitation_v" => "--excite-v",
+        _ => return None,
+    })
 }
 
 /// Run the experiment in-process in lockstep (`poise_engine::lockstep`).
@@ -269,7 +279,7 @@ pub fn write_recording(
 ) -> Result<(), CliError> {
     use std::io::Write;
     let file = std::fs::File::create(path)
-        .map_err(|e| format!("--out {}: cannot create: {e}", path.display()))?;
+        .map_err(|e| CliError::io_at(format_args!("--out {}: cannot create", path.display()), e))?;
     let mut w = std::io::BufWriter::new(file);
     let mut k4 = [f64::NAN; 4];
     for (d, v) in k4.iter_mut().zip(k) {
@@ -297,8 +307,7 @@ pub fn write_recording(
             csvrec::write_row(&mut w, s, &k4)?;
         }
     }
-    w.flush()
-        .map_err(|e| format!("{}: {e}", path.display()).into())
+    w.flush().map_err(|e| CliError::io_at(path.display(), e))
 }
 
 /// Run against the daemon of `t`: switch the controller, start the scenario, record.
@@ -433,4 +442,37 @@ pub fn run(t: &Target, json_out: bool, a: ExperimentArgs) -> Result<(), CliError
         println!("recorded to {}", out.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        a: ExperimentArgs,
+    }
+
+    fn refusal(flags: &[&str]) -> String {
+        let mut argv = vec!["poise", "--controller", "lqr"];
+        argv.extend_from_slice(flags);
+        lockstep_config(&Cli::parse_from(argv).a)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn a_refused_value_is_named_by_its_flag() {
+        assert_eq!(
+            refusal(&["--noise-deg=-1"]),
+            "--noise-deg = -1: must be a number in [0, 45]"
+        );
+        assert_eq!(
+            refusal(&["--excite-v=11"]),
+            "--excite-v = 11: must be a number in [0, 10]"
+        );
+        assert!(refusal(&["--pitch-offset-deg=60"]).starts_with("--pitch-offset-deg = 60:"));
+    }
 }

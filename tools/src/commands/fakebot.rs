@@ -97,17 +97,29 @@ enum Ctl {
     Quit,
 }
 
-fn parse_ctl(line: &str) -> Result<Ctl, String> {
+/// Why a line on the control input was ignored.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+enum CtlError {
+    #[error("`{line}`: {count:?} is not a count")]
+    NotACount { line: String, count: String },
+    #[error(
+        "unknown command `{0}` (drop|garbage|bitflip|truncate|oversize|badcrc|replay N, stall MS, close, reopen, upright, quit)"
+    )]
+    Unknown(String),
+}
+
+fn parse_ctl(line: &str) -> Result<Ctl, CtlError> {
     let word = line.split_whitespace().next().unwrap_or("");
-    let n = || -> Result<u32, String> {
+    let n = || -> Result<u32, CtlError> {
         match line.split_whitespace().nth(1) {
             None => Ok(1),
-            Some(v) => v
-                .parse()
-                .map_err(|_| format!("`{line}`: {v:?} is not a count")),
+            Some(v) => v.parse().map_err(|_| CtlError::NotACount {
+                line: line.to_string(),
+                count: v.to_string(),
+            }),
         }
     };
-    let fault = |f: Fault| -> Result<Ctl, String> { Ok(Ctl::Fault(f, n()?)) };
+    let fault = |f: Fault| -> Result<Ctl, CtlError> { Ok(Ctl::Fault(f, n()?)) };
     match word {
         "drop" => fault(Fault::Drop),
         "garbage" => fault(Fault::Garbage),
@@ -121,9 +133,7 @@ fn parse_ctl(line: &str) -> Result<Ctl, String> {
         "reopen" => Ok(Ctl::Reopen),
         "upright" => Ok(Ctl::Upright),
         "quit" => Ok(Ctl::Quit),
-        other => Err(format!(
-            "unknown command `{other}` (drop|garbage|bitflip|truncate|oversize|badcrc|replay N, stall MS, close, reopen, upright, quit)"
-        )),
+        other => Err(CtlError::Unknown(other.to_string())),
     }
 }
 
@@ -158,14 +168,17 @@ fn pty_pair() -> nix::Result<(PtyMaster, OwnedFd, String)> {
     Ok((master, slave, path))
 }
 
-fn open_pty(link: Option<&PathBuf>) -> Result<(Pty, String), String> {
-    let (master, slave, path) = pty_pair().map_err(|e| format!("cannot open a pty pair: {e}"))?;
+fn open_pty(link: Option<&PathBuf>) -> Result<(Pty, String), CliError> {
+    let (master, slave, path) =
+        pty_pair().map_err(|e| CliError::io_at("cannot open a pty pair", e.into()))?;
     if let Some(l) = link {
         let tmp = l.with_extension("tmp-link");
         let _ = std::fs::remove_file(&tmp);
         std::os::unix::fs::symlink(&path, &tmp)
             .and_then(|_| std::fs::rename(&tmp, l))
-            .map_err(|e| format!("cannot link {} to {path}: {e}", l.display()))?;
+            .map_err(|e| {
+                CliError::io_at(format_args!("cannot link {} to {path}", l.display()), e)
+            })?;
     }
     Ok((
         Pty {
@@ -532,9 +545,9 @@ mod tests {
         assert!(
             matches!(parse_ctl("stall 200"), Ok(Ctl::Stall(d)) if d == Duration::from_millis(200))
         );
-        let e = parse_ctl("drop x").err().unwrap();
+        let e = parse_ctl("drop x").err().unwrap().to_string();
         assert!(e.contains("\"x\""), "{e}");
-        let e = parse_ctl("explode").err().unwrap();
+        let e = parse_ctl("explode").err().unwrap().to_string();
         assert!(e.contains("explode"), "{e}");
     }
 }
