@@ -279,6 +279,9 @@ pub struct IpcSection {
     pub prefix: String,
     /// Private iceoryx2 root directory.
     pub root: String,
+    /// iceoryx2 config file to load; empty = iceoryx2's own search path, else its defaults.
+    #[serde(default)]
+    pub iceoryx2_config: String,
 }
 
 impl IpcSection {
@@ -287,8 +290,9 @@ impl IpcSection {
     /// prefix `poise_` and root `$TMPDIR/poise-iox2` standing in for an empty key. The
     /// daemon and the tools (`POISE_IPC_PREFIX` / `POISE_IPC_ROOT`) derive it here alike.
     pub fn ipc_config(&self, instance: &str) -> poise_ipc::IpcConfig {
+        let file = (!self.iceoryx2_config.is_empty()).then(|| PathBuf::from(&self.iceoryx2_config));
         if self.prefix.is_empty() && self.root.is_empty() {
-            return poise_ipc::IpcConfig::deployed(instance);
+            return poise_ipc::IpcConfig::deployed(instance).with_iceoryx2_config(file);
         }
         let root = if self.root.is_empty() {
             std::env::temp_dir().join("poise-iox2")
@@ -300,7 +304,7 @@ impl IpcSection {
         } else {
             &self.prefix
         };
-        poise_ipc::IpcConfig::isolated(instance, prefix, root)
+        poise_ipc::IpcConfig::isolated(instance, prefix, root).with_iceoryx2_config(file)
     }
 }
 

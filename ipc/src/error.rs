@@ -34,6 +34,14 @@ pub enum IpcError {
         /// What failed (the I/O error or the rule it breaks).
         why: String,
     },
+    /// The iceoryx2 config file could not be read or parsed.
+    #[error("iceoryx2 config file {path:?}: {why}")]
+    ConfigFile {
+        /// The file.
+        path: String,
+        /// What failed.
+        why: String,
+    },
     /// A text does not fit its fixed-size field (fields that must not be cut).
     #[error("{field} is {len} bytes, the field holds at most {max}")]
     TextTooLong {

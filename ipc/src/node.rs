@@ -61,6 +61,14 @@ pub const MAX_SUBSCRIBERS: usize = 8;
 pub const MAX_CONTROL_CLIENTS: usize = 8;
 
 /// Where a daemon's services live.
+///
+/// Every node is created with an iceoryx2 [`Config`] built here and set explicitly, never
+/// with iceoryx2's lazily loaded global one (whose lookup logs a WARN on every start when no
+/// config file exists). The base is the file [`IpcConfig::iceoryx2_config`] names, else the
+/// first file of iceoryx2's own search path ([`iceoryx2_config_search_path`]), else
+/// iceoryx2's defaults (prefix `iox2_`, root `/tmp/iceoryx2/`): the same configuration
+/// `iox2` and the Python bindings load, so they see a deployed daemon's services. A private
+/// prefix and root (tests) go over that base.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct IpcConfig {
     /// Instance name: the `<instance>` of `poise/<instance>/<topic>`.
@@ -69,6 +77,20 @@ pub struct IpcConfig {
     pub prefix: Option<String>,
     /// Private iceoryx2 root directory, tests only.
     pub root: Option<PathBuf>,
+    /// An iceoryx2 config file to load instead of searching iceoryx2's path.
+    pub iceoryx2_config: Option<PathBuf>,
+}
+
+/// iceoryx2 0.10's own config file search path, in its order: `config/iceoryx2.toml`
+/// (relative to the working directory), `$HOME/.config/iceoryx2/iceoryx2.toml`,
+/// `/etc/iceoryx2/iceoryx2.toml`.
+pub fn iceoryx2_config_search_path() -> Vec<PathBuf> {
+    let mut paths = vec![PathBuf::from("config/iceoryx2.toml")];
+    if let Some(home) = std::env::var_os("HOME").filter(|h| !h.is_empty()) {
+        paths.push(PathBuf::from(home).join(".config/iceoryx2/iceoryx2.toml"));
+    }
+    paths.push(PathBuf::from("/etc/iceoryx2/iceoryx2.toml"));
+    paths
 }
 
 impl IpcConfig {
@@ -80,6 +102,7 @@ impl IpcConfig {
             instance: instance.to_string(),
             prefix: None,
             root: None,
+            iceoryx2_config: None,
         }
     }
 
@@ -90,19 +113,39 @@ impl IpcConfig {
             instance: instance.to_string(),
             prefix: Some(prefix.to_string()),
             root: Some(root.into()),
+            iceoryx2_config: None,
         }
     }
 
-    /// The iceoryx2 configuration to use; `None` means the global one. Creates `root`.
+    /// Load the iceoryx2 configuration from `file` instead of iceoryx2's search path.
+    pub fn with_iceoryx2_config(mut self, file: Option<PathBuf>) -> Self {
+        self.iceoryx2_config = file;
+        self
+    }
+
+    /// The iceoryx2 config file the base configuration comes from, `None` for iceoryx2's
+    /// defaults: [`IpcConfig::iceoryx2_config`], else the first existing file of
+    /// [`iceoryx2_config_search_path`].
+    pub fn iceoryx2_config_file(&self) -> Option<PathBuf> {
+        if let Some(file) = &self.iceoryx2_config {
+            return Some(file.clone());
+        }
+        iceoryx2_config_search_path()
+            .into_iter()
+            .find(|p| p.is_file())
+    }
+
+    /// The iceoryx2 configuration nodes are created with (see [`IpcConfig`]). Creates `root`.
     ///
     /// # Errors
+    /// [`IpcError::ConfigFile`] (the file cannot be read or parsed),
     /// [`IpcError::InvalidPrefix`], [`IpcError::InvalidRoot`] (not absolute, not UTF-8,
     /// cannot be created).
-    pub fn iceoryx_config(&self) -> Result<Option<Config>> {
-        if self.prefix.is_none() && self.root.is_none() {
-            return Ok(None);
-        }
-        let mut config = Config::default();
+    pub fn iceoryx_config(&self) -> Result<Config> {
+        let mut config = match self.iceoryx2_config_file() {
+            Some(file) => load_config_file(&file)?,
+            None => Config::default(),
+        };
         if let Some(prefix) = &self.prefix {
             validate_prefix(prefix)?;
             config.global.prefix = FileName::new(prefix.as_bytes())
@@ -121,7 +164,7 @@ impl IpcConfig {
             let path = Path::new(text.as_bytes()).map_err(|e| invalid(format!("{e:?}")))?;
             config.global.set_root_path(&path);
         }
-        Ok(Some(config))
+        Ok(config)
     }
 
     /// Creates the iceoryx2 node `node_name` (shown by `iox2 node list`) for this instance.
@@ -133,13 +176,12 @@ impl IpcConfig {
         validate_instance(&self.instance)?;
         let name = NodeName::new(node_name).map_err(|e| IpcError::iceoryx("NodeName::new", e))?;
         // The daemon owns SIGINT/SIGTERM; iceoryx2 must not install handlers of its own.
-        let mut builder = NodeBuilder::new()
+        let builder = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled);
-        if let Some(config) = self.iceoryx_config()? {
-            builder = builder.config(&config);
-        }
+        let config = self.iceoryx_config()?;
         let node = builder
+            .config(&config)
             .create::<Svc>()
             .map_err(|e| IpcError::iceoryx("NodeBuilder::create", e))?;
         Ok(IpcNode {
@@ -179,6 +221,17 @@ impl IpcConfig {
         }
         Ok(removed)
     }
+}
+
+/// An iceoryx2 config file, parsed as iceoryx2 does (missing keys take its defaults).
+fn load_config_file(file: &std::path::Path) -> Result<Config> {
+    let bad = |why: String| IpcError::ConfigFile {
+        path: file.display().to_string(),
+        why,
+    };
+    let text = file.to_str().ok_or_else(|| bad("not UTF-8".into()))?;
+    let path = FilePath::new(text.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+    Config::from_file(&path).map_err(|e| bad(format!("{e:?}")))
 }
 
 fn validate_prefix(prefix: &str) -> Result<()> {
@@ -748,16 +801,20 @@ mod tests {
 
     #[test]
     fn deployed_uses_the_global_config_and_isolated_a_private_one() {
-        assert!(
-            IpcConfig::deployed("balboa")
-                .iceoryx_config()
-                .unwrap()
-                .is_none()
-        );
+        // Deployed with no config file: iceoryx2's defaults, as `iox2` has them.
+        let deployed = IpcConfig::deployed("balboa");
+        if deployed.iceoryx2_config_file().is_none() {
+            let cfg = deployed.iceoryx_config().unwrap();
+            let defaults = Config::default();
+            assert_eq!(cfg.global.prefix, defaults.global.prefix);
+            assert_eq!(
+                cfg.global.root_path().as_bytes(),
+                defaults.global.root_path().as_bytes()
+            );
+        }
         let dir = std::env::temp_dir().join(format!("poise-ipc-cfg-{}", std::process::id()));
         let cfg = IpcConfig::isolated("t", "unit_x_", &dir)
             .iceoryx_config()
-            .unwrap()
             .unwrap();
         assert_eq!(cfg.global.prefix.as_bytes(), b"unit_x_");
         assert_eq!(
@@ -766,6 +823,38 @@ mod tests {
         );
         assert!(dir.is_dir());
         std::fs::remove_dir(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_named_config_file_is_the_base_and_a_broken_one_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("iceoryx2.toml");
+        std::fs::write(&file, "[global]\nprefix = 'fromfile_'\n").unwrap();
+        let ipc = IpcConfig::deployed("t").with_iceoryx2_config(Some(file.clone()));
+        assert_eq!(ipc.iceoryx2_config_file(), Some(file.clone()));
+        let cfg = ipc.iceoryx_config().unwrap();
+        assert_eq!(cfg.global.prefix.as_bytes(), b"fromfile_");
+        // A private prefix goes over the file's.
+        let root = dir.path().join("iox2");
+        let cfg = IpcConfig::isolated("t", "over_", &root)
+            .with_iceoryx2_config(Some(file.clone()))
+            .iceoryx_config()
+            .unwrap();
+        assert_eq!(cfg.global.prefix.as_bytes(), b"over_");
+        std::fs::write(&file, "[global\n").unwrap();
+        assert!(matches!(
+            ipc.iceoryx_config(),
+            Err(IpcError::ConfigFile { .. })
+        ));
+        let missing = IpcConfig::deployed("t").with_iceoryx2_config(Some(dir.path().join("no")));
+        assert!(matches!(
+            missing.iceoryx_config(),
+            Err(IpcError::ConfigFile { .. })
+        ));
+        assert_eq!(
+            iceoryx2_config_search_path().last().unwrap(),
+            std::path::Path::new("/etc/iceoryx2/iceoryx2.toml")
+        );
     }
 
     #[test]

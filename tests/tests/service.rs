@@ -606,3 +606,42 @@ fn install_sh_stages_binaries_plugins_units_and_configs() {
     assert!(text.contains("controller lqr from"), "{text}");
     assert!(text.contains("groups [root]"), "{text}");
 }
+
+#[test]
+fn a_correct_start_and_a_cli_call_log_no_warning() {
+    // The embedded default, on this world's private prefix and root, with HOME and the
+    // working directory in the scratch directory: iceoryx2's config search (which the
+    // private settings go over) finds no file, as on a fresh machine. iceoryx2's own lazy
+    // lookup warned "No config file was loaded" there on every start.
+    let w = World::new("quiet");
+    let cfg = w.config("poised.toml", "");
+    let home = w.path("");
+    let log = w.path("poised.log");
+    let child = w
+        .poised(&cfg)
+        .current_dir(&home)
+        .env("HOME", &home)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).expect("log file"))
+        .spawn()
+        .expect("spawn poised");
+    let mut d = Daemon {
+        child: Some(child),
+        log,
+    };
+    w.wait_ready(&mut d);
+    let out = w
+        .poise()
+        .current_dir(&home)
+        .env("HOME", &home)
+        .arg("status")
+        .output()
+        .expect("poise status");
+    let cli = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{cli}");
+    assert!(!cli.contains(" WARN "), "poise status warned:\n{cli}");
+    assert!(d.stop().success());
+    let text = d.log_text();
+    assert!(text.contains("running"), "{text}");
+    assert!(!text.contains(" WARN "), "poised warned:\n{text}");
+}

@@ -19,10 +19,12 @@ pub struct Target {
 impl Target {
     /// `POISE_IPC_PREFIX` / `POISE_IPC_ROOT` select a private iceoryx2 configuration (tests);
     /// otherwise iceoryx2's global one, as the deployed daemon uses.
+    /// `POISE_IPC_ICEORYX2_CONFIG` names the iceoryx2 config file, as `[ipc] iceoryx2_config`.
     pub fn new(instance: &str) -> Target {
         let section = poise_engine::config::IpcSection {
             prefix: std::env::var("POISE_IPC_PREFIX").unwrap_or_default(),
             root: std::env::var("POISE_IPC_ROOT").unwrap_or_default(),
+            iceoryx2_config: std::env::var("POISE_IPC_ICEORYX2_CONFIG").unwrap_or_default(),
         };
         let ipc = section.ipc_config(instance);
         Target {
