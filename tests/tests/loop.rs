@@ -304,6 +304,32 @@ fn poised_bench_prints_its_timing_as_json() {
 }
 
 #[test]
+fn bench_daemon_prints_medians_of_poised_and_cyclictest_and_their_ratios() {
+    let w = World::new("benchd");
+    let (ok, v) = w.poise_json(&["bench", "daemon", "--rounds", "1", "--seconds", "2"]);
+    assert!(ok, "{v}");
+    assert_eq!(v["rounds"], 1);
+    let ordered = |f: &serde_json::Value| {
+        let g = |k: &str| f[k].as_f64().unwrap_or_else(|| panic!("{k} in {f}"));
+        assert!(g("p50_us") <= g("p99_us"), "{f}");
+        assert!(g("p99_us") <= g("p999_us"), "{f}");
+        assert!(g("p999_us") <= g("max_us"), "{f}");
+    };
+    ordered(&v["poised"]);
+    assert!(v["poised"]["overruns"].as_u64().is_some(), "{v}");
+    if v["cyclictest"].is_null() {
+        // Without rt-tests the cyclictest side is skipped, with the reason.
+        assert!(v["cyclictest_skipped"].as_str().is_some(), "{v}");
+        assert!(v["ratio"].is_null(), "{v}");
+    } else {
+        ordered(&v["cyclictest"]);
+        for k in ["p50", "p99"] {
+            assert!(v["ratio"][k].as_f64().unwrap() > 0.0, "{v}");
+        }
+    }
+}
+
+#[test]
 fn sigterm_stops_the_daemon_cleanly() {
     let w = World::new("term");
     let mut d = w.spawn_daemon("", &[]);

@@ -1,7 +1,9 @@
 //! `poise bench`: the benchmarks — wake-up latency of the loop next to cyclictest
-//! ([`latency`]), the latency of a gain swap ([`swap`]), and the wall time of lockstep
+//! ([`latency`]), the whole daemon against cyclictest over alternating rounds
+//! ([`daemon`]), the latency of a gain swap ([`swap`]), and the wall time of lockstep
 //! experiments and the recorder's cost ([`record`]).
 
+pub mod daemon;
 pub mod latency;
 pub mod record;
 pub mod swap;
@@ -24,6 +26,25 @@ pub enum BenchCmd {
         /// Do not run cyclictest alongside.
         #[arg(long)]
         no_cyclictest: bool,
+    },
+    /// The whole daemon's wake-up latency against cyclictest's: alternating rounds of
+    /// `cyclictest -m` and `poised --bench`, medians over rounds and their ratios.
+    Daemon {
+        /// Rounds (one cyclictest and one poised run each).
+        #[arg(long, default_value_t = 3)]
+        rounds: u32,
+        /// Length of each run [s].
+        #[arg(long, default_value_t = 10)]
+        seconds: u64,
+        /// Loop rate [Hz].
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+        /// Both SCHED_FIFO at the same priority (needs root or CAP_SYS_NICE).
+        #[arg(long)]
+        fifo: bool,
+        /// Extra poised config, `section.key=value` (TOML value), e.g. `realtime.cpu=1`.
+        #[arg(long = "set")]
+        set: Vec<String>,
     },
     /// Latency of a gain swap: request sent -> tick applied, and the CLI round trip.
     /// Starts its own daemon (simulated robot, real time) unless --attach.
@@ -73,6 +94,22 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd) -> Result<(), CliError> {
             rate,
             no_cyclictest,
         } => latency::run(json_out, seconds, rate, no_cyclictest)?,
+        BenchCmd::Daemon {
+            rounds,
+            seconds,
+            rate,
+            fifo,
+            set,
+        } => daemon::run(
+            json_out,
+            &daemon::DaemonArgs {
+                rounds,
+                seconds,
+                rate,
+                fifo,
+                set,
+            },
+        )?,
         BenchCmd::Swap {
             count,
             cli_count,
