@@ -269,6 +269,13 @@ pub struct RealtimeConfig {
     pub mlockall: bool,
     /// CPU to pin the loop thread to (-1 = none).
     pub cpu: i32,
+    /// The loop thread's timer slack \[ns\] (`PR_SET_TIMERSLACK`); 0 = the kernel's 50 µs.
+    #[serde(default)]
+    pub timer_slack_ns: u64,
+    /// With two or more CPUs, give the loop thread a CPU of its own (`cpu`, or the last
+    /// one) and keep every other thread of the daemon on the rest.
+    #[serde(default)]
+    pub isolate_loop: bool,
 }
 
 /// `\[ipc\]`: empty keys mean iceoryx2's global configuration.

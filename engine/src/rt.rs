@@ -55,9 +55,80 @@ pub fn setup_process(cfg: &RealtimeConfig) -> Vec<String> {
     warnings
 }
 
-/// Apply the per-thread part (scheduling class, CPU pinning) to the calling thread.
+/// The CPUs the process may run on.
+fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: cpu_set_t is plain data filled by the kernel; CPU_ISSET indexes within it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
+}
+
+/// Pin the calling thread to `cpus`.
+fn pin(cpus: &[usize]) -> std::io::Result<()> {
+    // SAFETY: as in `allowed_cpus`; 0 = the calling thread.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cpus {
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// `realtime.isolate_loop`: the loop's CPU, when there are two or more to choose from.
+pub fn loop_cpu(cfg: &RealtimeConfig) -> Option<usize> {
+    let cpus = allowed_cpus();
+    if !cfg.isolate_loop || cpus.len() < 2 {
+        return None;
+    }
+    usize::try_from(cfg.cpu)
+        .ok()
+        .filter(|c| cpus.contains(c))
+        .or(cpus.last().copied())
+}
+
+/// `realtime.isolate_loop`, on the thread that spawns the others (before it does): keep it,
+/// and every thread it starts from now on, off the loop's CPU.
+pub fn keep_off_loop_cpu(cfg: &RealtimeConfig) -> Vec<String> {
+    let Some(lc) = loop_cpu(cfg) else {
+        return Vec::new();
+    };
+    let rest: Vec<usize> = allowed_cpus().into_iter().filter(|&c| c != lc).collect();
+    match pin(&rest) {
+        Ok(()) => Vec::new(),
+        Err(e) => vec![format!(
+            "realtime.isolate_loop: cannot keep the other threads off CPU {lc}: {e}"
+        )],
+    }
+}
+
+/// Apply the per-thread part (scheduling class, CPU pinning, timer slack) to the calling
+/// thread.
 pub fn setup_thread(cfg: &RealtimeConfig) -> Vec<String> {
     let mut warnings = Vec::new();
+    if cfg.timer_slack_ns > 0 {
+        // SAFETY: plain prctl with an integer argument; applies to the calling thread.
+        let rc =
+            unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, cfg.timer_slack_ns as libc::c_ulong) };
+        if rc != 0 {
+            warnings.push(format!(
+                "realtime.timer_slack_ns = {}: prctl failed: {}",
+                cfg.timer_slack_ns,
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
     if cfg.sched_fifo {
         let param = libc::sched_param {
             sched_priority: cfg.priority,
@@ -72,7 +143,13 @@ pub fn setup_thread(cfg: &RealtimeConfig) -> Vec<String> {
             ));
         }
     }
-    if cfg.cpu >= 0 {
+    if let Some(lc) = loop_cpu(cfg) {
+        if let Err(e) = pin(&[lc]) {
+            warnings.push(format!(
+                "realtime.isolate_loop: cannot pin the loop to CPU {lc}: {e}"
+            ));
+        }
+    } else if cfg.cpu >= 0 {
         // SAFETY: cpu_set_t is plain data; CPU_SET indexes within it.
         let rc = unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
@@ -111,6 +188,8 @@ mod tests {
             priority: 0,
             mlockall: false,
             cpu: 1000,
+            timer_slack_ns: 0,
+            isolate_loop: false,
         };
         let w = setup_thread(&cfg);
         assert_eq!(w.len(), 1);
