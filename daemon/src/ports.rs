@@ -40,6 +40,14 @@ impl Ports {
         })
     }
 
+    /// Sleep until a control request arrives (its client notifies) or `timeout` passes.
+    pub fn wait_request(&self, timeout: Duration) {
+        if let Err(e) = self.server.wait(timeout) {
+            tracing::warn!("control service: {e}");
+            std::thread::sleep(timeout);
+        }
+    }
+
     /// Answer every waiting control request through the access gate.
     pub fn serve(&self, access: &Access, service: &mut Service) {
         if let Err(e) = self

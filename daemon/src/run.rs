@@ -28,6 +28,11 @@ use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+/// The service thread's longest sleep: a control request wakes it at once (its client
+/// notifies `control-event`); the rest (signals, the tick's events, statistics, the
+/// watchdog) is served at least this often.
+const SERVICE_IDLE: Duration = Duration::from_millis(10);
+
 /// How `run` drives the loop.
 #[derive(Debug, Clone, Default)]
 pub struct RunOptions {
@@ -131,7 +136,7 @@ impl ServiceSide {
     fn serve_until_start(&mut self, publisher: &Publisher) -> Result<(), RunError> {
         while !publisher.may_start()? {
             self.ports.serve(&self.access, &mut self.service);
-            std::thread::sleep(Duration::from_millis(1));
+            self.ports.wait_request(SERVICE_IDLE);
         }
         Ok(())
     }
@@ -164,7 +169,7 @@ impl ServiceSide {
                 let _ = std::io::stdout().flush();
                 last_status = Instant::now();
             }
-            std::thread::sleep(Duration::from_millis(1));
+            self.ports.wait_request(SERVICE_IDLE);
         }
         if !stopping {
             sd.stopping();
@@ -182,7 +187,10 @@ impl ServiceSide {
 /// Run the daemon until `opts.duration_s` elapses or a stop signal arrives.
 pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
     let ipc = cfg.ipc.ipc_config(&cfg.instance);
-    for w in poise_engine::rt::setup_process(&cfg.realtime) {
+    for w in poise_engine::rt::setup_process(&cfg.realtime)
+        .into_iter()
+        .chain(poise_engine::rt::keep_off_loop_cpu(&cfg.realtime))
+    {
         tracing::warn!("{w}");
     }
     // The same build as an in-process lockstep run (`poise_engine::lockstep`), so

@@ -21,16 +21,20 @@ pub enum Topic {
     /// Request-response of [`ControlRequest`](crate::ControlRequest) /
     /// [`ControlReply`](crate::ControlReply).
     Control,
+    /// Event service a control client notifies after sending a request, so the daemon's
+    /// service thread wakes at once instead of polling.
+    ControlEvent,
 }
 
 impl Topic {
     /// Every topic, for listings and cleanup.
-    pub const ALL: [Topic; 5] = [
+    pub const ALL: [Topic; 6] = [
         Topic::State,
         Topic::StateEvent,
         Topic::Gains,
         Topic::Stats,
         Topic::Control,
+        Topic::ControlEvent,
     ];
 
     /// The last path element of the service name.
@@ -41,6 +45,7 @@ impl Topic {
             Topic::Gains => "gains",
             Topic::Stats => "stats",
             Topic::Control => "control",
+            Topic::ControlEvent => "control-event",
         }
     }
 }
@@ -106,7 +111,17 @@ mod tests {
         let n = service_name("sim-2", Topic::Control).unwrap();
         assert_eq!(n.as_str(), "poise/sim-2/control");
         let all: Vec<_> = Topic::ALL.iter().map(|t| t.as_str()).collect();
-        assert_eq!(all, ["state", "state-event", "gains", "stats", "control"]);
+        assert_eq!(
+            all,
+            [
+                "state",
+                "state-event",
+                "gains",
+                "stats",
+                "control",
+                "control-event"
+            ]
+        );
     }
 
     #[test]

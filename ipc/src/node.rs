@@ -374,6 +374,14 @@ impl IpcNode {
             .map_err(|e| IpcError::iceoryx("event open_or_create", e))
     }
 
+    fn control_event(&self) -> Result<event_factory::PortFactory<Svc>> {
+        self.node
+            .service_builder(&self.service_name(Topic::ControlEvent)?)
+            .event()
+            .open_or_create()
+            .map_err(|e| IpcError::iceoryx("event open_or_create", e))
+    }
+
     fn publisher<T: Topical>(&self, with_event: bool, lossless: bool) -> Result<TopicPublisher<T>> {
         let service = self.pubsub::<T>(Some(!lossless))?;
         let strategy = if lossless {
@@ -525,7 +533,16 @@ impl IpcNode {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| IpcError::iceoryx("server create", e))?;
-        Ok(ControlServer { server, service })
+        let listener = self
+            .control_event()?
+            .listener_builder()
+            .create()
+            .map_err(|e| IpcError::iceoryx("listener create", e))?;
+        Ok(ControlServer {
+            server,
+            service,
+            listener,
+        })
     }
 
     /// A control client (CLI, tuner).
@@ -538,10 +555,16 @@ impl IpcNode {
             .client_builder()
             .create()
             .map_err(|e| IpcError::iceoryx("client create", e))?;
+        let notifier = self
+            .control_event()?
+            .notifier_builder()
+            .create()
+            .map_err(|e| IpcError::iceoryx("notifier create", e))?;
         let name = service_name_string(&self.instance, Topic::Control)?;
         Ok(ControlClient {
             client,
             service,
+            notifier,
             name,
         })
     }
@@ -660,14 +683,28 @@ impl<T: Topical> TopicSubscriber<T> {
 }
 
 /// The daemon's end of `control`. iceoryx2 0.10 request-response has no wake-up of its
-/// own: poll [`ControlServer::serve`] from the non-real-time thread (every few ms).
+/// own: clients notify `control-event` after each request, and [`ControlServer::wait`]
+/// sleeps on its listener, so the server wakes as soon as a request arrives (a client that
+/// does not notify is served at the caller's next timeout).
 #[derive(Debug)]
 pub struct ControlServer {
     server: Server<Svc, ControlRequest, (), ControlReply, ()>,
     service: rr_factory::PortFactory<Svc, ControlRequest, (), ControlReply, ()>,
+    listener: Listener<Svc>,
 }
 
 impl ControlServer {
+    /// Sleeps until a client notifies `control-event` (a request was sent) or `timeout`
+    /// passes; returns the notifications collected (0 on timeout).
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`] when the listener fails.
+    pub fn wait(&self, timeout: Duration) -> Result<u64> {
+        self.listener
+            .timed_wait(|_| {}, timeout)
+            .map_err(|e| IpcError::iceoryx("listener timed_wait", e))
+    }
+
     /// Answers every waiting request with `handle`; returns how many were answered.
     ///
     /// # Errors
@@ -729,6 +766,7 @@ impl ControlServer {
 pub struct ControlClient {
     client: Client<Svc, ControlRequest, (), ControlReply, ()>,
     service: rr_factory::PortFactory<Svc, ControlRequest, (), ControlReply, ()>,
+    notifier: Notifier<Svc>,
     name: String,
 }
 
@@ -755,6 +793,10 @@ impl ControlClient {
                 service: self.name.clone(),
             });
         }
+        // Wake the server now rather than at its next timeout.
+        self.notifier
+            .notify()
+            .map_err(|e| IpcError::iceoryx("control-event notify", e))?;
         loop {
             if let Some(reply) = pending
                 .receive()
