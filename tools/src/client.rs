@@ -51,13 +51,17 @@ pub struct Control {
 impl Control {
     /// Connect to the control service of `t`, waiting up to 1.5 s for the daemon.
     pub fn connect(t: &Target) -> Result<Control, String> {
+        let mut clock = StageClock::from_env();
         let node = t.node(&format!("poise-cli-{}", std::process::id()))?;
+        clock.stage("node created");
         let client = node
             .control_client()
             .map_err(|e| format!("cannot open the control service: {e}"))?;
+        clock.stage("control service opened");
         if !client.wait_for_server(Duration::from_millis(1500)) {
             return Err(no_daemon(&t.instance));
         }
+        clock.stage("server seen");
         Ok(Control {
             _node: node,
             client,
@@ -67,14 +71,35 @@ impl Control {
 
     /// Send a request; a reply that says "not ok" is still `Ok` here (the caller prints it).
     pub fn request(&self, req: &ControlRequest) -> Result<ControlReply, String> {
-        self.client
-            .request(req, REQUEST_TIMEOUT)
-            .map_err(|e| match e {
-                IpcError::NoServer { .. } | IpcError::Timeout { .. } => {
-                    format!("{} ({e})", no_daemon(&self.instance))
-                }
-                other => other.to_string(),
-            })
+        let mut clock = StageClock::from_env();
+        let reply = self.client.request(req, REQUEST_TIMEOUT);
+        clock.stage("request answered");
+        reply.map_err(|e| match e {
+            IpcError::NoServer { .. } | IpcError::Timeout { .. } => {
+                format!("{} ({e})", no_daemon(&self.instance))
+            }
+            other => other.to_string(),
+        })
+    }
+}
+
+/// `POISE_CLI_TIMING=1`: each stage of a control call's time on stderr, to see where a
+/// CLI round trip goes.
+struct StageClock(Option<std::time::Instant>);
+
+impl StageClock {
+    fn from_env() -> Self {
+        StageClock(std::env::var_os("POISE_CLI_TIMING").map(|_| std::time::Instant::now()))
+    }
+
+    fn stage(&mut self, what: &str) {
+        if let Some(t) = &mut self.0 {
+            eprintln!(
+                "poise timing: {what} in {:.3} ms",
+                t.elapsed().as_secs_f64() * 1e3
+            );
+            *t = std::time::Instant::now();
+        }
     }
 }
 
