@@ -843,3 +843,50 @@ fn without_a_daemon_the_cli_says_so_and_exits_non_zero() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains(&expect));
 }
+
+#[test]
+fn poise_shell_answers_one_json_line_per_command_over_one_connection() {
+    use std::io::Write;
+    let w = World::new("shell");
+    let mut d = w.spawn_daemon("", &[]);
+    w.wait_ready(&mut d);
+    let k = args_of(&tune_lqr(&w, 5.0)).join(" ");
+    let mut child = w
+        .poise()
+        .args(["--json", "shell"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("poise shell");
+    let script = format!(
+        "status\n\n# a comment\ngains set -- {k}\ngains set -- 1 2\nno-such-command\ngains show\n"
+    );
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(script.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    // Two lines were refused: the shell says so in its exit status.
+    assert!(!out.status.success());
+    let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    assert_eq!(lines.len(), 6, "{lines:?}");
+    assert_eq!(lines[0]["instance"], w.instance.as_str());
+    assert_eq!(lines[1]["accepted"], true, "{}", lines[1]);
+    let id = lines[1]["gain_id"].as_u64().unwrap();
+    assert_eq!(lines[2]["accepted"], false);
+    assert!(
+        lines[2]["error"].as_str().unwrap().contains("got 2"),
+        "{}",
+        lines[2]
+    );
+    assert_eq!(lines[3]["accepted"], false);
+    assert_eq!(lines[4]["gain_id"].as_u64(), Some(id), "{}", lines[4]);
+    assert_eq!(lines[5]["accepted"], false);
+    assert_eq!(status(&w)["gain_id"].as_u64(), Some(id));
+}

@@ -74,6 +74,9 @@ pub enum Cmd {
     Sweep(sweep::SweepArgs),
     /// Metrics and plots of a recording, a sweep CSV or a tune dd result.
     Report(report::ReportArgs),
+    /// A persistent client: one command per line on stdin (the same commands and --json
+    /// replies as the command line, words split on white space), over one connection.
+    Shell,
     /// Benchmarks.
     Bench {
         /// Which benchmark.
@@ -173,7 +176,58 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Cmd::Sweep(a) => sweep::run(json, a),
         Cmd::Report(a) => report::run(json, a),
         Cmd::Bench { cmd } => bench::run(&target, json, cmd),
+        Cmd::Shell => shell(&cli.instance, json),
     }
+}
+
+/// `poise shell`: each line of stdin run as `poise [--instance I] [--json] LINE`. A refused
+/// line prints what `poise` would (with --json, `{"accepted": false, "error": …}`) and the
+/// shell goes on; it ends at end of input, failing when any line failed.
+fn shell(instance: &str, json: bool) -> Result<(), CliError> {
+    use std::io::{BufRead, Write};
+    crate::client::keep_connections();
+    let mut failed = 0usize;
+    for line in std::io::stdin().lock().lines() {
+        let line = line?;
+        let words: Vec<&str> = line.split_whitespace().collect();
+        if words.is_empty() || words[0].starts_with('#') {
+            continue;
+        }
+        let mut args = vec!["poise", "--instance", instance];
+        if json {
+            args.push("--json");
+        }
+        args.extend(&words);
+        let outcome = match parse(args) {
+            Ok(c) if matches!(c.cmd, Cmd::Shell) => Err("shell: already in a shell".to_string()),
+            Ok(c) => run(c).map_err(|e| {
+                if json && e.is_printed() {
+                    String::new()
+                } else {
+                    e.to_string()
+                }
+            }),
+            Err(ParseFailure::Choice { message, .. }) => Err(message),
+            Err(ParseFailure::Clap(e)) => Err(e.to_string().trim().to_string()),
+        };
+        if let Err(message) = outcome {
+            failed += 1;
+            if !message.is_empty() {
+                if json {
+                    println!(
+                        "{}",
+                        serde_json::json!({"accepted": false, "error": message})
+                    );
+                }
+                eprintln!("poise: {message}");
+            }
+        }
+        std::io::stdout().flush()?;
+    }
+    if failed > 0 {
+        return Err(format!("shell: {failed} line(s) failed").into());
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -43,14 +43,54 @@ impl Target {
 
 /// A connected control client.
 pub struct Control {
+    inner: std::rc::Rc<Connection>,
+}
+
+struct Connection {
     _node: IpcNode,
     client: ControlClient,
     instance: String,
+    ipc: IpcConfig,
+}
+
+thread_local! {
+    /// `poise shell`: the connection kept between commands (`None` outside a shell).
+    static KEPT: std::cell::RefCell<Option<Option<std::rc::Rc<Connection>>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// From now on, on this thread, [`Control::connect`] keeps its connection and hands it to
+/// the next call on the same target (`poise shell`: one node and client for every line).
+pub fn keep_connections() {
+    KEPT.with(|k| {
+        let mut k = k.borrow_mut();
+        if k.is_none() {
+            *k = Some(None);
+        }
+    });
 }
 
 impl Control {
-    /// Connect to the control service of `t`, waiting up to 1.5 s for the daemon.
+    /// Connect to the control service of `t`, waiting up to 1.5 s for the daemon (or the
+    /// kept connection, see [`keep_connections`]).
     pub fn connect(t: &Target) -> Result<Control, String> {
+        let kept = KEPT.with(|k| match &*k.borrow() {
+            Some(Some(c)) if c.ipc == t.ipc && c.client.server_count() > 0 => Some(c.clone()),
+            _ => None,
+        });
+        if let Some(inner) = kept {
+            return Ok(Control { inner });
+        }
+        let inner = std::rc::Rc::new(Self::open(t)?);
+        KEPT.with(|k| {
+            if let Some(slot) = &mut *k.borrow_mut() {
+                *slot = Some(inner.clone());
+            }
+        });
+        Ok(Control { inner })
+    }
+
+    fn open(t: &Target) -> Result<Connection, String> {
         let mut clock = StageClock::from_env();
         let node = t.node(&format!("poise-cli-{}", std::process::id()))?;
         clock.stage("node created");
@@ -62,21 +102,22 @@ impl Control {
             return Err(no_daemon(&t.instance));
         }
         clock.stage("server seen");
-        Ok(Control {
+        Ok(Connection {
             _node: node,
             client,
             instance: t.instance.clone(),
+            ipc: t.ipc.clone(),
         })
     }
 
     /// Send a request; a reply that says "not ok" is still `Ok` here (the caller prints it).
     pub fn request(&self, req: &ControlRequest) -> Result<ControlReply, String> {
         let mut clock = StageClock::from_env();
-        let reply = self.client.request(req, REQUEST_TIMEOUT);
+        let reply = self.inner.client.request(req, REQUEST_TIMEOUT);
         clock.stage("request answered");
         reply.map_err(|e| match e {
             IpcError::NoServer { .. } | IpcError::Timeout { .. } => {
-                format!("{} ({e})", no_daemon(&self.instance))
+                format!("{} ({e})", no_daemon(&self.inner.instance))
             }
             other => other.to_string(),
         })
