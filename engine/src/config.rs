@@ -276,6 +276,14 @@ pub struct RealtimeConfig {
     /// one) and keep every other thread of the daemon on the rest.
     #[serde(default)]
     pub isolate_loop: bool,
+    /// Hold `/dev/cpu_dma_latency` at this many µs while the daemon runs (what cyclictest
+    /// does, at 0): keeps the CPUs out of idle states slower to leave. -1 = leave it.
+    #[serde(default = "no_dma_latency")]
+    pub cpu_dma_latency_us: i32,
+}
+
+fn no_dma_latency() -> i32 {
+    -1
 }
 
 /// `\[ipc\]`: empty keys mean iceoryx2's global configuration.

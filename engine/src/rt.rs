@@ -52,6 +52,24 @@ pub fn setup_process(cfg: &RealtimeConfig) -> Vec<String> {
             ));
         }
     }
+    if cfg.cpu_dma_latency_us >= 0 {
+        use std::io::Write;
+        // The request holds while the file stays open: for the life of the process.
+        let held = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/cpu_dma_latency")
+            .and_then(|mut f| {
+                f.write_all(&cfg.cpu_dma_latency_us.to_ne_bytes())?;
+                Ok(f)
+            });
+        match held {
+            Ok(f) => std::mem::forget(f),
+            Err(e) => warnings.push(format!(
+                "realtime.cpu_dma_latency_us = {}: /dev/cpu_dma_latency: {e} (needs root)",
+                cfg.cpu_dma_latency_us
+            )),
+        }
+    }
     warnings
 }
 
@@ -190,6 +208,7 @@ mod tests {
             cpu: 1000,
             timer_slack_ns: 0,
             isolate_loop: false,
+            cpu_dma_latency_us: -1,
         };
         let w = setup_thread(&cfg);
         assert_eq!(w.len(), 1);
