@@ -3,7 +3,8 @@
 //! `--attach`), it measures three latencies over many swaps between two stabilizing LQR
 //! sets: request sent → start of the tick that applied it (from the reply's `applied_tick`
 //! and that sample's CLOCK_MONOTONIC `time_ns`), request sent → reply received, and the
-//! full CLI round trip (spawning `poise gains set … --json` and waiting for it to exit).
+//! full CLI round trip (spawning `poise gains set … --json` and waiting for it to exit),
+//! and the same through one `poise shell` (a line written, its reply line read).
 //! Requests go out at a random phase of the tick, so the figures cover every phase.
 
 use super::latency::{Figures, percentiles};
@@ -285,6 +286,53 @@ fn cli_round_trips(
     Ok(out)
 }
 
+/// Swaps through one `poise shell` process: a line written, its reply line read.
+fn shell_round_trips(
+    exe: &Path,
+    t: &Target,
+    env: &[(&'static str, String)],
+    sets: &[Vec<f64>; 2],
+    count: usize,
+) -> Result<Vec<f64>, String> {
+    use std::io::{BufRead, Write};
+    let mut cmd = Command::new(exe);
+    cmd.args(["--instance", &t.instance, "--json", "shell"]);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let mut child = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .map_err(|e| format!("cannot run {} shell: {e}", exe.display()))?;
+    let mut input = child.stdin.take().ok_or("shell stdin")?;
+    let mut replies = std::io::BufReader::new(child.stdout.take().ok_or("shell stdout")?);
+    let mut out = Vec::with_capacity(count);
+    let mut reply = String::new();
+    for i in 0..count {
+        let k: Vec<String> = sets[i % 2].iter().map(|v| v.to_string()).collect();
+        let line = format!("gains set -- {}\n", k.join(" "));
+        let t0 = Instant::now();
+        input
+            .write_all(line.as_bytes())
+            .and_then(|()| input.flush())
+            .map_err(|e| format!("shell swap {i}: {e}"))?;
+        reply.clear();
+        replies
+            .read_line(&mut reply)
+            .map_err(|e| format!("shell swap {i}: {e}"))?;
+        let dt = t0.elapsed();
+        if !reply.contains("\"accepted\":true") {
+            return Err(format!("shell swap {i} failed: {}", reply.trim()));
+        }
+        out.push(dt.as_secs_f64() * 1e6);
+    }
+    drop(input);
+    let _ = child.wait();
+    Ok(out)
+}
+
 /// Measure and print the swap latencies.
 pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), String> {
     if a.count == 0 {
@@ -308,11 +356,13 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), String> {
     let d = direct(&target, &sets, a.count, period_ns)?;
     let exe = std::env::current_exe().map_err(|e| format!("current exe: {e}"))?;
     let cli = cli_round_trips(&exe, &target, &env, &sets, a.cli_count)?;
+    let shell = shell_round_trips(&exe, &target, &env, &sets, a.cli_count)?;
     drop(own);
 
     let applied = percentiles(d.to_applied_us, None);
     let rt = percentiles(d.round_trip_us, None);
     let cli = percentiles(cli, None);
+    let shell = percentiles(shell, None);
     if json_out {
         println!(
             "{}",
@@ -321,6 +371,7 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), String> {
                 "sent_to_applied_us": applied,
                 "sent_to_reply_us": rt,
                 "cli_round_trip_us": cli,
+                "shell_round_trip_us": shell,
                 "applied_at_tick_after_send": {"first": d.first_tick, "second": d.second_tick, "later": d.later},
             })
         );
@@ -342,6 +393,7 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), String> {
         row("request sent -> tick applied", &applied);
         row("request sent -> reply received", &rt);
         row("CLI round trip (poise gains set)", &cli);
+        row("shell round trip (poise shell)", &shell);
         println!(
             "applied at the first tick after the request: {}, the second: {}, later: {}",
             d.first_tick, d.second_tick, d.later
