@@ -79,6 +79,11 @@ pub struct IpcConfig {
     pub root: Option<PathBuf>,
     /// An iceoryx2 config file to load instead of searching iceoryx2's path.
     pub iceoryx2_config: Option<PathBuf>,
+    /// Whether creating and dropping a node scans for dead nodes to clean up (iceoryx2's
+    /// default). A short-lived CLI turns it off to save that scan twice per call; the
+    /// daemon cleans up at start, and a client that finds the service full cleans up and
+    /// retries ([`IpcNode::control_client`]).
+    pub cleanup_dead_nodes: bool,
 }
 
 /// iceoryx2 0.10's own config file search path, in its order: `config/iceoryx2.toml`
@@ -103,6 +108,7 @@ impl IpcConfig {
             prefix: None,
             root: None,
             iceoryx2_config: None,
+            cleanup_dead_nodes: true,
         }
     }
 
@@ -114,7 +120,15 @@ impl IpcConfig {
             prefix: Some(prefix.to_string()),
             root: Some(root.into()),
             iceoryx2_config: None,
+            cleanup_dead_nodes: true,
         }
+    }
+
+    /// Nodes created and dropped without scanning for dead nodes (see
+    /// [`IpcConfig::cleanup_dead_nodes`]).
+    pub fn without_dead_node_scan(mut self) -> Self {
+        self.cleanup_dead_nodes = false;
+        self
     }
 
     /// Load the iceoryx2 configuration from `file` instead of iceoryx2's search path.
@@ -163,6 +177,10 @@ impl IpcConfig {
             let text = root.to_str().ok_or_else(|| invalid("not UTF-8".into()))?;
             let path = Path::new(text.as_bytes()).map_err(|e| invalid(format!("{e:?}")))?;
             config.global.set_root_path(&path);
+        }
+        if !self.cleanup_dead_nodes {
+            config.global.node.cleanup_dead_nodes_on_creation = false;
+            config.global.node.cleanup_dead_nodes_on_destruction = false;
         }
         Ok(config)
     }
@@ -551,10 +569,16 @@ impl IpcNode {
     /// [`IpcError::Iceoryx`] when the service or the client cannot be created.
     pub fn control_client(&self) -> Result<ControlClient> {
         let service = self.control()?;
-        let client = service
-            .client_builder()
-            .create()
-            .map_err(|e| IpcError::iceoryx("client create", e))?;
+        let client =
+            match service.client_builder().create() {
+                Ok(c) => c,
+                // Every client slot taken, perhaps by killed clients: clean up and try again.
+                Err(_) if self.cleanup_dead_nodes().cleanups > 0 => service
+                    .client_builder()
+                    .create()
+                    .map_err(|e| IpcError::iceoryx("client create", e))?,
+                Err(e) => return Err(IpcError::iceoryx("client create", e)),
+            };
         let notifier = self
             .control_event()?
             .notifier_builder()

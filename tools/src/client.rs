@@ -26,7 +26,8 @@ impl Target {
             root: std::env::var("POISE_IPC_ROOT").unwrap_or_default(),
             iceoryx2_config: std::env::var("POISE_IPC_ICEORYX2_CONFIG").unwrap_or_default(),
         };
-        let ipc = section.ipc_config(instance);
+        // A CLI call is short: no dead-node scan when its node is created and dropped.
+        let ipc = section.ipc_config(instance).without_dead_node_scan();
         Target {
             instance: instance.to_string(),
             ipc,
