@@ -724,9 +724,12 @@ impl ControlServer {
     /// # Errors
     /// [`IpcError::Iceoryx`] when the listener fails.
     pub fn wait(&self, timeout: Duration) -> Result<u64> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map_err(|e| IpcError::iceoryx("listener timed_wait", e))
+        match self.listener.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n),
+            // A signal (SIGTERM, SIGHUP) ends the wait early: the caller looks at its flags.
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(0),
+            Err(e) => Err(IpcError::iceoryx("listener timed_wait", e)),
+        }
     }
 
     /// Answers every waiting request with `handle`; returns how many were answered.
