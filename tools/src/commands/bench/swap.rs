@@ -310,7 +310,13 @@ fn shell_round_trips(
     let mut replies = std::io::BufReader::new(child.stdout.take().ok_or("shell stdout")?);
     let mut out = Vec::with_capacity(count);
     let mut reply = String::new();
+    // At random phases of the tick, as the direct swaps: back to back, every request would
+    // land just after the tick that applied the one before and wait a whole period.
+    let mut phase = Phase(0x2545_f491_4f6c_dd1d ^ std::process::id() as u64);
     for i in 0..count {
+        std::thread::sleep(Duration::from_nanos(
+            (phase.next_fraction() * 10_000_000.0) as u64,
+        ));
         let k: Vec<String> = sets[i % 2].iter().map(|v| v.to_string()).collect();
         let line = format!("gains set -- {}\n", k.join(" "));
         let t0 = Instant::now();
