@@ -3,7 +3,8 @@
 //! embedded default (simulated robot, LQR plugin, shared memory, every thread), one after
 //! the other so neither disturbs the other; the medians over rounds of p50, p99, p99.9 and
 //! max of both, and their ratios, say how far the daemon is from what the machine allows.
-//! `--fifo` runs both SCHED_FIFO at the same priority.
+//! `--fifo` runs both SCHED_FIFO at the same priority. poised runs as cyclictest does: memory
+//! locked (`-m`) and `/dev/cpu_dma_latency` held at 0 (cyclictest's default).
 
 use super::latency::{Figures, parse_cyclictest};
 use crate::error::CliError;
@@ -77,8 +78,10 @@ fn poised_toml(
     put("loop", "status_line = false".into());
     put("ipc", format!("prefix = {prefix:?}"));
     put("ipc", format!("root = {root:?}"));
-    // cyclictest -m locks its memory: the daemon does too, for the same run conditions.
+    // cyclictest -m locks its memory and holds /dev/cpu_dma_latency at 0 while it runs:
+    // the daemon does both too, for the same run conditions.
     put("realtime", "mlockall = true".into());
+    put("realtime", "cpu_dma_latency_us = 0".into());
     if a.fifo {
         put("realtime", "sched_fifo = true".into());
         put("realtime", format!("priority = {FIFO_PRIORITY}"));
@@ -327,7 +330,10 @@ mod tests {
             set: vec!["realtime.cpu=1".into(), "realtime.mlockall = false".into()],
         };
         let t = poised_toml("i", "p_", "/tmp/r", &a).unwrap();
-        assert!(t.contains("[realtime]\ncpu = 1\nmlockall = false\n"), "{t}");
+        assert!(
+            t.contains("[realtime]\ncpu_dma_latency_us = 0\ncpu = 1\nmlockall = false\n"),
+            "{t}"
+        );
         assert!(
             poised_toml(
                 "i",
