@@ -273,6 +273,21 @@ pub struct RealtimeConfig {
     pub mlockall: bool,
     /// CPU to pin the loop thread to (-1 = none).
     pub cpu: i32,
+    /// The loop thread's timer slack \[ns\] (`PR_SET_TIMERSLACK`); 0 = the kernel's 50 µs.
+    #[serde(default)]
+    pub timer_slack_ns: u64,
+    /// With two or more CPUs, give the loop thread a CPU of its own (`cpu`, or the last
+    /// one) and keep every other thread of the daemon on the rest.
+    #[serde(default)]
+    pub isolate_loop: bool,
+    /// Hold `/dev/cpu_dma_latency` at this many µs while the daemon runs (what cyclictest
+    /// does, at 0): keeps the CPUs out of idle states slower to leave. -1 = leave it.
+    #[serde(default = "no_dma_latency")]
+    pub cpu_dma_latency_us: i32,
+}
+
+fn no_dma_latency() -> i32 {
+    -1
 }
 
 /// `\[ipc\]`: empty keys mean iceoryx2's global configuration.
@@ -283,6 +298,9 @@ pub struct IpcSection {
     pub prefix: String,
     /// Private iceoryx2 root directory.
     pub root: String,
+    /// iceoryx2 config file to load; empty = iceoryx2's own search path, else its defaults.
+    #[serde(default)]
+    pub iceoryx2_config: String,
 }
 
 impl IpcSection {
@@ -291,8 +309,9 @@ impl IpcSection {
     /// prefix `poise_` and root `$TMPDIR/poise-iox2` standing in for an empty key. The
     /// daemon and the tools (`POISE_IPC_PREFIX` / `POISE_IPC_ROOT`) derive it here alike.
     pub fn ipc_config(&self, instance: &str) -> poise_ipc::IpcConfig {
+        let file = (!self.iceoryx2_config.is_empty()).then(|| PathBuf::from(&self.iceoryx2_config));
         if self.prefix.is_empty() && self.root.is_empty() {
-            return poise_ipc::IpcConfig::deployed(instance);
+            return poise_ipc::IpcConfig::deployed(instance).with_iceoryx2_config(file);
         }
         let root = if self.root.is_empty() {
             std::env::temp_dir().join("poise-iox2")
@@ -304,7 +323,7 @@ impl IpcSection {
         } else {
             &self.prefix
         };
-        poise_ipc::IpcConfig::isolated(instance, prefix, root)
+        poise_ipc::IpcConfig::isolated(instance, prefix, root).with_iceoryx2_config(file)
     }
 }
 

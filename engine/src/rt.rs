@@ -4,7 +4,7 @@
 
 use crate::config::RealtimeConfig;
 use nix::errno::Errno;
-use nix::sched::{CpuSet, sched_setaffinity};
+use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
 use nix::sys::mman::{MlockAllFlags, mlockall};
 use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
@@ -44,12 +44,87 @@ pub fn setup_process(cfg: &RealtimeConfig) -> Vec<String> {
             std::io::Error::from(e)
         ));
     }
+    if cfg.cpu_dma_latency_us >= 0 {
+        use std::io::Write;
+        // The request holds while the file stays open: for the life of the process.
+        let held = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/cpu_dma_latency")
+            .and_then(|mut f| {
+                f.write_all(&cfg.cpu_dma_latency_us.to_ne_bytes())?;
+                Ok(f)
+            });
+        match held {
+            Ok(f) => std::mem::forget(f),
+            Err(e) => warnings.push(format!(
+                "realtime.cpu_dma_latency_us = {}: /dev/cpu_dma_latency: {e} (needs root)",
+                cfg.cpu_dma_latency_us
+            )),
+        }
+    }
     warnings
 }
 
-/// Apply the per-thread part (scheduling class, CPU pinning) to the calling thread.
+/// The CPUs the process may run on.
+fn allowed_cpus() -> Vec<usize> {
+    match sched_getaffinity(Pid::from_raw(0)) {
+        Ok(set) => (0..CpuSet::count())
+            .filter(|&c| set.is_set(c).unwrap_or(false))
+            .collect(),
+        Err(_) => Vec::new(),
+    }
+}
+
+/// Pin the calling thread to `cpus`.
+fn pin(cpus: &[usize]) -> std::io::Result<()> {
+    let mut set = CpuSet::new();
+    for &c in cpus {
+        set.set(c)?;
+    }
+    Ok(sched_setaffinity(Pid::from_raw(0), &set)?)
+}
+
+/// `realtime.isolate_loop`: the loop's CPU, when there are two or more to choose from.
+pub fn loop_cpu(cfg: &RealtimeConfig) -> Option<usize> {
+    let cpus = allowed_cpus();
+    if !cfg.isolate_loop || cpus.len() < 2 {
+        return None;
+    }
+    usize::try_from(cfg.cpu)
+        .ok()
+        .filter(|c| cpus.contains(c))
+        .or(cpus.last().copied())
+}
+
+/// `realtime.isolate_loop`, on the thread that spawns the others (before it does): keep it,
+/// and every thread it starts from now on, off the loop's CPU.
+pub fn keep_off_loop_cpu(cfg: &RealtimeConfig) -> Vec<String> {
+    let Some(lc) = loop_cpu(cfg) else {
+        return Vec::new();
+    };
+    let rest: Vec<usize> = allowed_cpus().into_iter().filter(|&c| c != lc).collect();
+    match pin(&rest) {
+        Ok(()) => Vec::new(),
+        Err(e) => vec![format!(
+            "realtime.isolate_loop: cannot keep the other threads off CPU {lc}: {e}"
+        )],
+    }
+}
+
+/// Apply the per-thread part (scheduling class, CPU pinning, timer slack) to the calling
+/// thread.
 pub fn setup_thread(cfg: &RealtimeConfig) -> Vec<String> {
     let mut warnings = Vec::new();
+    if cfg.timer_slack_ns > 0 {
+        // Applies to the calling thread.
+        if let Err(e) = nix::sys::prctl::set_timerslack(cfg.timer_slack_ns as libc::c_ulong) {
+            warnings.push(format!(
+                "realtime.timer_slack_ns = {}: prctl failed: {}",
+                cfg.timer_slack_ns,
+                std::io::Error::from(e)
+            ));
+        }
+    }
     if cfg.sched_fifo {
         let param = libc::sched_param {
             sched_priority: cfg.priority,
@@ -65,7 +140,13 @@ pub fn setup_thread(cfg: &RealtimeConfig) -> Vec<String> {
             ));
         }
     }
-    if cfg.cpu >= 0 {
+    if let Some(lc) = loop_cpu(cfg) {
+        if let Err(e) = pin(&[lc]) {
+            warnings.push(format!(
+                "realtime.isolate_loop: cannot pin the loop to CPU {lc}: {e}"
+            ));
+        }
+    } else if cfg.cpu >= 0 {
         // Pid 0 is the calling thread. A CPU beyond the set's 1024 is EINVAL, as the
         // kernel says for one that does not exist.
         let mut set = CpuSet::new();
@@ -104,6 +185,9 @@ mod tests {
             priority: 0,
             mlockall: false,
             cpu: 1000,
+            timer_slack_ns: 0,
+            isolate_loop: false,
+            cpu_dma_latency_us: -1,
         };
         let w = setup_thread(&cfg);
         assert_eq!(w.len(), 1);

@@ -61,6 +61,14 @@ pub const MAX_SUBSCRIBERS: usize = 8;
 pub const MAX_CONTROL_CLIENTS: usize = 8;
 
 /// Where a daemon's services live.
+///
+/// Every node is created with an iceoryx2 [`Config`] built here and set explicitly, never
+/// with iceoryx2's lazily loaded global one (whose lookup logs a WARN on every start when no
+/// config file exists). The base is the file [`IpcConfig::iceoryx2_config`] names, else the
+/// first file of iceoryx2's own search path ([`iceoryx2_config_search_path`]), else
+/// iceoryx2's defaults (prefix `iox2_`, root `/tmp/iceoryx2/`): the same configuration
+/// `iox2` and the Python bindings load, so they see a deployed daemon's services. A private
+/// prefix and root (tests) go over that base.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct IpcConfig {
     /// Instance name: the `<instance>` of `poise/<instance>/<topic>`.
@@ -69,6 +77,25 @@ pub struct IpcConfig {
     pub prefix: Option<String>,
     /// Private iceoryx2 root directory, tests only.
     pub root: Option<PathBuf>,
+    /// An iceoryx2 config file to load instead of searching iceoryx2's path.
+    pub iceoryx2_config: Option<PathBuf>,
+    /// Whether creating and dropping a node scans for dead nodes to clean up (iceoryx2's
+    /// default). A short-lived CLI turns it off to save that scan twice per call; the
+    /// daemon cleans up at start, and a client that finds the service full cleans up and
+    /// retries ([`IpcNode::control_client`]).
+    pub cleanup_dead_nodes: bool,
+}
+
+/// iceoryx2 0.10's own config file search path, in its order: `config/iceoryx2.toml`
+/// (relative to the working directory), `$HOME/.config/iceoryx2/iceoryx2.toml`,
+/// `/etc/iceoryx2/iceoryx2.toml`.
+pub fn iceoryx2_config_search_path() -> Vec<PathBuf> {
+    let mut paths = vec![PathBuf::from("config/iceoryx2.toml")];
+    if let Some(home) = std::env::var_os("HOME").filter(|h| !h.is_empty()) {
+        paths.push(PathBuf::from(home).join(".config/iceoryx2/iceoryx2.toml"));
+    }
+    paths.push(PathBuf::from("/etc/iceoryx2/iceoryx2.toml"));
+    paths
 }
 
 impl IpcConfig {
@@ -80,6 +107,8 @@ impl IpcConfig {
             instance: instance.to_string(),
             prefix: None,
             root: None,
+            iceoryx2_config: None,
+            cleanup_dead_nodes: true,
         }
     }
 
@@ -90,19 +119,47 @@ impl IpcConfig {
             instance: instance.to_string(),
             prefix: Some(prefix.to_string()),
             root: Some(root.into()),
+            iceoryx2_config: None,
+            cleanup_dead_nodes: true,
         }
     }
 
-    /// The iceoryx2 configuration to use; `None` means the global one. Creates `root`.
+    /// Nodes created and dropped without scanning for dead nodes (see
+    /// [`IpcConfig::cleanup_dead_nodes`]).
+    pub fn without_dead_node_scan(mut self) -> Self {
+        self.cleanup_dead_nodes = false;
+        self
+    }
+
+    /// Load the iceoryx2 configuration from `file` instead of iceoryx2's search path.
+    pub fn with_iceoryx2_config(mut self, file: Option<PathBuf>) -> Self {
+        self.iceoryx2_config = file;
+        self
+    }
+
+    /// The iceoryx2 config file the base configuration comes from, `None` for iceoryx2's
+    /// defaults: [`IpcConfig::iceoryx2_config`], else the first existing file of
+    /// [`iceoryx2_config_search_path`].
+    pub fn iceoryx2_config_file(&self) -> Option<PathBuf> {
+        if let Some(file) = &self.iceoryx2_config {
+            return Some(file.clone());
+        }
+        iceoryx2_config_search_path()
+            .into_iter()
+            .find(|p| p.is_file())
+    }
+
+    /// The iceoryx2 configuration nodes are created with (see [`IpcConfig`]). Creates `root`.
     ///
     /// # Errors
+    /// [`IpcError::ConfigFile`] (the file cannot be read or parsed),
     /// [`IpcError::InvalidPrefix`], [`IpcError::InvalidRoot`] (not absolute, not UTF-8,
     /// cannot be created).
-    pub fn iceoryx_config(&self) -> Result<Option<Config>> {
-        if self.prefix.is_none() && self.root.is_none() {
-            return Ok(None);
-        }
-        let mut config = Config::default();
+    pub fn iceoryx_config(&self) -> Result<Config> {
+        let mut config = match self.iceoryx2_config_file() {
+            Some(file) => load_config_file(&file)?,
+            None => Config::default(),
+        };
         if let Some(prefix) = &self.prefix {
             validate_prefix(prefix)?;
             config.global.prefix = FileName::new(prefix.as_bytes())
@@ -121,7 +178,11 @@ impl IpcConfig {
             let path = Path::new(text.as_bytes()).map_err(|e| invalid(format!("{e:?}")))?;
             config.global.set_root_path(&path);
         }
-        Ok(Some(config))
+        if !self.cleanup_dead_nodes {
+            config.global.node.cleanup_dead_nodes_on_creation = false;
+            config.global.node.cleanup_dead_nodes_on_destruction = false;
+        }
+        Ok(config)
     }
 
     /// Creates the iceoryx2 node `node_name` (shown by `iox2 node list`) for this instance.
@@ -133,13 +194,12 @@ impl IpcConfig {
         validate_instance(&self.instance)?;
         let name = NodeName::new(node_name).map_err(|e| IpcError::iceoryx("NodeName::new", e))?;
         // The daemon owns SIGINT/SIGTERM; iceoryx2 must not install handlers of its own.
-        let mut builder = NodeBuilder::new()
+        let builder = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled);
-        if let Some(config) = self.iceoryx_config()? {
-            builder = builder.config(&config);
-        }
+        let config = self.iceoryx_config()?;
         let node = builder
+            .config(&config)
             .create::<Svc>()
             .map_err(|e| IpcError::iceoryx("NodeBuilder::create", e))?;
         Ok(IpcNode {
@@ -179,6 +239,17 @@ impl IpcConfig {
         }
         Ok(removed)
     }
+}
+
+/// An iceoryx2 config file, parsed as iceoryx2 does (missing keys take its defaults).
+fn load_config_file(file: &std::path::Path) -> Result<Config> {
+    let bad = |why: String| IpcError::ConfigFile {
+        path: file.display().to_string(),
+        why,
+    };
+    let text = file.to_str().ok_or_else(|| bad("not UTF-8".into()))?;
+    let path = FilePath::new(text.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+    Config::from_file(&path).map_err(|e| bad(format!("{e:?}")))
 }
 
 fn validate_prefix(prefix: &str) -> Result<()> {
@@ -316,6 +387,14 @@ impl IpcNode {
     fn state_event(&self) -> Result<event_factory::PortFactory<Svc>> {
         self.node
             .service_builder(&self.service_name(Topic::StateEvent)?)
+            .event()
+            .open_or_create()
+            .map_err(|e| IpcError::iceoryx("event open_or_create", e))
+    }
+
+    fn control_event(&self) -> Result<event_factory::PortFactory<Svc>> {
+        self.node
+            .service_builder(&self.service_name(Topic::ControlEvent)?)
             .event()
             .open_or_create()
             .map_err(|e| IpcError::iceoryx("event open_or_create", e))
@@ -472,7 +551,16 @@ impl IpcNode {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| IpcError::iceoryx("server create", e))?;
-        Ok(ControlServer { server, service })
+        let listener = self
+            .control_event()?
+            .listener_builder()
+            .create()
+            .map_err(|e| IpcError::iceoryx("listener create", e))?;
+        Ok(ControlServer {
+            server,
+            service,
+            listener,
+        })
     }
 
     /// A control client (CLI, tuner).
@@ -481,14 +569,26 @@ impl IpcNode {
     /// [`IpcError::Iceoryx`] when the service or the client cannot be created.
     pub fn control_client(&self) -> Result<ControlClient> {
         let service = self.control()?;
-        let client = service
-            .client_builder()
+        let client =
+            match service.client_builder().create() {
+                Ok(c) => c,
+                // Every client slot taken, perhaps by killed clients: clean up and try again.
+                Err(_) if self.cleanup_dead_nodes().cleanups > 0 => service
+                    .client_builder()
+                    .create()
+                    .map_err(|e| IpcError::iceoryx("client create", e))?,
+                Err(e) => return Err(IpcError::iceoryx("client create", e)),
+            };
+        let notifier = self
+            .control_event()?
+            .notifier_builder()
             .create()
-            .map_err(|e| IpcError::iceoryx("client create", e))?;
+            .map_err(|e| IpcError::iceoryx("notifier create", e))?;
         let name = service_name_string(&self.instance, Topic::Control)?;
         Ok(ControlClient {
             client,
             service,
+            notifier,
             name,
         })
     }
@@ -607,14 +707,31 @@ impl<T: Topical> TopicSubscriber<T> {
 }
 
 /// The daemon's end of `control`. iceoryx2 0.10 request-response has no wake-up of its
-/// own: poll [`ControlServer::serve`] from the non-real-time thread (every few ms).
+/// own: clients notify `control-event` after each request, and [`ControlServer::wait`]
+/// sleeps on its listener, so the server wakes as soon as a request arrives (a client that
+/// does not notify is served at the caller's next timeout).
 #[derive(Debug)]
 pub struct ControlServer {
     server: Server<Svc, ControlRequest, (), ControlReply, ()>,
     service: rr_factory::PortFactory<Svc, ControlRequest, (), ControlReply, ()>,
+    listener: Listener<Svc>,
 }
 
 impl ControlServer {
+    /// Sleeps until a client notifies `control-event` (a request was sent) or `timeout`
+    /// passes; returns the notifications collected (0 on timeout).
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`] when the listener fails.
+    pub fn wait(&self, timeout: Duration) -> Result<u64> {
+        match self.listener.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n),
+            // A signal (SIGTERM, SIGHUP) ends the wait early: the caller looks at its flags.
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(0),
+            Err(e) => Err(IpcError::iceoryx("listener timed_wait", e)),
+        }
+    }
+
     /// Answers every waiting request with `handle`; returns how many were answered.
     ///
     /// # Errors
@@ -676,6 +793,7 @@ impl ControlServer {
 pub struct ControlClient {
     client: Client<Svc, ControlRequest, (), ControlReply, ()>,
     service: rr_factory::PortFactory<Svc, ControlRequest, (), ControlReply, ()>,
+    notifier: Notifier<Svc>,
     name: String,
 }
 
@@ -702,6 +820,10 @@ impl ControlClient {
                 service: self.name.clone(),
             });
         }
+        // Wake the server now rather than at its next timeout.
+        self.notifier
+            .notify()
+            .map_err(|e| IpcError::iceoryx("control-event notify", e))?;
         loop {
             if let Some(reply) = pending
                 .receive()
@@ -748,16 +870,20 @@ mod tests {
 
     #[test]
     fn deployed_uses_the_global_config_and_isolated_a_private_one() {
-        assert!(
-            IpcConfig::deployed("balboa")
-                .iceoryx_config()
-                .unwrap()
-                .is_none()
-        );
+        // Deployed with no config file: iceoryx2's defaults, as `iox2` has them.
+        let deployed = IpcConfig::deployed("balboa");
+        if deployed.iceoryx2_config_file().is_none() {
+            let cfg = deployed.iceoryx_config().unwrap();
+            let defaults = Config::default();
+            assert_eq!(cfg.global.prefix, defaults.global.prefix);
+            assert_eq!(
+                cfg.global.root_path().as_bytes(),
+                defaults.global.root_path().as_bytes()
+            );
+        }
         let dir = std::env::temp_dir().join(format!("poise-ipc-cfg-{}", std::process::id()));
         let cfg = IpcConfig::isolated("t", "unit_x_", &dir)
             .iceoryx_config()
-            .unwrap()
             .unwrap();
         assert_eq!(cfg.global.prefix.as_bytes(), b"unit_x_");
         assert_eq!(
@@ -766,6 +892,38 @@ mod tests {
         );
         assert!(dir.is_dir());
         std::fs::remove_dir(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_named_config_file_is_the_base_and_a_broken_one_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("iceoryx2.toml");
+        std::fs::write(&file, "[global]\nprefix = 'fromfile_'\n").unwrap();
+        let ipc = IpcConfig::deployed("t").with_iceoryx2_config(Some(file.clone()));
+        assert_eq!(ipc.iceoryx2_config_file(), Some(file.clone()));
+        let cfg = ipc.iceoryx_config().unwrap();
+        assert_eq!(cfg.global.prefix.as_bytes(), b"fromfile_");
+        // A private prefix goes over the file's.
+        let root = dir.path().join("iox2");
+        let cfg = IpcConfig::isolated("t", "over_", &root)
+            .with_iceoryx2_config(Some(file.clone()))
+            .iceoryx_config()
+            .unwrap();
+        assert_eq!(cfg.global.prefix.as_bytes(), b"over_");
+        std::fs::write(&file, "[global\n").unwrap();
+        assert!(matches!(
+            ipc.iceoryx_config(),
+            Err(IpcError::ConfigFile { .. })
+        ));
+        let missing = IpcConfig::deployed("t").with_iceoryx2_config(Some(dir.path().join("no")));
+        assert!(matches!(
+            missing.iceoryx_config(),
+            Err(IpcError::ConfigFile { .. })
+        ));
+        assert_eq!(
+            iceoryx2_config_search_path().last().unwrap(),
+            std::path::Path::new("/etc/iceoryx2/iceoryx2.toml")
+        );
     }
 
     #[test]

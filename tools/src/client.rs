@@ -19,12 +19,15 @@ pub struct Target {
 impl Target {
     /// `POISE_IPC_PREFIX` / `POISE_IPC_ROOT` select a private iceoryx2 configuration (tests);
     /// otherwise iceoryx2's global one, as the deployed daemon uses.
+    /// `POISE_IPC_ICEORYX2_CONFIG` names the iceoryx2 config file, as `[ipc] iceoryx2_config`.
     pub fn new(instance: &str) -> Target {
         let section = poise_engine::config::IpcSection {
             prefix: std::env::var("POISE_IPC_PREFIX").unwrap_or_default(),
             root: std::env::var("POISE_IPC_ROOT").unwrap_or_default(),
+            iceoryx2_config: std::env::var("POISE_IPC_ICEORYX2_CONFIG").unwrap_or_default(),
         };
-        let ipc = section.ipc_config(instance);
+        // A CLI call is short: no dead-node scan when its node is created and dropped.
+        let ipc = section.ipc_config(instance).without_dead_node_scan();
         Target {
             instance: instance.to_string(),
             ipc,
@@ -42,29 +45,74 @@ impl Target {
 
 /// A connected control client.
 pub struct Control {
+    inner: std::rc::Rc<Connection>,
+}
+
+struct Connection {
     _node: IpcNode,
     client: ControlClient,
     instance: String,
+    ipc: IpcConfig,
+}
+
+thread_local! {
+    /// `poise shell`: the connection kept between commands (`None` outside a shell).
+    static KEPT: std::cell::RefCell<Option<Option<std::rc::Rc<Connection>>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// From now on, on this thread, [`Control::connect`] keeps its connection and hands it to
+/// the next call on the same target (`poise shell`: one node and client for every line).
+pub fn keep_connections() {
+    KEPT.with(|k| {
+        let mut k = k.borrow_mut();
+        if k.is_none() {
+            *k = Some(None);
+        }
+    });
 }
 
 impl Control {
-    /// Connect to the control service of `t`, waiting up to 1.5 s for the daemon.
+    /// Connect to the control service of `t`, waiting up to 1.5 s for the daemon (or the
+    /// kept connection, see [`keep_connections`]).
     ///
     /// # Errors
     /// A [`ClientError`]: no node, no control service, or no daemon answering.
     pub fn connect(t: &Target) -> Result<Control, ClientError> {
+        let kept = KEPT.with(|k| match &*k.borrow() {
+            Some(Some(c)) if c.ipc == t.ipc && c.client.server_count() > 0 => Some(c.clone()),
+            _ => None,
+        });
+        if let Some(inner) = kept {
+            return Ok(Control { inner });
+        }
+        let inner = std::rc::Rc::new(Self::open(t)?);
+        KEPT.with(|k| {
+            if let Some(slot) = &mut *k.borrow_mut() {
+                *slot = Some(inner.clone());
+            }
+        });
+        Ok(Control { inner })
+    }
+
+    fn open(t: &Target) -> Result<Connection, ClientError> {
+        let mut clock = StageClock::from_env();
         let node = t.node(&format!("poise-cli-{}", std::process::id()))?;
+        clock.stage("node created");
         let client = node.control_client().map_err(ClientError::Service)?;
+        clock.stage("control service opened");
         if !client.wait_for_server(Duration::from_millis(1500)) {
             return Err(ClientError::NoDaemon {
                 instance: t.instance.clone(),
                 cause: None,
             });
         }
-        Ok(Control {
+        clock.stage("server seen");
+        Ok(Connection {
             _node: node,
             client,
             instance: t.instance.clone(),
+            ipc: t.ipc.clone(),
         })
     }
 
@@ -74,15 +122,36 @@ impl Control {
     /// [`ClientError::NoDaemon`] when nobody answers in time, [`ClientError::Request`]
     /// otherwise.
     pub fn request(&self, req: &ControlRequest) -> Result<ControlReply, ClientError> {
-        self.client
-            .request(req, REQUEST_TIMEOUT)
-            .map_err(|e| match e {
-                IpcError::NoServer { .. } | IpcError::Timeout { .. } => ClientError::NoDaemon {
-                    instance: self.instance.clone(),
-                    cause: Some(e),
-                },
-                other => ClientError::Request(other),
-            })
+        let mut clock = StageClock::from_env();
+        let reply = self.inner.client.request(req, REQUEST_TIMEOUT);
+        clock.stage("request answered");
+        reply.map_err(|e| match e {
+            IpcError::NoServer { .. } | IpcError::Timeout { .. } => ClientError::NoDaemon {
+                instance: self.inner.instance.clone(),
+                cause: Some(e),
+            },
+            other => ClientError::Request(other),
+        })
+    }
+}
+
+/// `POISE_CLI_TIMING=1`: each stage of a control call's time on stderr, to see where a
+/// CLI round trip goes.
+struct StageClock(Option<std::time::Instant>);
+
+impl StageClock {
+    fn from_env() -> Self {
+        StageClock(std::env::var_os("POISE_CLI_TIMING").map(|_| std::time::Instant::now()))
+    }
+
+    fn stage(&mut self, what: &str) {
+        if let Some(t) = &mut self.0 {
+            eprintln!(
+                "poise timing: {what} in {:.3} ms",
+                t.elapsed().as_secs_f64() * 1e3
+            );
+            *t = std::time::Instant::now();
+        }
     }
 }
 

@@ -3,7 +3,8 @@
 //! `--attach`), it measures three latencies over many swaps between two stabilizing LQR
 //! sets: request sent → start of the tick that applied it (from the reply's `applied_tick`
 //! and that sample's CLOCK_MONOTONIC `time_ns`), request sent → reply received, and the
-//! full CLI round trip (spawning `poise gains set … --json` and waiting for it to exit).
+//! full CLI round trip (spawning `poise gains set … --json` and waiting for it to exit),
+//! and the same through one `poise shell` (a line written, its reply line read).
 //! Requests go out at a random phase of the tick, so the figures cover every phase.
 
 use super::latency::{Figures, percentiles};
@@ -32,6 +33,9 @@ pub struct SwapArgs {
 /// Why the swap benchmark stopped; each names the file, program, swap or tick at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum SwapError {
+    /// The persistent `poise shell` failed a swap (the message names the swap).
+    #[error("{0}")]
+    Shell(String),
     /// `--count 0`.
     #[error("--count must be at least 1")]
     NoSwaps,
@@ -387,6 +391,59 @@ fn cli_round_trips(
     Ok(out)
 }
 
+/// Swaps through one `poise shell` process: a line written, its reply line read.
+fn shell_round_trips(
+    exe: &Path,
+    t: &Target,
+    env: &[(&'static str, String)],
+    sets: &[Vec<f64>; 2],
+    count: usize,
+) -> Result<Vec<f64>, String> {
+    use std::io::{BufRead, Write};
+    let mut cmd = Command::new(exe);
+    cmd.args(["--instance", &t.instance, "--json", "shell"]);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let mut child = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .map_err(|e| format!("cannot run {} shell: {e}", exe.display()))?;
+    let mut input = child.stdin.take().ok_or("shell stdin")?;
+    let mut replies = std::io::BufReader::new(child.stdout.take().ok_or("shell stdout")?);
+    let mut out = Vec::with_capacity(count);
+    let mut reply = String::new();
+    // At random phases of the tick, as the direct swaps: back to back, every request would
+    // land just after the tick that applied the one before and wait a whole period.
+    let mut phase = Phase(0x2545_f491_4f6c_dd1d ^ std::process::id() as u64);
+    for i in 0..count {
+        std::thread::sleep(Duration::from_nanos(
+            (phase.next_fraction() * 10_000_000.0) as u64,
+        ));
+        let k: Vec<String> = sets[i % 2].iter().map(|v| v.to_string()).collect();
+        let line = format!("gains set -- {}\n", k.join(" "));
+        let t0 = Instant::now();
+        input
+            .write_all(line.as_bytes())
+            .and_then(|()| input.flush())
+            .map_err(|e| format!("shell swap {i}: {e}"))?;
+        reply.clear();
+        replies
+            .read_line(&mut reply)
+            .map_err(|e| format!("shell swap {i}: {e}"))?;
+        let dt = t0.elapsed();
+        if !reply.contains("\"accepted\":true") {
+            return Err(format!("shell swap {i} failed: {}", reply.trim()));
+        }
+        out.push(dt.as_secs_f64() * 1e6);
+    }
+    drop(input);
+    let _ = child.wait();
+    Ok(out)
+}
+
 /// Measure and print the swap latencies.
 pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
     if a.count == 0 {
@@ -410,11 +467,14 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
     let d = direct(&target, &sets, a.count, period_ns)?;
     let exe = std::env::current_exe().map_err(SwapError::CurrentExe)?;
     let cli = cli_round_trips(&exe, &target, &env, &sets, a.cli_count)?;
+    let shell =
+        shell_round_trips(&exe, &target, &env, &sets, a.cli_count).map_err(SwapError::Shell)?;
     drop(own);
 
     let applied = percentiles(d.to_applied_us, None);
     let rt = percentiles(d.round_trip_us, None);
     let cli = percentiles(cli, None);
+    let shell = percentiles(shell, None);
     if json_out {
         println!(
             "{}",
@@ -423,6 +483,7 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
                 "sent_to_applied_us": applied,
                 "sent_to_reply_us": rt,
                 "cli_round_trip_us": cli,
+                "shell_round_trip_us": shell,
                 "applied_at_tick_after_send": {"first": d.first_tick, "second": d.second_tick, "later": d.later},
             })
         );
@@ -444,6 +505,7 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
         row("request sent -> tick applied", &applied);
         row("request sent -> reply received", &rt);
         row("CLI round trip (poise gains set)", &cli);
+        row("shell round trip (poise shell)", &shell);
         println!(
             "applied at the first tick after the request: {}, the second: {}, later: {}",
             d.first_tick, d.second_tick, d.later
