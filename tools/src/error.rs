@@ -19,6 +19,9 @@ pub enum CliError {
     /// An MCAP recording could not be written or read.
     #[error(transparent)]
     Mcap(#[from] McapError),
+    /// `poise record` refused its output options.
+    #[error(transparent)]
+    Record(#[from] crate::commands::record::RecordError),
     /// A recording of any format could not be read.
     #[error(transparent)]
     Recording(#[from] RecordingError),

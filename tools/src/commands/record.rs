@@ -2,29 +2,52 @@
 //! topics, sleeps on the state event (no polling), and writes every tick to CSV or MCAP.
 //! It reports gaps in the tick numbers and every gain change at its tick, shows a progress
 //! line, and on SIGINT/SIGTERM finishes the file so a stopped recording is complete.
+//! With `--out DIR/` it writes a series of files instead (`formats::rotation`): a new one
+//! every `--split-every` seconds of loop time or `--split-size` MB, each complete on its
+//! own and opening with the gain set in use, the oldest deleted past `--keep-files` or
+//! `--keep-size`; the gap and gain-change reports run across them.
 
 use crate::client::Target;
 use crate::error::CliError;
 use crate::formats::csv as csvrec;
 use crate::formats::mcap::{McapOut, source_name};
+use crate::formats::rotation::{self, Retention, SizedFile};
 use clap::{Args, ValueEnum};
 use poise_ipc::{GainSet, GainsSubscriber, IpcNode, StateSample, StateSubscriber, StatsSubscriber};
 use serde_json::json;
+use std::cell::Cell;
 use std::collections::{HashMap, VecDeque};
 use std::io::{BufWriter, IsTerminal, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// `poise record --out FILE [--format csv|mcap] [--duration S | --ticks N]`.
+/// `poise record --out FILE|DIR/ [--format csv|mcap] [--duration S | --ticks N]
+/// [--split-every S] [--split-size MB] [--keep-files N] [--keep-size MB]`.
 #[derive(Args, Debug)]
 pub struct RecordArgs {
-    /// File to write.
+    /// File to write; or a directory (`DIR/`, created if need be, or one that exists) for a
+    /// series of files named `<instance>-<UTC start>-<first tick>.<format>`.
     #[arg(long)]
     pub out: PathBuf,
-    /// csv or mcap (default: from the file extension, else csv).
+    /// csv or mcap (default: from the file extension, else csv; mcap for a directory).
     #[arg(long, value_enum)]
     pub format: Option<OutFormat>,
+    /// Start a new file after this much loop time [s] (needs --out DIR/).
+    #[arg(long, value_name = "S", allow_hyphen_values = true)]
+    pub split_every: Option<f64>,
+    /// Start a new file once this one has passed this size [MB, decimal] (needs --out DIR/).
+    #[arg(long, value_name = "MB", allow_hyphen_values = true)]
+    pub split_size: Option<f64>,
+    /// Delete the oldest files of this instance's recording in DIR once they pass this
+    /// size in all [MB, decimal] (needs --out DIR/).
+    #[arg(long, value_name = "MB", allow_hyphen_values = true)]
+    pub keep_size: Option<f64>,
+    /// Keep at most this many files of this instance's recording in DIR, the newest
+    /// (needs --out DIR/).
+    #[arg(long, value_name = "N", allow_hyphen_values = true)]
+    pub keep_files: Option<i64>,
     /// Stop after this much loop time [s]: duration / period samples.
     #[arg(long, conflicts_with = "ticks")]
     pub duration: Option<f64>,
@@ -48,13 +71,151 @@ pub enum OutFormat {
     Mcap,
 }
 
-/// The format asked for, or the one the file extension names (`.mcap`), else CSV.
+impl OutFormat {
+    /// The file extension, and the name messages use.
+    pub fn ext(self) -> &'static str {
+        match self {
+            OutFormat::Csv => "csv",
+            OutFormat::Mcap => "mcap",
+        }
+    }
+}
+
+/// The format asked for, or the one the file extension names (`.mcap`), else CSV; MCAP
+/// for a directory (compressed, and what Foxglove opens).
 pub fn out_format(a: &RecordArgs) -> OutFormat {
     match a.format {
         Some(f) => f,
+        None if is_dir_out(&a.out) => OutFormat::Mcap,
         None if a.out.extension().is_some_and(|e| e == "mcap") => OutFormat::Mcap,
         None => OutFormat::Csv,
     }
+}
+
+/// `--out DIR/` (a trailing slash) or a directory that exists: a series of files.
+pub fn is_dir_out(out: &Path) -> bool {
+    out.as_os_str().as_encoded_bytes().ends_with(b"/") || out.is_dir()
+}
+
+/// Why `poise record` refused its options before recording.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// A split or keep bound that is not a positive number.
+    #[error("--{flag} {value}: must be a positive number{unit}")]
+    NotPositive {
+        /// The flag, without dashes.
+        flag: &'static str,
+        /// The value as given.
+        value: String,
+        /// What the number counts.
+        unit: &'static str,
+    },
+    /// A split or keep flag with `--out FILE`.
+    #[error("--{flag} needs --out DIR/ (a directory for the series of files), not the file {out}")]
+    NeedsDir {
+        /// The flag, without dashes.
+        flag: &'static str,
+        /// The `--out` given.
+        out: String,
+    },
+    /// `--out DIR/` that is not a directory and cannot be made one.
+    #[error("--out {dir}: cannot create the directory: {source}")]
+    CreateDir {
+        /// The directory.
+        dir: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// `--out DIR/` where a file cannot be created.
+    #[error("--out {dir}: not writable: {source}")]
+    Unwritable {
+        /// The directory.
+        dir: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file of the recording could not be created.
+    #[error("--out {file}: cannot create: {source}")]
+    Create {
+        /// The file.
+        file: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// A rotating recording's directory and bounds.
+struct Series {
+    dir: PathBuf,
+    instance: String,
+    split_every_s: Option<f64>,
+    split_bytes: Option<u64>,
+    keep: Retention,
+}
+
+/// Check the split and keep flags and make `--out DIR/` ready, before anything is recorded.
+fn series(a: &RecordArgs, instance: &str) -> Result<Option<Series>, RecordError> {
+    let positive = |flag, v: Option<f64>, unit| match v {
+        Some(x) if !(x.is_finite() && x > 0.0) => Err(RecordError::NotPositive {
+            flag,
+            value: x.to_string(),
+            unit,
+        }),
+        _ => Ok(v),
+    };
+    let split_every_s = positive("split-every", a.split_every, " of seconds")?;
+    let split_mb = positive("split-size", a.split_size, " of megabytes")?;
+    let keep_mb = positive("keep-size", a.keep_size, " of megabytes")?;
+    let keep_files = match a.keep_files {
+        Some(n) if n <= 0 => Err(RecordError::NotPositive {
+            flag: "keep-files",
+            value: n.to_string(),
+            unit: " of files",
+        }),
+        n => Ok(n.map(|n| n as u64)),
+    }?;
+    if !is_dir_out(&a.out) {
+        let given = [
+            ("split-every", a.split_every.is_some()),
+            ("split-size", a.split_size.is_some()),
+            ("keep-size", a.keep_size.is_some()),
+            ("keep-files", a.keep_files.is_some()),
+        ];
+        if let Some((flag, _)) = given.iter().find(|g| g.1) {
+            return Err(RecordError::NeedsDir {
+                flag,
+                out: a.out.display().to_string(),
+            });
+        }
+        return Ok(None);
+    }
+    let dir = a.out.clone();
+    let shown = || dir.display().to_string();
+    std::fs::create_dir_all(&dir).map_err(|source| RecordError::CreateDir {
+        dir: shown(),
+        source,
+    })?;
+    // A file can be created there: the probe is what the first file will meet.
+    let probe = dir.join(format!(".poise-record-probe-{}", std::process::id()));
+    std::fs::File::create(&probe).map_err(|source| RecordError::Unwritable {
+        dir: shown(),
+        source,
+    })?;
+    let _ = std::fs::remove_file(&probe);
+    let mb = |x: f64| (x * 1e6).round().max(1.0) as u64;
+    Ok(Some(Series {
+        dir,
+        instance: instance.to_string(),
+        split_every_s,
+        split_bytes: split_mb.map(mb),
+        keep: Retention {
+            files: keep_files,
+            bytes: keep_mb.map(mb),
+        },
+    }))
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -113,16 +274,192 @@ fn subscribe(t: &Target, timeout_s: f64) -> Result<Subs, CliError> {
 }
 
 enum Sink {
-    Csv(BufWriter<std::fs::File>),
-    Mcap(Box<McapOut<BufWriter<std::fs::File>>>),
+    Csv(BufWriter<SizedFile>),
+    Mcap(Box<McapOut<BufWriter<SizedFile>>>),
 }
 
 impl Sink {
+    /// Create `path` and start it: the CSV header, or the MCAP header, schemas and channels.
+    fn create(path: &Path, format: OutFormat, size: &Rc<Cell<u64>>) -> Result<Sink, CliError> {
+        let file = std::fs::File::create(path).map_err(|source| RecordError::Create {
+            file: path.display().to_string(),
+            source,
+        })?;
+        let mut w = BufWriter::new(SizedFile::new(file, size.clone()));
+        Ok(match format {
+            OutFormat::Csv => {
+                writeln!(w, "{}", csvrec::header())?;
+                Sink::Csv(w)
+            }
+            OutFormat::Mcap => Sink::Mcap(Box::new(McapOut::new(w)?)),
+        })
+    }
+
     fn state(&mut self, s: &StateSample, k: &[f64; 4]) -> Result<(), CliError> {
         match self {
             Sink::Csv(w) => csvrec::write_row(w, s, k)?,
             Sink::Mcap(m) => m.state(s)?,
         }
+        Ok(())
+    }
+
+    /// Finish the file (MCAP: summary and footer) and flush it to the disk.
+    fn close(self) -> Result<(), CliError> {
+        let w = match self {
+            Sink::Csv(mut w) => {
+                w.flush()?;
+                w
+            }
+            Sink::Mcap(m) => {
+                let mut w = m.finish()?;
+                w.flush()?;
+                w
+            }
+        };
+        w.get_ref().sync()?;
+        Ok(())
+    }
+}
+
+/// The file being written.
+struct Open {
+    sink: Sink,
+    path: PathBuf,
+    first_tick: u64,
+}
+
+/// Where the samples go: one file, or a series of them in a directory.
+struct Out {
+    format: OutFormat,
+    series: Option<Series>,
+    file: Option<Open>,
+    /// The current file's size so far [bytes].
+    size: Rc<Cell<u64>>,
+    /// Every file this run created, in order.
+    written: Vec<PathBuf>,
+    /// Every file retention deleted, in order.
+    deleted: Vec<PathBuf>,
+}
+
+impl Out {
+    /// `--out FILE` is created at once (so a bad path fails before recording); a series
+    /// opens its first file with the first sample, whose tick names it.
+    fn new(a: &RecordArgs, format: OutFormat, series: Option<Series>) -> Result<Out, CliError> {
+        let mut out = Out {
+            format,
+            series,
+            file: None,
+            size: Rc::new(Cell::new(0)),
+            written: Vec::new(),
+            deleted: Vec::new(),
+        };
+        if out.series.is_none() {
+            out.file = Some(Open {
+                sink: Sink::create(&a.out, format, &out.size)?,
+                path: a.out.clone(),
+                first_tick: 0,
+            });
+            out.written.push(a.out.clone());
+        }
+        Ok(out)
+    }
+
+    fn sink(&mut self) -> Option<&mut Sink> {
+        self.file.as_mut().map(|f| &mut f.sink)
+    }
+
+    /// Whether `s` starts a new file of the series.
+    fn starts_file(&self, s: &StateSample, period_ns: Option<u64>) -> bool {
+        let (Some(sr), Some(f)) = (&self.series, &self.file) else {
+            return self.series.is_some();
+        };
+        let by_size = sr.split_bytes.is_some_and(|b| self.size.get() >= b);
+        // Loop time from the tick count, so a skipped deadline does not shorten a file.
+        let by_time = sr.split_every_s.zip(period_ns).is_some_and(|(secs, p)| {
+            let ticks = ((secs * 1e9 / p as f64).round() as u64).max(1);
+            s.tick >= f.first_tick.saturating_add(ticks)
+        });
+        by_size || by_time
+    }
+
+    /// Before writing `s`: close the current file and open the next when `s` starts one;
+    /// every file of a series opens with the gain set in use (when the gains topic named
+    /// it), so each reads on its own.
+    fn before(
+        &mut self,
+        s: &StateSample,
+        period_ns: Option<u64>,
+        gains: &HashMap<u64, GainSet>,
+        gains_to_write: &mut Vec<GainSet>,
+    ) -> Result<(), CliError> {
+        if !self.starts_file(s, period_ns) {
+            return Ok(());
+        }
+        let Some(sr) = &self.series else {
+            return Ok(());
+        };
+        let name = rotation::file_name(
+            &sr.instance,
+            &rotation::utc_stamp(std::time::SystemTime::now()),
+            s.tick,
+            self.format.ext(),
+        );
+        let path = sr.dir.join(name);
+        if let Some(f) = self.file.take() {
+            f.sink.close()?;
+        }
+        let mut sink = Sink::create(&path, self.format, &self.size)?;
+        if let (Sink::Mcap(m), Some(g)) = (&mut sink, gains.get(&s.gain_id)) {
+            m.gains(g, s.time_ns)?;
+            gains_to_write.retain(|x| x.gain_id != g.gain_id);
+        }
+        self.written.push(path.clone());
+        self.file = Some(Open {
+            sink,
+            path,
+            first_tick: s.tick,
+        });
+        self.retain();
+        Ok(())
+    }
+
+    /// Delete the oldest files of the series past its bounds (never the current one).
+    fn retain(&mut self) {
+        let Some(sr) = self.series.as_ref().filter(|sr| sr.keep.bounded()) else {
+            return;
+        };
+        let files = match rotation::list(&sr.dir, &sr.instance, self.format.ext()) {
+            Ok(f) => f,
+            Err(e) => {
+                eprintln!("poise record: WARN cannot list {}: {e}", sr.dir.display());
+                return;
+            }
+        };
+        let current = self
+            .file
+            .as_ref()
+            .map(|f| (f.path.as_path(), self.size.get()));
+        for f in sr.keep.excess(&files, current) {
+            match std::fs::remove_file(&f.path) {
+                Ok(()) => self.deleted.push(f.path.clone()),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => eprintln!("poise record: WARN cannot delete {}: {e}", f.path.display()),
+            }
+        }
+    }
+
+    fn flush(&mut self) -> Result<(), CliError> {
+        if let Some(Sink::Csv(w)) = self.sink() {
+            w.flush()?;
+        }
+        Ok(())
+    }
+
+    fn close(&mut self) -> Result<(), CliError> {
+        if let Some(f) = self.file.take() {
+            f.sink.close()?;
+        }
+        self.retain();
         Ok(())
     }
 }
@@ -213,17 +550,9 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
     if a.ticks == Some(0) {
         return Err("--ticks 0: record at least one sample".into());
     }
+    let series = series(&a, &t.instance)?;
     install_signal_handlers();
-    let file = std::fs::File::create(&a.out)
-        .map_err(|e| format!("--out {}: cannot create: {e}", a.out.display()))?;
-    let mut sink = match format {
-        OutFormat::Csv => {
-            let mut w = BufWriter::new(file);
-            writeln!(w, "{}", csvrec::header())?;
-            Sink::Csv(w)
-        }
-        OutFormat::Mcap => Sink::Mcap(Box::new(McapOut::new(BufWriter::new(file))?)),
-    };
+    let mut out = Out::new(&a, format, series)?;
     let subs = subscribe(t, a.wait)?;
     let progress_tty = std::io::stderr().is_terminal();
     let mut tally = Tally::default();
@@ -238,6 +567,7 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
     let mut last_rx = Instant::now();
     let mut last_progress = Instant::now();
     let mut last_flush = Instant::now();
+    let mut last_retain = Instant::now();
     let mut ended_by = "signal";
     // Gain sets seen on the gains topic but not yet written (MCAP stamps them at their tick).
     let mut gains_to_write: Vec<GainSet> = Vec::new();
@@ -262,7 +592,7 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
             if s.period_ns > 0 {
                 period_ns = Some(s.period_ns);
             }
-            if let Sink::Mcap(m) = &mut sink {
+            if let Some(Sink::Mcap(m)) = out.sink() {
                 m.stats(&s)?;
             }
         }
@@ -289,12 +619,23 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
                 break 'outer;
             }
         }
-        write_ready(&mut sink, &mut pending, &gains, &mut gains_to_write, false)?;
+        let period = period_ns.or_else(|| median(&diffs_ns));
+        write_ready(
+            &mut out,
+            period,
+            &mut pending,
+            &gains,
+            &mut gains_to_write,
+            false,
+        )?;
         if last_flush.elapsed() > Duration::from_secs(1) {
-            if let Sink::Csv(w) = &mut sink {
-                w.flush()?;
-            }
+            out.flush()?;
             last_flush = Instant::now();
+        }
+        // --keep-size also bounds a file that grows without a split.
+        if last_retain.elapsed() > Duration::from_secs(5) {
+            out.retain();
+            last_retain = Instant::now();
         }
         if last_progress.elapsed() > Duration::from_millis(if progress_tty { 250 } else { 10_000 })
         {
@@ -319,14 +660,16 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
             gains_to_write.push(g);
         }
     }
-    write_ready(&mut sink, &mut pending, &gains, &mut gains_to_write, true)?;
-    match sink {
-        Sink::Csv(mut w) => w.flush()?,
-        Sink::Mcap(m) => {
-            let mut w = m.finish()?;
-            w.flush()?;
-        }
-    }
+    let period = period_ns.or_else(|| median(&diffs_ns));
+    write_ready(
+        &mut out,
+        period,
+        &mut pending,
+        &gains,
+        &mut gains_to_write,
+        true,
+    )?;
+    out.close()?;
     if progress_tty {
         eprint!("\r\x1b[2K");
     }
@@ -336,14 +679,15 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
             c.source = Some(source_name(g.source));
         }
     }
-    summary(&tally, &a, format, ended_by, json_out);
+    summary(&tally, &a, &out, ended_by, json_out);
     Ok(())
 }
 
 /// Write the pending samples whose gain set is known (or that waited long enough, or all
 /// of them when `all`), in order; gain sets go to MCAP at the first sample that uses them.
 fn write_ready(
-    sink: &mut Sink,
+    out: &mut Out,
+    period_ns: Option<u64>,
     pending: &mut VecDeque<StateSample>,
     gains: &HashMap<u64, GainSet>,
     gains_to_write: &mut Vec<GainSet>,
@@ -361,6 +705,10 @@ fn write_ready(
                 *d = *v;
             }
         }
+        out.before(&s, period_ns, gains, gains_to_write)?;
+        let Some(sink) = out.sink() else {
+            continue;
+        };
         if let Sink::Mcap(m) = sink
             && let Some(i) = gains_to_write.iter().position(|g| g.applied_tick <= s.tick)
         {
@@ -387,7 +735,10 @@ fn progress(t: &Tally, tty: bool) {
     }
 }
 
-fn summary(t: &Tally, a: &RecordArgs, format: OutFormat, ended_by: &str, json_out: bool) {
+fn summary(t: &Tally, a: &RecordArgs, out: &Out, ended_by: &str, json_out: bool) {
+    let format = out.format;
+    let paths =
+        |v: &[PathBuf]| -> Vec<String> { v.iter().map(|p| p.display().to_string()).collect() };
     let changes: Vec<_> = t
         .changes
         .iter()
@@ -405,6 +756,7 @@ fn summary(t: &Tally, a: &RecordArgs, format: OutFormat, ended_by: &str, json_ou
                 "initial_gain_id": t.changes.first().map(|c| c.gain_id),
                 "gain_changes": changes, "stats_messages": t.stats_messages,
                 "ended_by": ended_by,
+                "files": paths(&out.written), "deleted": paths(&out.deleted),
             })
         );
         return;
@@ -415,12 +767,15 @@ fn summary(t: &Tally, a: &RecordArgs, format: OutFormat, ended_by: &str, json_ou
         t.first_tick.map_or("-".into(), |v| v.to_string()),
         t.last_tick.map_or("-".into(), |v| v.to_string()),
         a.out.display(),
-        if format == OutFormat::Csv {
-            "csv"
-        } else {
-            "mcap"
-        }
+        format.ext()
     );
+    if out.series.is_some() {
+        println!(
+            "files: {} written, {} deleted by retention",
+            out.written.len(),
+            out.deleted.len()
+        );
+    }
     if t.gaps.is_empty() {
         println!("gaps: none");
     } else {
