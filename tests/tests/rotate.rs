@@ -132,6 +132,28 @@ fn split_every_ten_seconds_gives_files_that_read_alone_and_together() {
 }
 
 #[test]
+fn split_size_starts_new_files_of_every_compression() {
+    for c in ["none", "lz4", "zstd"] {
+        let w = World::new("rotsize");
+        let dir = w.path("rec");
+        let sum = record(
+            &w,
+            &dir,
+            &["--split-size", "0.2", "--ticks", "4000", "--compression", c],
+        );
+        assert_eq!(sum["compression"], c, "{sum}");
+        let files = files(&dir);
+        let mut all = Vec::new();
+        for f in &files {
+            all.extend(read_mcap(f).0);
+        }
+        assert!(files.len() >= 2, "{c}: {files:?}");
+        all.sort_unstable();
+        assert_eq!(all, (all[0]..all[0] + 4000).collect::<Vec<u64>>(), "{c}");
+    }
+}
+
+#[test]
 fn keep_files_leaves_the_newest() {
     let w = World::new("rotkeep");
     let dir = w.path("rec");

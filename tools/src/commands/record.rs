@@ -10,7 +10,7 @@
 use crate::client::Target;
 use crate::error::CliError;
 use crate::formats::csv as csvrec;
-use crate::formats::mcap::{McapOut, source_name};
+use crate::formats::mcap::{Compression, McapOut, source_name};
 use crate::formats::rotation::{self, Retention, SizedFile};
 use clap::{Args, ValueEnum};
 use poise_ipc::{GainSet, GainsSubscriber, IpcNode, StateSample, StateSubscriber, StatsSubscriber};
@@ -34,6 +34,9 @@ pub struct RecordArgs {
     /// csv or mcap (default: from the file extension, else csv; mcap for a directory).
     #[arg(long, value_enum)]
     pub format: Option<OutFormat>,
+    /// How MCAP chunks are compressed.
+    #[arg(long, value_enum, default_value_t = CompressionArg::Zstd)]
+    pub compression: CompressionArg,
     /// Start a new file after this much loop time [s] (needs --out DIR/).
     #[arg(long, value_name = "S", allow_hyphen_values = true)]
     pub split_every: Option<f64>,
@@ -69,6 +72,27 @@ pub enum OutFormat {
     Csv,
     /// MCAP with JSON messages (Foxglove, PlotJuggler).
     Mcap,
+}
+
+/// `--compression`: how MCAP chunks are compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CompressionArg {
+    /// Uncompressed chunks.
+    None,
+    /// zstd: the smallest files.
+    Zstd,
+    /// lz4: faster, larger.
+    Lz4,
+}
+
+impl From<CompressionArg> for Compression {
+    fn from(c: CompressionArg) -> Compression {
+        match c {
+            CompressionArg::None => Compression::None,
+            CompressionArg::Zstd => Compression::Zstd,
+            CompressionArg::Lz4 => Compression::Lz4,
+        }
+    }
 }
 
 impl OutFormat {
@@ -280,7 +304,12 @@ enum Sink {
 
 impl Sink {
     /// Create `path` and start it: the CSV header, or the MCAP header, schemas and channels.
-    fn create(path: &Path, format: OutFormat, size: &Rc<Cell<u64>>) -> Result<Sink, CliError> {
+    fn create(
+        path: &Path,
+        format: OutFormat,
+        compression: Compression,
+        size: &Rc<Cell<u64>>,
+    ) -> Result<Sink, CliError> {
         let file = std::fs::File::create(path).map_err(|source| RecordError::Create {
             file: path.display().to_string(),
             source,
@@ -291,7 +320,7 @@ impl Sink {
                 writeln!(w, "{}", csvrec::header())?;
                 Sink::Csv(w)
             }
-            OutFormat::Mcap => Sink::Mcap(Box::new(McapOut::new(w)?)),
+            OutFormat::Mcap => Sink::Mcap(Box::new(McapOut::with_compression(w, compression)?)),
         })
     }
 
@@ -331,6 +360,7 @@ struct Open {
 /// Where the samples go: one file, or a series of them in a directory.
 struct Out {
     format: OutFormat,
+    compression: Compression,
     series: Option<Series>,
     file: Option<Open>,
     /// The current file's size so far [bytes].
@@ -347,6 +377,7 @@ impl Out {
     fn new(a: &RecordArgs, format: OutFormat, series: Option<Series>) -> Result<Out, CliError> {
         let mut out = Out {
             format,
+            compression: a.compression.into(),
             series,
             file: None,
             size: Rc::new(Cell::new(0)),
@@ -355,7 +386,7 @@ impl Out {
         };
         if out.series.is_none() {
             out.file = Some(Open {
-                sink: Sink::create(&a.out, format, &out.size)?,
+                sink: Sink::create(&a.out, format, out.compression, &out.size)?,
                 path: a.out.clone(),
                 first_tick: 0,
             });
@@ -408,7 +439,7 @@ impl Out {
         if let Some(f) = self.file.take() {
             f.sink.close()?;
         }
-        let mut sink = Sink::create(&path, self.format, &self.size)?;
+        let mut sink = Sink::create(&path, self.format, self.compression, &self.size)?;
         if let (Sink::Mcap(m), Some(g)) = (&mut sink, gains.get(&s.gain_id)) {
             m.gains(g, s.time_ns)?;
             gains_to_write.retain(|x| x.gain_id != g.gain_id);
@@ -751,6 +782,7 @@ fn summary(t: &Tally, a: &RecordArgs, out: &Out, ended_by: &str, json_out: bool)
             json!({
                 "file": a.out.display().to_string(),
                 "format": if format == OutFormat::Csv { "csv" } else { "mcap" },
+                "compression": (format == OutFormat::Mcap).then(|| out.compression.name()),
                 "samples": t.samples, "first_tick": t.first_tick, "last_tick": t.last_tick,
                 "gaps": t.gaps, "lost_ticks": t.lost_ticks,
                 "initial_gain_id": t.changes.first().map(|c| c.gain_id),

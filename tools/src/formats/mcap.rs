@@ -1,5 +1,5 @@
-//! The MCAP recording format of `poise record`: uncompressed chunks, JSON messages with a
-//! JSON Schema per channel, one channel per topic — `/poise/state` (every tick),
+//! The MCAP recording format of `poise record`: chunks compressed with zstd (or lz4, or
+//! none: [`Compression`]), JSON messages with a JSON Schema per channel, one channel per topic — `/poise/state` (every tick),
 //! `/poise/gains` (each gain set as it took effect) and `/poise/stats` (loop statistics,
 //! about 1 Hz) — so Foxglove and PlotJuggler open it as it is. Message fields are flat
 //! numbers with their unit in the name; a NaN (no plant truth on hardware, no controller
@@ -260,6 +260,29 @@ pub fn stats_json(s: &LoopStats) -> Value {
     })
 }
 
+/// How the chunks of a file are compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Compression {
+    /// Stored as they are.
+    None,
+    /// zstd at its default level: the smallest files.
+    #[default]
+    Zstd,
+    /// lz4: faster, larger.
+    Lz4,
+}
+
+impl Compression {
+    /// The name the MCAP chunk records (and our messages) use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Compression::None => "none",
+            Compression::Zstd => "zstd",
+            Compression::Lz4 => "lz4",
+        }
+    }
+}
+
 /// An MCAP file being written.
 pub struct McapOut<W: Write + Seek> {
     writer: mcap::Writer<W>,
@@ -274,13 +297,29 @@ fn err(e: mcap::McapError) -> McapError {
 }
 
 impl<W: Write + Seek> McapOut<W> {
-    /// Start a file: the header, the three schemas and channels.
+    /// Start an uncompressed file: the header, the three schemas and channels.
     ///
     /// # Errors
     /// [`McapError::Write`] when the writer fails.
     pub fn new(w: W) -> Result<Self, McapError> {
+        Self::with_compression(w, Compression::None)
+    }
+
+    /// Start a file whose chunks are compressed with `c`.
+    ///
+    /// # Errors
+    /// [`McapError::Write`] when the writer fails.
+    pub fn with_compression(w: W, c: Compression) -> Result<Self, McapError> {
+        let compression = match c {
+            Compression::None => None,
+            Compression::Zstd => Some(mcap::Compression::Zstd),
+            Compression::Lz4 => Some(mcap::Compression::Lz4),
+        };
+        // One thread: at 100 Hz a chunk is seconds of data, and a recorder that runs for
+        // months should not keep a compression thread pool per core.
         let mut writer = mcap::WriteOptions::new()
-            .compression(None)
+            .compression(compression)
+            .compression_threads(0)
             .profile("")
             .create(w)
             .map_err(err)?;
@@ -546,7 +585,13 @@ mod tests {
 
     #[test]
     fn a_written_file_reads_back_with_its_schemas() {
-        let mut out = McapOut::new(std::io::Cursor::new(Vec::new())).unwrap();
+        for c in [Compression::None, Compression::Zstd, Compression::Lz4] {
+            reads_back(c);
+        }
+    }
+
+    fn reads_back(c: Compression) {
+        let mut out = McapOut::with_compression(std::io::Cursor::new(Vec::new()), c).unwrap();
         let samples: Vec<StateSample> = (0..5)
             .map(|t| StateSample {
                 tick: t,
