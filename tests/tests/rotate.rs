@@ -1,7 +1,9 @@
 //! `poise record --out DIR/` against a lockstep `poised` (every tick published losslessly):
 //! `--split-every` gives files that each read on their own (the `mcap` crate, and Python's
-//! `mcap` reader where it is installed) and together hold every tick once, `--keep-files`
-//! leaves the newest, and bad rotation options are refused before recording starts.
+//! `mcap` reader where it is installed) and together hold every tick once, which `poise
+//! report` and `poise tune dd` read as one recording; `--split-size` splits every
+//! compression; `--keep-files` leaves the newest; bad rotation options are refused before
+//! recording starts.
 
 use poise_tests::{World, parse_json};
 use std::path::{Path, PathBuf};
@@ -129,6 +131,71 @@ fn split_every_ten_seconds_gives_files_that_read_alone_and_together() {
         assert_eq!(p[1], p[0] + 1, "duplicate or gap after tick {}", p[0]);
     }
     assert_eq!(all.len(), 3500);
+    one_recording_of_many_files(&w, &dir, &files);
+}
+
+/// `poise report` and `poise tune dd` read the directory, or several files, as one
+/// recording in tick order: a file left out is a named gap, a file twice is refused.
+fn one_recording_of_many_files(w: &World, dir: &Path, files: &[PathBuf]) {
+    let (ok, v) = w.poise_json(&["report", dir.to_str().unwrap()]);
+    assert!(ok, "{v}");
+    assert_eq!(v["samples"], 3500, "{v}");
+    assert!(v.get("gaps").is_none(), "{v}");
+    // Given out of order and without the second file.
+    let names: Vec<&str> = files.iter().map(|f| f.to_str().unwrap()).collect();
+    let (ok, v) = w.poise_json(&["report", names[2], names[0]]);
+    assert!(ok, "{v}");
+    let second = read_mcap(&files[1]).0;
+    let gap = serde_json::json!([[second[0] - 1, second[second.len() - 1] + 1]]);
+    assert_eq!(v["gaps"], gap, "{v}");
+    let text = w
+        .poise()
+        .args(["report", names[0], names[2]])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(
+        text.contains(&format!(
+            "after tick {}, next tick {}",
+            second[0] - 1,
+            second[second.len() - 1] + 1
+        )),
+        "{text}"
+    );
+    // dd reads across files too: the gap is in its window.
+    let dd = |data: &[&str]| {
+        let mut c = w.poise();
+        c.args([
+            "tune",
+            "dd",
+            "--method",
+            "place",
+            "--poles",
+            "bessel:0.6",
+            "--data",
+        ]);
+        c.args(data);
+        let out = c.output().unwrap();
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let err = dd(&[names[0], names[2]]);
+    assert!(err.contains("the window has a gap"), "{err}");
+    // A file twice, or the directory and one of its files: refused, naming the tick.
+    for data in [
+        vec![names[0], names[0]],
+        vec![dir.to_str().unwrap(), names[1]],
+    ] {
+        let out = w.poise().arg("report").args(&data).output().unwrap();
+        assert!(!out.status.success(), "{data:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("is in both") && err.contains("overlap"),
+            "{data:?}: {err}"
+        );
+        let err = dd(&data);
+        assert!(err.contains("is in both"), "{data:?}: {err}");
+    }
 }
 
 #[test]

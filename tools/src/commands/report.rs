@@ -17,8 +17,10 @@ use std::path::{Path, PathBuf};
 #[derive(Args, Debug)]
 pub struct ReportArgs {
     /// A recording (poise CSV or MCAP, or a firmware log), a sweep CSV, or a saved
-    /// `poise tune dd --json` result.
-    pub file: PathBuf,
+    /// `poise tune dd --json` result; or a directory or several files of one recording
+    /// (`poise record --out DIR/`), read in tick order.
+    #[arg(required = true, num_args = 1..)]
+    pub files: Vec<PathBuf>,
     /// Time window START:END [s] of a recording (default: all of it).
     #[arg(long)]
     pub window: Option<String>,
@@ -58,7 +60,10 @@ fn kind_of(path: &Path) -> Result<Kind, CliError> {
 /// # Errors
 /// An unreadable or unrecognised file, a bad window, or a plot that cannot be written.
 pub fn run(json_out: bool, a: ReportArgs) -> Result<(), CliError> {
-    match kind_of(&a.file)? {
+    if a.files.len() > 1 || a.files[0].is_dir() {
+        return report_recording(json_out, &a);
+    }
+    match kind_of(&a.files[0])? {
         Kind::Recording => report_recording(json_out, &a),
         Kind::Sweep => report_sweep(json_out, &a),
         Kind::DdResult(v) => report_dd(json_out, &a, &v),
@@ -66,14 +71,19 @@ pub fn run(json_out: bool, a: ReportArgs) -> Result<(), CliError> {
 }
 
 fn report_recording(json_out: bool, a: &ReportArgs) -> Result<(), CliError> {
-    let rec = Recording::load(&a.file)?;
+    let rec = Recording::load_all(&a.files)?;
     let w = window_of(&rec, a.window.as_deref())?;
     let m = recording_metrics(&rec, w)?;
     if let Some(out) = &a.plot {
         plot::render(&run_figure(&rec, w), out)?;
     }
     if json_out {
-        println!("{}", metrics_json(&m));
+        let mut v = metrics_json(&m);
+        // Named only when there are some: a recording of many files may have them.
+        if !rec.gaps.is_empty() {
+            v["gaps"] = serde_json::json!(rec.gaps);
+        }
+        println!("{v}");
         return Ok(());
     }
     println!(
@@ -84,6 +94,13 @@ fn report_recording(json_out: bool, a: &ReportArgs) -> Result<(), CliError> {
         w.end_s,
         m.samples
     );
+    if !rec.gaps.is_empty() {
+        let lost: u64 = rec.gaps.iter().map(|(a, b)| b - a - 1).sum();
+        println!("gaps: {} ({lost} ticks lost)", rec.gaps.len());
+        for (a, b) in &rec.gaps {
+            println!("  after tick {a}, next tick {b}");
+        }
+    }
     print_metrics(&m);
     if let Some(out) = &a.plot {
         println!("plot: {}", out.display());
@@ -134,7 +151,7 @@ fn report_sweep(json_out: bool, a: &ReportArgs) -> Result<(), CliError> {
     if a.window.is_some() {
         return Err("--window applies to a recording, not to a sweep CSV".into());
     }
-    let table = sweep_table::read_csv(&a.file)?;
+    let table = sweep_table::read_csv(&a.files[0])?;
     if let Some(out) = &a.plot {
         plot::render(&sweep_table::figure(&table), out)?;
     }

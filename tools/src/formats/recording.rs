@@ -1,12 +1,15 @@
 //! A recording as the analysis commands (`poise report`, `poise tune dd`) see it, whatever
 //! file it came from: our CSV, our MCAP, or the reference firmware's log (read with
 //! `poise_control::read_log`). The format is recognised from the file's first bytes.
+//! A directory, or several files, of our formats read as one recording in tick order
+//! ([`Recording::load_all`]: the files of a rotating `poise record --out DIR/`); its gaps
+//! are named, and a tick in two files is refused.
 
 use crate::formats::csv::{self as csvrec, CsvError};
 use crate::formats::mcap::{self as mcaprec, GainInfo, McapError};
 use poise_control::LogError;
 use poise_ipc::StateSample;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Why a recording could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -29,6 +32,43 @@ pub enum RecordingError {
     /// No format fits: what the firmware-log reader said, the last one tried.
     #[error("{0} (not a poise CSV, not an MCAP file, and not a firmware log either)")]
     Unrecognised(#[source] LogError),
+    /// A directory that cannot be listed.
+    #[error("{dir}: cannot list: {source}")]
+    List {
+        /// The directory.
+        dir: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A directory with no `.mcap` or `.csv` file.
+    #[error("{dir}: no .mcap or .csv recording in it")]
+    EmptyDir {
+        /// The directory.
+        dir: String,
+    },
+    /// A file without tick numbers among several: it cannot be put in tick order.
+    #[error(
+        "{file}: a {format} has no tick numbers; only poise CSV and MCAP files join into one recording"
+    )]
+    NotJoinable {
+        /// The file.
+        file: String,
+        /// Its format's name.
+        format: &'static str,
+    },
+    /// The same tick in two files (or twice in one): the files overlap.
+    #[error(
+        "tick {tick} is in both {first} and {second}: the files overlap (the same recording twice, or a CSV and an MCAP of it?)"
+    )]
+    DuplicateTick {
+        /// The tick.
+        tick: u64,
+        /// A file holding it.
+        first: String,
+        /// Another file holding it.
+        second: String,
+    },
 }
 
 /// Where a recording came from.
@@ -73,6 +113,8 @@ pub struct Recording {
     /// Our recordings: the gain sets the file names (MCAP: from the gains channel; CSV:
     /// from its k columns), in order of first use.
     pub gains: Vec<GainInfo>,
+    /// Our recordings: (last tick before, first tick after) of every gap in the ticks.
+    pub gaps: Vec<(u64, u64)>,
 }
 
 const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
@@ -119,6 +161,7 @@ impl Recording {
             r_rad: log.ref_col,
             samples: None,
             gains: Vec::new(),
+            gaps: Vec::new(),
             name,
             format: Format::Firmware,
         })
@@ -132,7 +175,13 @@ impl Recording {
         gains: Vec<GainInfo>,
     ) -> Recording {
         let t0 = samples.first().map_or(0, |s| s.time_ns);
+        let gaps = samples
+            .windows(2)
+            .filter(|w| w[1].tick != w[0].tick + 1)
+            .map(|w| (w[0].tick, w[1].tick))
+            .collect();
         Recording {
+            gaps,
             t_s: samples
                 .iter()
                 .map(|s| s.time_ns.saturating_sub(t0) as f64 * 1e-9)
@@ -145,6 +194,85 @@ impl Recording {
             name,
             format,
         }
+    }
+
+    /// Read `paths` as one recording: a single file as [`Recording::load`] does; a
+    /// directory's `.mcap` and `.csv` files, or several files, as our samples in tick
+    /// order, named by the directory (or the first and last file).
+    ///
+    /// # Errors
+    /// A file that cannot be read, a directory without recordings, a firmware log among
+    /// several files, or a tick that two files hold ([`RecordingError::DuplicateTick`]).
+    pub fn load_all(paths: &[PathBuf]) -> Result<Recording, RecordingError> {
+        let mut files = Vec::new();
+        for p in paths {
+            if p.is_dir() {
+                let dir = || p.display().to_string();
+                let mut found: Vec<PathBuf> = std::fs::read_dir(p)
+                    .and_then(|d| d.map(|e| e.map(|e| e.path())).collect())
+                    .map_err(|source| RecordingError::List { dir: dir(), source })?;
+                found.retain(|f| {
+                    f.is_file() && f.extension().is_some_and(|e| e == "mcap" || e == "csv")
+                });
+                if found.is_empty() {
+                    return Err(RecordingError::EmptyDir { dir: dir() });
+                }
+                found.sort();
+                files.extend(found);
+            } else {
+                files.push(p.clone());
+            }
+        }
+        if let ([one], [_]) = (files.as_slice(), paths) {
+            return Recording::load(one);
+        }
+        let mut parts = Vec::new();
+        for f in &files {
+            let r = Recording::load(f)?;
+            let Some(samples) = r.samples else {
+                return Err(RecordingError::NotJoinable {
+                    file: r.name,
+                    format: r.format.name(),
+                });
+            };
+            parts.push((r.name, r.format, samples, r.gains));
+        }
+        // Every sample with its file, in tick order; a tick twice is refused.
+        let mut tagged: Vec<(u64, usize, StateSample)> = parts
+            .iter()
+            .enumerate()
+            .flat_map(|(i, p)| p.2.iter().map(move |s| (s.tick, i, *s)))
+            .collect();
+        tagged.sort_by_key(|t| (t.0, t.1));
+        if let Some(w) = tagged.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(RecordingError::DuplicateTick {
+                tick: w[0].0,
+                first: parts[w[0].1].0.clone(),
+                second: parts[w[1].1].0.clone(),
+            });
+        }
+        let mut gains: Vec<GainInfo> = Vec::new();
+        let mut order: Vec<usize> = (0..parts.len()).collect();
+        order.sort_by_key(|&i| parts[i].2.first().map(|s| s.tick));
+        for &i in &order {
+            for g in &parts[i].3 {
+                if !gains.iter().any(|h| h.gain_id == g.gain_id) {
+                    gains.push(g.clone());
+                }
+            }
+        }
+        let name = match paths {
+            [one] => one.display().to_string(),
+            _ => format!(
+                "{} … {} ({} files)",
+                parts[order[0]].0,
+                parts[order[order.len() - 1]].0,
+                parts.len()
+            ),
+        };
+        let format = parts[order[0]].1;
+        let samples = tagged.into_iter().map(|t| t.2).collect();
+        Ok(Self::from_samples(name, format, samples, gains))
     }
 
     /// The gain set with this id, if the recording names it.
@@ -202,6 +330,35 @@ mod tests {
         drop(out.finish().unwrap());
         let r = Recording::load(&mcap).unwrap();
         assert_eq!((r.format, r.t_s.len()), (Format::Mcap, 4));
+
+        // Two files as one, in tick order whatever the order given; a tick twice refused.
+        let later = dir.path().join("b.mcap");
+        let mut out = mcaprec::McapOut::new(std::io::BufWriter::new(
+            std::fs::File::create(&later).unwrap(),
+        ))
+        .unwrap();
+        for x in &s {
+            out.state(&StateSample {
+                tick: x.tick + 6,
+                ..*x
+            })
+            .unwrap();
+        }
+        drop(out.finish().unwrap());
+        let r = Recording::load_all(&[later.clone(), mcap.clone()]).unwrap();
+        let ticks: Vec<u64> = r.samples.as_ref().unwrap().iter().map(|s| s.tick).collect();
+        assert_eq!(ticks, [10, 11, 12, 13, 16, 17, 18, 19]);
+        assert_eq!(r.gaps, [(13, 16)]);
+        let e = Recording::load_all(&[mcap.clone(), csv.clone()])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.starts_with("tick 10 is in both"), "{e}");
+        let e = Recording::load_all(&[dir.path().to_path_buf()])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("tick 10 is in both"), "{e}");
 
         let bad = dir.path().join("bad.txt");
         std::fs::write(&bad, "hello\n").unwrap();

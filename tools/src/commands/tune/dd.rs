@@ -23,9 +23,10 @@ use std::path::PathBuf;
 /// `poise tune dd --data FILE --method place|sysid --poles SPEC …`
 #[derive(Args, Debug)]
 pub struct DdArgs {
-    /// Recording: poise CSV or MCAP, or a reference firmware log.
-    #[arg(long)]
-    pub data: PathBuf,
+    /// Recording: poise CSV or MCAP, or a reference firmware log; or a directory or
+    /// several files of one recording (`poise record --out DIR/`), read in tick order.
+    #[arg(long, required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
     /// `place` (null-space columns per pole) or `sysid` (least-squares model, then place).
     #[arg(long, value_enum)]
     pub method: DdMethodArg,
@@ -262,7 +263,7 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
         )));
     }
     let (poles_d, _) = desired_poles(&a.poles, a.dt)?;
-    let rec = Recording::load(&a.data)?;
+    let rec = Recording::load_all(&a.data)?;
     let window = window_of(&rec, a.window.as_deref())?;
     let range = window.range(&rec.t_s);
     if range.len() < 6 {
@@ -381,8 +382,14 @@ pub fn outcome_json(o: &DdOutcome, a: &DdArgs) -> Value {
         "model": a.model.name(),
         "transitions": o.transitions,
         "window_s": [o.window.start_s, o.window.end_s],
-        "data": a.data.display().to_string(),
+        "data": data_name(a),
     })
+}
+
+/// `--data` as given: the path, or the paths space-separated.
+fn data_name(a: &DdArgs) -> String {
+    let names: Vec<String> = a.data.iter().map(|p| p.display().to_string()).collect();
+    names.join(" ")
 }
 
 fn fmt_k(k: impl Iterator<Item = f64>) -> String {
@@ -450,7 +457,7 @@ pub fn run(t: &Target, json_out: bool, a: DdArgs) -> Result<(), CliError> {
     if !json_out {
         println!(
             "{} ({}), window {}–{} s: T = {} transitions, method {}, prefilter {}",
-            a.data.display(),
+            data_name(&a),
             o.format.name(),
             o.window.start_s,
             o.window.end_s,
