@@ -41,6 +41,9 @@ pub struct Config {
     /// `\[control\]`: who may send requests that change the loop.
     #[serde(default)]
     pub control: ControlSection,
+    /// `\[service\]`: the bounds of the service thread's state.
+    #[serde(default)]
+    pub service: ServiceSection,
 }
 
 /// `\[loop\]`.
@@ -337,6 +340,28 @@ impl ReferenceSection {
     }
 }
 
+/// `\[service\]`: what the service thread keeps, bounded so a daemon that runs for months
+/// stays flat.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServiceSection {
+    /// Gain sets the gain history keeps, the newest; older ones are dropped (and counted).
+    pub history_len: usize,
+}
+
+impl ServiceSection {
+    /// The default `history_len`.
+    pub const HISTORY_LEN: usize = 1000;
+}
+
+impl Default for ServiceSection {
+    fn default() -> Self {
+        ServiceSection {
+            history_len: Self::HISTORY_LEN,
+        }
+    }
+}
+
 /// Who may send control requests that change the loop (see `access.rs`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -577,6 +602,12 @@ impl Config {
             {
                 return Err(format!("{key}: {n:?} is not a user or group name"));
             }
+        }
+        if self.service.history_len < 2 {
+            return Err(format!(
+                "service.history_len = {}: must be at least 2 (`poise gains revert` needs the set before the active one)",
+                self.service.history_len
+            ));
         }
         if self.ipc.prefix.len() > 32 {
             return Err("ipc.prefix: at most 32 characters".into());

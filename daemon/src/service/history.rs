@@ -1,8 +1,10 @@
 //! The gain history: every gain set the tick applied, oldest first, with the id it was
 //! given, the tick it took effect at, where it came from and the controller it ran with.
 //! The newest entry is the active set. Entries not yet published on `gains` wait here.
+//! It keeps the newest `[service] history_len` sets and counts the ones it dropped.
 
 use poise_ipc::{GainSet, GainSource};
+use std::collections::VecDeque;
 
 /// One entry of the gain history.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,16 +24,21 @@ pub struct GainRecord {
 /// The applied gain sets and the ids of the next ones.
 #[derive(Debug, Clone)]
 pub struct GainHistory {
-    records: Vec<GainRecord>,
+    records: VecDeque<GainRecord>,
+    capacity: usize,
+    dropped: u64,
     next_gain_id: u64,
     unpublished: Vec<GainSet>,
 }
 
 impl GainHistory {
-    /// A history holding the set the engine starts with.
-    pub fn new(initial: GainRecord) -> GainHistory {
+    /// A history holding the set the engine starts with, keeping at most `capacity`
+    /// (at least 2: the active set and the one before it).
+    pub fn new(initial: GainRecord, capacity: usize) -> GainHistory {
         let mut h = GainHistory {
-            records: Vec::new(),
+            records: VecDeque::new(),
+            capacity: capacity.max(2),
+            dropped: 0,
             next_gain_id: initial.gain_id + 1,
             unpublished: Vec::new(),
         };
@@ -62,13 +69,23 @@ impl GainHistory {
         ) {
             self.unpublished.push(g);
         }
-        self.records.push(r);
+        self.records.push_back(r);
+        while self.records.len() > self.capacity {
+            self.records.pop_front();
+            self.dropped += 1;
+        }
+    }
+
+    /// How many of the oldest sets were dropped to keep the bound.
+    #[cfg(test)]
+    pub fn dropped(&self) -> u64 {
+        self.dropped
     }
 
     /// The active set.
     pub fn active(&self) -> &GainRecord {
         self.records
-            .last()
+            .back()
             .expect("history starts with the initial set")
     }
 
@@ -84,14 +101,18 @@ impl GainHistory {
 
     /// Every entry, oldest first.
     #[cfg(test)]
-    pub fn records(&self) -> &[GainRecord] {
-        &self.records
+    pub fn records(&self) -> Vec<GainRecord> {
+        self.records.iter().cloned().collect()
     }
 
     /// The history as text, newest first, one `id tick source controller K…` line per set,
-    /// whole lines only, at most `max_len` bytes (an ellipsis line marks the cut).
+    /// whole lines only, at most `max_len` bytes (an ellipsis line marks the cut); when
+    /// sets were dropped, the first line is `dropped N` (two fields: no set's line).
     pub fn listing(&self, max_len: usize) -> String {
         let mut text = String::new();
+        if self.dropped > 0 {
+            text.push_str(&format!("dropped {}\n", self.dropped));
+        }
         for h in self.records.iter().rev() {
             let k: Vec<String> = h.values.iter().map(|v| format!("{v:.6}")).collect();
             let line = format!(
@@ -133,7 +154,7 @@ mod tests {
 
     #[test]
     fn ids_active_previous_and_listing() {
-        let mut h = GainHistory::new(rec(1, 0, GainSource::Config));
+        let mut h = GainHistory::new(rec(1, 0, GainSource::Config), 1000);
         assert_eq!(h.previous(), None);
         assert_eq!((h.next_id(), h.take_id(), h.next_id()), (2, 2, 3));
         h.record(rec(2, 50, GainSource::Cli));
@@ -156,5 +177,21 @@ mod tests {
         );
         let cut = h.listing(lines[0].len() + 1);
         assert_eq!(cut.lines().collect::<Vec<_>>(), [lines[0], "…"]);
+    }
+
+    #[test]
+    fn the_oldest_sets_are_dropped_and_counted() {
+        let mut h = GainHistory::new(rec(1, 0, GainSource::Config), 3);
+        for i in 2..=6 {
+            h.record(rec(i, 10 * i, GainSource::Cli));
+        }
+        let ids: Vec<u64> = h.records().iter().map(|r| r.gain_id).collect();
+        assert_eq!(ids, [4, 5, 6]);
+        assert_eq!(h.dropped(), 3);
+        assert_eq!(h.previous().unwrap().gain_id, 5);
+        assert_eq!(h.find(2), None);
+        let text = h.listing(1000);
+        assert_eq!(text.lines().next(), Some("dropped 3"));
+        assert_eq!(text.lines().count(), 4);
     }
 }

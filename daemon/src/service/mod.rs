@@ -75,6 +75,7 @@ impl Service {
         initial: &[f64],
     ) -> Self {
         let plugin_dir = cfg.plugin_dir();
+        let history_len = cfg.service.history_len;
         Service {
             cfg,
             mailbox,
@@ -82,13 +83,16 @@ impl Service {
             plugin_dir,
             next_request: 1,
             next_controller_id: 2,
-            history: GainHistory::new(GainRecord {
-                gain_id: 1,
-                applied_tick: 0,
-                source: GainSource::Config,
-                controller: controller.to_string(),
-                values: initial.to_vec(),
-            }),
+            history: GainHistory::new(
+                GainRecord {
+                    gain_id: 1,
+                    applied_tick: 0,
+                    source: GainSource::Config,
+                    controller: controller.to_string(),
+                    values: initial.to_vec(),
+                },
+                history_len,
+            ),
             controller: controller.to_string(),
             armed: false,
             last_arm_refusal: None,

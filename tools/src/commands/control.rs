@@ -327,8 +327,20 @@ pub fn gains(t: &Target, json_out: bool, cmd: GainsCmd) -> Result<(), CliError> 
                 println!("{}", Value::Array(rows));
                 Ok(())
             } else {
+                // The daemon's first line says how many of the oldest sets it dropped.
+                let (dropped, sets) = match text.split_once('\n') {
+                    Some((first, rest)) if first.starts_with("dropped ") => (Some(first), rest),
+                    _ => (None, text.as_str()),
+                };
                 print_reply(false, &reply, |_| {
-                    format!("id tick source controller K\n{}", text.trim_end())
+                    let mut out = format!("id tick source controller K\n{}", sets.trim_end());
+                    if let Some(d) = dropped {
+                        let n = d.trim_start_matches("dropped ");
+                        out.push_str(&format!(
+                            "\n({n} older gain set(s) dropped: the daemon keeps [service] history_len)"
+                        ));
+                    }
+                    out
                 })
             }
         }
