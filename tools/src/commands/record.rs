@@ -5,7 +5,10 @@
 //! With `--out DIR/` it writes a series of files instead (`formats::rotation`): a new one
 //! every `--split-every` seconds of loop time or `--split-size` MB, each complete on its
 //! own and opening with the gain set in use, the oldest deleted past `--keep-files` or
-//! `--keep-size`; the gap and gain-change reports run across them.
+//! `--keep-size`; the gap and gain-change reports run across them. A full disk (ENOSPC,
+//! EIO, EDQUOT) does not stop a series: the recorder deletes its own oldest file if
+//! retention allows, else closes the current file, logs one error and retries every few
+//! seconds; it resumes in a new file and reports the gap in ticks.
 
 use crate::client::Target;
 use crate::error::CliError;
@@ -350,6 +353,59 @@ impl Sink {
     }
 }
 
+/// How often a recording on a full disk tries again.
+const DISK_RETRY: Duration = Duration::from_secs(3);
+
+/// The cause when `e` is the disk refusing a write (full, quota, I/O error): what a series
+/// survives. Anything else stops the recording.
+fn disk_refusal(e: &CliError) -> Option<String> {
+    let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(x) = cur {
+        if let Some(io) = x.downcast_ref::<std::io::Error>()
+            && matches!(
+                io.raw_os_error(),
+                Some(libc::ENOSPC | libc::EIO | libc::EDQUOT)
+            )
+        {
+            return Some(io.to_string());
+        }
+        cur = x.source();
+    }
+    None
+}
+
+/// Whether a closed file reads whole; a CSV loses a torn last line first.
+fn complete(path: &Path, format: OutFormat) -> bool {
+    match format {
+        OutFormat::Mcap => std::fs::read(path).is_ok_and(|b| {
+            matches!(mcap::Summary::read(&b), Ok(Some(_)))
+                && mcap::MessageStream::new(&b).is_ok_and(|mut m| m.all(|m| m.is_ok()))
+        }),
+        OutFormat::Csv => {
+            let Ok(b) = std::fs::read(path) else {
+                return false;
+            };
+            let whole = b.iter().rposition(|&c| c == b'\n').map_or(0, |i| i + 1);
+            if whole < b.len()
+                && std::fs::OpenOptions::new()
+                    .write(true)
+                    .open(path)
+                    .and_then(|f| f.set_len(whole as u64))
+                    .is_err()
+            {
+                return false;
+            }
+            csvrec::parse(&b[..whole], &path.display().to_string()).is_ok()
+        }
+    }
+}
+
+/// A disk that refused a write: samples are dropped until a new file can be opened.
+struct Outage {
+    /// When to try again.
+    next_try: Instant,
+}
+
 /// The file being written.
 struct Open {
     sink: Sink,
@@ -369,6 +425,12 @@ struct Out {
     written: Vec<PathBuf>,
     /// Every file retention deleted, in order.
     deleted: Vec<PathBuf>,
+    /// Set while the disk refuses writes.
+    outage: Option<Outage>,
+    /// The last tick written to a file.
+    last_written: Option<u64>,
+    /// (last tick written, first tick written after) of each gap a full disk caused.
+    disk_gaps: Vec<(u64, u64)>,
 }
 
 impl Out {
@@ -383,6 +445,9 @@ impl Out {
             size: Rc::new(Cell::new(0)),
             written: Vec::new(),
             deleted: Vec::new(),
+            outage: None,
+            last_written: None,
+            disk_gaps: Vec::new(),
         };
         if out.series.is_none() {
             out.file = Some(Open {
@@ -422,10 +487,25 @@ impl Out {
         period_ns: Option<u64>,
         gains: &HashMap<u64, GainSet>,
         gains_to_write: &mut Vec<GainSet>,
-    ) -> Result<(), CliError> {
-        if !self.starts_file(s, period_ns) {
-            return Ok(());
+    ) -> Result<bool, CliError> {
+        if let Some(o) = &self.outage
+            && Instant::now() < o.next_try
+        {
+            return Ok(false);
         }
+        if !self.starts_file(s, period_ns) {
+            return Ok(true);
+        }
+        let r = self.open_next(s, gains, gains_to_write);
+        Ok(self.guard(r)?.is_some())
+    }
+
+    fn open_next(
+        &mut self,
+        s: &StateSample,
+        gains: &HashMap<u64, GainSet>,
+        gains_to_write: &mut Vec<GainSet>,
+    ) -> Result<(), CliError> {
         let Some(sr) = &self.series else {
             return Ok(());
         };
@@ -439,18 +519,131 @@ impl Out {
         if let Some(f) = self.file.take() {
             f.sink.close()?;
         }
+        self.written.push(path.clone());
         let mut sink = Sink::create(&path, self.format, self.compression, &self.size)?;
         if let (Sink::Mcap(m), Some(g)) = (&mut sink, gains.get(&s.gain_id)) {
             m.gains(g, s.time_ns)?;
             gains_to_write.retain(|x| x.gain_id != g.gain_id);
         }
-        self.written.push(path.clone());
         self.file = Some(Open {
             sink,
-            path,
+            path: path.clone(),
             first_tick: s.tick,
         });
+        if self.outage.is_some() {
+            // Only a file that reached the disk ends the outage.
+            match self.sink() {
+                Some(Sink::Mcap(m)) => m.flush()?,
+                Some(Sink::Csv(w)) => w.flush()?,
+                None => {}
+            }
+            self.outage = None;
+            let lost = self
+                .last_written
+                .map_or(0, |t| s.tick.saturating_sub(t + 1));
+            if let Some(t) = self.last_written {
+                self.disk_gaps.push((t, s.tick));
+            }
+            eprintln!(
+                "poise record: INFO the disk takes writes again: resumed in {} at tick {} after a gap of {lost} ticks",
+                path.display(),
+                s.tick
+            );
+        }
         self.retain();
+        Ok(())
+    }
+
+    /// `r`, unless it is the disk refusing a write to a series: then the current file is
+    /// closed (or removed when it cannot be read whole), the oldest file deleted if
+    /// retention allows (and the next sample tries a new file), else an outage begins:
+    /// one ERROR, and a retry every [`DISK_RETRY`].
+    fn guard<T>(&mut self, r: Result<T, CliError>) -> Result<Option<T>, CliError> {
+        let e = match r {
+            Ok(v) => return Ok(Some(v)),
+            Err(e) => e,
+        };
+        let Some(cause) = self.series.as_ref().and_then(|_| disk_refusal(&e)) else {
+            return Err(e);
+        };
+        let path = self.file.as_ref().map(|f| f.path.clone());
+        if let Some(f) = self.file.take() {
+            let _ = f.sink.close();
+            if !complete(&f.path, self.format) {
+                let _ = std::fs::remove_file(&f.path);
+                // Its samples are lost too: the gap starts before it.
+                self.last_written = f.first_tick.checked_sub(1);
+                eprintln!(
+                    "poise record: WARN {} could not be closed whole on the full disk: removed",
+                    f.path.display()
+                );
+            }
+        }
+        let freed = self.delete_oldest();
+        let shown = path.map_or_else(|| "the next file".to_string(), |p| p.display().to_string());
+        if let Some(old) = freed {
+            eprintln!(
+                "poise record: WARN {shown}: {cause}: deleted the oldest file {} to make room",
+                old.display()
+            );
+            self.outage = Some(Outage {
+                next_try: Instant::now(),
+            });
+        } else {
+            if self.outage.is_none() {
+                eprintln!(
+                    "poise record: ERROR {shown}: {cause}: recording paused, retrying every {} s",
+                    DISK_RETRY.as_secs()
+                );
+            }
+            self.outage = Some(Outage {
+                next_try: Instant::now() + DISK_RETRY,
+            });
+        }
+        Ok(None)
+    }
+
+    /// Delete the oldest file of the series when retention is set (its bounds allow
+    /// giving up old files); the one deleted.
+    fn delete_oldest(&mut self) -> Option<PathBuf> {
+        let sr = self.series.as_ref().filter(|sr| sr.keep.bounded())?;
+        let files = rotation::list(&sr.dir, &sr.instance, self.format.ext()).ok()?;
+        let current = self.file.as_ref().map(|f| f.path.clone());
+        let oldest = files
+            .into_iter()
+            .find(|f| Some(&f.path) != current.as_ref())?;
+        std::fs::remove_file(&oldest.path).ok()?;
+        self.deleted.push(oldest.path.clone());
+        Some(oldest.path)
+    }
+
+    /// Write one sample (after [`Out::before`] said to).
+    fn state(&mut self, s: &StateSample, k: &[f64; 4]) -> Result<(), CliError> {
+        let r = match self.sink() {
+            Some(sink) => sink.state(s, k),
+            None => return Ok(()),
+        };
+        if self.guard(r)?.is_some() {
+            self.last_written = Some(s.tick);
+        }
+        Ok(())
+    }
+
+    /// Write a gain set into the current MCAP file.
+    fn gains(&mut self, g: &GainSet, time_ns: u64) -> Result<(), CliError> {
+        if let Some(Sink::Mcap(m)) = self.sink() {
+            let r = m.gains(g, time_ns).map_err(CliError::from);
+            self.guard(r)?;
+        }
+        Ok(())
+    }
+
+    /// Write a statistics message into the current MCAP file.
+    fn stats(&mut self, st: &poise_ipc::LoopStats) -> Result<(), CliError> {
+        if let Some(Sink::Mcap(m)) = self.sink() {
+            let r = m.stats(st).map_err(CliError::from);
+            self.guard(r)?;
+        }
         Ok(())
     }
 
@@ -481,14 +674,19 @@ impl Out {
 
     fn flush(&mut self) -> Result<(), CliError> {
         if let Some(Sink::Csv(w)) = self.sink() {
-            w.flush()?;
+            let r = w.flush().map_err(CliError::from);
+            self.guard(r)?;
         }
         Ok(())
     }
 
     fn close(&mut self) -> Result<(), CliError> {
         if let Some(f) = self.file.take() {
-            f.sink.close()?;
+            let path = f.path.clone();
+            let r = f.sink.close();
+            if self.guard(r)?.is_none() && !complete(&path, self.format) {
+                let _ = std::fs::remove_file(&path);
+            }
         }
         self.retain();
         Ok(())
@@ -623,9 +821,7 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
             if s.period_ns > 0 {
                 period_ns = Some(s.period_ns);
             }
-            if let Some(Sink::Mcap(m)) = out.sink() {
-                m.stats(&s)?;
-            }
+            out.stats(&s)?;
         }
         while let Some(s) = subs.state.receive()? {
             last_rx = Instant::now();
@@ -736,17 +932,16 @@ fn write_ready(
                 *d = *v;
             }
         }
-        out.before(&s, period_ns, gains, gains_to_write)?;
-        let Some(sink) = out.sink() else {
+        if !out.before(&s, period_ns, gains, gains_to_write)? {
             continue;
-        };
-        if let Sink::Mcap(m) = sink
+        }
+        if out.format == OutFormat::Mcap
             && let Some(i) = gains_to_write.iter().position(|g| g.applied_tick <= s.tick)
         {
             let g = gains_to_write.remove(i);
-            m.gains(&g, s.time_ns)?;
+            out.gains(&g, s.time_ns)?;
         }
-        sink.state(&s, &k)?;
+        out.state(&s, &k)?;
     }
     Ok(())
 }
@@ -789,6 +984,7 @@ fn summary(t: &Tally, a: &RecordArgs, out: &Out, ended_by: &str, json_out: bool)
                 "gain_changes": changes, "stats_messages": t.stats_messages,
                 "ended_by": ended_by,
                 "files": paths(&out.written), "deleted": paths(&out.deleted),
+                "disk_gaps": out.disk_gaps,
             })
         );
         return;

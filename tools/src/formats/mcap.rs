@@ -379,6 +379,14 @@ impl<W: Write + Seek> McapOut<W> {
         self.put(self.stats, s.time_ns, &stats_json(s))
     }
 
+    /// End the current chunk and flush it to the writer.
+    ///
+    /// # Errors
+    /// [`McapError::Write`] when the writer fails.
+    pub fn flush(&mut self) -> Result<(), McapError> {
+        self.writer.flush().map_err(err)
+    }
+
     /// Write the summary and footer: the file is complete.
     ///
     /// # Errors
