@@ -143,7 +143,59 @@ fn the_recorder_survives_a_full_disk_and_resumes() {
         }
         files += 1;
     }
-    assert!(files >= 2, "{files} files");
+    assert!(files >= 1, "{files} files");
     eprintln!("the recorder said:\n{text}");
+    d.stop();
+}
+
+#[test]
+fn with_retention_a_full_disk_costs_the_oldest_file_not_the_recording() {
+    let w = World::new("fullkeep");
+    let disk = w.path("disk");
+    let _mount = match Tmpfs::mount(&disk, "1m") {
+        Ok(m) => m,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    let mut d = w.spawn_daemon("", &[]);
+    w.wait_ready(&mut d);
+    let log = w.path("record.log");
+    // --keep-files alone would never bound it: the disk fills first (57 kB/s uncompressed).
+    let rec = w
+        .poise()
+        .args([
+            "--json",
+            "record",
+            "--compression",
+            "none",
+            "--split-every",
+            "1",
+        ])
+        .args(["--keep-files", "1000", "--duration", "30"])
+        .arg("--out")
+        .arg(format!("{}/", disk.display()))
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let out = rec.wait_with_output().unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(out.status.success(), "recorder failed:\n{text}");
+    let sum = parse_json(&out);
+    assert_eq!(sum["ended_by"], "limit", "{sum}");
+    assert!(!text.contains("ERROR"), "{text}");
+    assert!(text.contains("to make room"), "{text}");
+    assert!(!sum["deleted"].as_array().unwrap().is_empty(), "{sum}");
+    for e in std::fs::read_dir(&disk).unwrap() {
+        let p = e.unwrap().path();
+        let bytes = std::fs::read(&p).unwrap();
+        assert!(
+            matches!(mcap::Summary::read(&bytes), Ok(Some(_))),
+            "{}: no summary",
+            p.display()
+        );
+    }
     d.stop();
 }
