@@ -110,6 +110,8 @@ fn the_recorder_survives_a_full_disk_and_resumes() {
     std::fs::remove_file(&filler).unwrap();
     wait_for(&log, "resumed", Duration::from_secs(20));
     std::thread::sleep(Duration::from_secs(2));
+    let df = Command::new("df").arg(&disk).output().unwrap();
+    eprintln!("{}", String::from_utf8_lossy(&df.stdout));
     // SAFETY: plain kill(2) on our own child.
     unsafe { libc::kill(rec.id() as i32, libc::SIGTERM) };
     let out = rec.wait_with_output().unwrap();
@@ -193,7 +195,7 @@ fn with_retention_a_full_disk_costs_the_oldest_file_not_the_recording() {
         let bytes = std::fs::read(&p).unwrap();
         assert!(
             matches!(mcap::Summary::read(&bytes), Ok(Some(_))),
-            "{}: no summary",
+            "{}: no summary; the recorder said:\n{text}\n{sum}",
             p.display()
         );
     }

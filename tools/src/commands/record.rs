@@ -374,12 +374,21 @@ fn disk_refusal(e: &CliError) -> Option<String> {
     None
 }
 
+/// `f` on a torn file: the mcap crate's reader can panic on one (an overflow in
+/// `sans_io::linear_reader`, mcap 0.26), which must not end a recording.
+fn torn_safe<T>(f: impl FnOnce() -> T) -> Option<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).ok()
+}
+
 /// Whether a closed file reads whole; a CSV loses a torn last line first.
 fn complete(path: &Path, format: OutFormat) -> bool {
     match format {
         OutFormat::Mcap => std::fs::read(path).is_ok_and(|b| {
-            matches!(mcap::Summary::read(&b), Ok(Some(_)))
-                && mcap::MessageStream::new(&b).is_ok_and(|mut m| m.all(|m| m.is_ok()))
+            torn_safe(|| {
+                matches!(mcap::Summary::read(&b), Ok(Some(_)))
+                    && mcap::MessageStream::new(&b).is_ok_and(|mut m| m.all(|m| m.is_ok()))
+            })
+            .unwrap_or(false)
         }),
         OutFormat::Csv => {
             let Ok(b) = std::fs::read(path) else {
@@ -397,6 +406,47 @@ fn complete(path: &Path, format: OutFormat) -> bool {
             }
             csvrec::parse(&b[..whole], &path.display().to_string()).is_ok()
         }
+    }
+}
+
+/// Rewrite a torn MCAP file whole from the messages of its complete chunks (the torn one
+/// is lost); the samples it keeps and the last one's tick, or None when nothing could be
+/// kept (it is removed).
+fn salvage(path: &Path, compression: Compression) -> Option<(u64, u64)> {
+    let bytes = std::fs::read(path).ok()?;
+    // Message by message, so a panic on the torn chunk keeps what came before it.
+    let mut kept: Vec<(String, u64, Vec<u8>)> = Vec::new();
+    let _ = torn_safe(|| -> Option<()> {
+        for m in mcap::MessageStream::new(&bytes).ok()? {
+            let m = m.ok()?;
+            kept.push((m.channel.topic.clone(), m.log_time, m.data.into_owned()));
+        }
+        Some(())
+    });
+    drop(bytes);
+    let _ = std::fs::remove_file(path);
+    let state = |m: &&(String, u64, Vec<u8>)| m.0 == crate::formats::mcap::STATE_TOPIC;
+    let samples = kept.iter().filter(state).count() as u64;
+    let last_tick = kept
+        .iter()
+        .rfind(state)
+        .and_then(|m| serde_json::from_slice::<serde_json::Value>(&m.2).ok())
+        .and_then(|v| v["tick"].as_u64())?;
+    let write = || -> Result<(), CliError> {
+        let size = Rc::new(Cell::new(0));
+        let Sink::Mcap(mut m) = Sink::create(path, OutFormat::Mcap, compression, &size)? else {
+            return Ok(());
+        };
+        for (topic, t, data) in &kept {
+            m.copy(topic, *t, data)?;
+        }
+        Sink::Mcap(m).close()
+    };
+    if write().is_ok() && complete(path, OutFormat::Mcap) {
+        Some((samples, last_tick))
+    } else {
+        let _ = std::fs::remove_file(path);
+        None
     }
 }
 
@@ -427,6 +477,8 @@ struct Out {
     deleted: Vec<PathBuf>,
     /// Set while the disk refuses writes.
     outage: Option<Outage>,
+    /// The file being closed at a split: (path, first tick), for a close the disk refuses.
+    closing: Option<(PathBuf, u64)>,
     /// The last tick written to a file.
     last_written: Option<u64>,
     /// (last tick written, first tick written after) of each gap a full disk caused.
@@ -446,6 +498,7 @@ impl Out {
             written: Vec::new(),
             deleted: Vec::new(),
             outage: None,
+            closing: None,
             last_written: None,
             disk_gaps: Vec::new(),
         };
@@ -517,7 +570,9 @@ impl Out {
         );
         let path = sr.dir.join(name);
         if let Some(f) = self.file.take() {
+            self.closing = Some((f.path.clone(), f.first_tick));
             f.sink.close()?;
+            self.closing = None;
         }
         self.written.push(path.clone());
         let mut sink = Sink::create(&path, self.format, self.compression, &self.size)?;
@@ -566,20 +621,42 @@ impl Out {
         let Some(cause) = self.series.as_ref().and_then(|_| disk_refusal(&e)) else {
             return Err(e);
         };
-        let path = self.file.as_ref().map(|f| f.path.clone());
-        if let Some(f) = self.file.take() {
-            let _ = f.sink.close();
-            if !complete(&f.path, self.format) {
-                let _ = std::fs::remove_file(&f.path);
-                // Its samples are lost too: the gap starts before it.
-                self.last_written = f.first_tick.checked_sub(1);
-                eprintln!(
-                    "poise record: WARN {} could not be closed whole on the full disk: removed",
-                    f.path.display()
-                );
+        let size = self.size.get();
+        let torn = match self.file.take() {
+            Some(f) => {
+                let _ = f.sink.close();
+                Some((f.path, f.first_tick))
+            }
+            None => self.closing.take(),
+        };
+        let path = torn.as_ref().map(|t| t.0.clone());
+        // Room first, so a torn file can be rewritten whole.
+        self.closing = torn.clone();
+        let freed = self.delete_oldest(size);
+        self.closing = None;
+        if let Some((t_path, first_tick)) = torn
+            && !complete(&t_path, self.format)
+        {
+            let kept = match self.format {
+                OutFormat::Mcap => salvage(&t_path, self.compression),
+                OutFormat::Csv => None,
+            };
+            // What it lost is in the gap: it starts after the last sample kept.
+            self.last_written = match kept {
+                Some((_, last)) => Some(last),
+                None => first_tick.checked_sub(1),
+            };
+            let what = kept.map_or("removed".to_string(), |(n, _)| {
+                format!("rewritten from its complete chunks ({n} samples)")
+            });
+            eprintln!(
+                "poise record: WARN {} could not be closed whole on the full disk: {what}",
+                t_path.display()
+            );
+            if kept.is_none() {
+                let _ = std::fs::remove_file(&t_path);
             }
         }
-        let freed = self.delete_oldest();
         let shown = path.map_or_else(|| "the next file".to_string(), |p| p.display().to_string());
         if let Some(old) = freed {
             eprintln!(
@@ -603,18 +680,30 @@ impl Out {
         Ok(None)
     }
 
-    /// Delete the oldest file of the series when retention is set (its bounds allow
-    /// giving up old files); the one deleted.
-    fn delete_oldest(&mut self) -> Option<PathBuf> {
+    /// Delete the oldest files of the series when retention is set (its bounds allow
+    /// giving up old files), until `room` bytes are freed (the size of the file the disk
+    /// refused, so the next one fits) or one file at least; the last one deleted.
+    fn delete_oldest(&mut self, room: u64) -> Option<PathBuf> {
         let sr = self.series.as_ref().filter(|sr| sr.keep.bounded())?;
         let files = rotation::list(&sr.dir, &sr.instance, self.format.ext()).ok()?;
         let current = self.file.as_ref().map(|f| f.path.clone());
-        let oldest = files
+        let torn = self.closing.as_ref().map(|c| c.0.clone());
+        let mut freed = 0;
+        let mut last = None;
+        for f in files
             .into_iter()
-            .find(|f| Some(&f.path) != current.as_ref())?;
-        std::fs::remove_file(&oldest.path).ok()?;
-        self.deleted.push(oldest.path.clone());
-        Some(oldest.path)
+            .filter(|f| Some(&f.path) != current.as_ref() && Some(&f.path) != torn.as_ref())
+        {
+            if last.is_some() && freed >= room {
+                break;
+            }
+            if std::fs::remove_file(&f.path).is_ok() {
+                freed += f.bytes;
+                self.deleted.push(f.path.clone());
+                last = Some(f.path);
+            }
+        }
+        last
     }
 
     /// Write one sample (after [`Out::before`] said to).

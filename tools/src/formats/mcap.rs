@@ -379,6 +379,30 @@ impl<W: Write + Seek> McapOut<W> {
         self.put(self.stats, s.time_ns, &stats_json(s))
     }
 
+    /// Write a message read from another poise MCAP file, on our channel of its topic
+    /// (other topics are skipped).
+    ///
+    /// # Errors
+    /// [`McapError::Write`] when the writer fails.
+    pub fn copy(&mut self, topic: &str, log_time: u64, data: &[u8]) -> Result<(), McapError> {
+        let channel_id = match topic {
+            STATE_TOPIC => self.state,
+            GAINS_TOPIC => self.gains,
+            STATS_TOPIC => self.stats,
+            _ => return Ok(()),
+        };
+        self.seq = self.seq.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.seq,
+            log_time,
+            publish_time: log_time,
+        };
+        self.writer
+            .write_to_known_channel(&header, data)
+            .map_err(err)
+    }
+
     /// End the current chunk and flush it to the writer.
     ///
     /// # Errors
