@@ -41,6 +41,9 @@ pub struct Config {
     /// `\[control\]`: who may send requests that change the loop.
     #[serde(default)]
     pub control: ControlSection,
+    /// `\[service\]`: the bounds of the service thread's state.
+    #[serde(default)]
+    pub service: ServiceSection,
 }
 
 /// `\[loop\]`.
@@ -356,6 +359,28 @@ impl ReferenceSection {
                 value_rad: self.value_rad,
             },
             ReferenceKind::ThesisTracking => poise_control::Reference::ThesisTracking,
+        }
+    }
+}
+
+/// `\[service\]`: what the service thread keeps, bounded so a daemon that runs for months
+/// stays flat.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServiceSection {
+    /// Gain sets the gain history keeps, the newest; older ones are dropped (and counted).
+    pub history_len: usize,
+}
+
+impl ServiceSection {
+    /// The default `history_len`.
+    pub const HISTORY_LEN: usize = 1000;
+}
+
+impl Default for ServiceSection {
+    fn default() -> Self {
+        ServiceSection {
+            history_len: Self::HISTORY_LEN,
         }
     }
 }
@@ -735,6 +760,15 @@ impl Config {
             {
                 return Err(InvalidKey::new(key, None, Problem::NotAName(n.clone())));
             }
+        }
+        if self.service.history_len < 2 {
+            return Err(InvalidKey::new(
+                "service.history_len",
+                Some(self.service.history_len.to_string()),
+                Problem::Rule(
+                    "must be at least 2 (`poise gains revert` needs the set before the active one)",
+                ),
+            ));
         }
         if self.ipc.prefix.len() > 32 {
             return Err(whole("ipc.prefix", "at most 32 characters"));
