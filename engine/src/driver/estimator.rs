@@ -72,86 +72,67 @@ impl Estimator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use poise_control::estimator::Complementary;
 
-    fn cfg() -> EstimatorConfig {
-        EstimatorConfig {
+    // The filter itself is tested in poise_control::estimator (the same four cases this
+    // driver had, ported there with it); here, that a frame reaches it as the raw
+    // measurement it stands for: gyro y scaled, accelerometer x and z, both encoders, the
+    // board time.
+    #[test]
+    fn a_frame_reaches_the_shared_filter_as_its_raw_measurement() {
+        let cfg = EstimatorConfig {
             counts_per_rad: 161.0,
             gyro_radps_per_lsb: 0.035f64.to_radians(),
-            gyro_bias_radps: 0.0,
+            gyro_bias_radps: 0.01,
             accel_tau_s: 2.0,
-            pitch_zero_rad: 0.0,
+            pitch_zero_rad: 0.02,
             period_s: 0.01,
-        }
-    }
-
-    fn frame(k: u32, counts: i32, gyro: i16, theta: f64) -> Sensor {
-        Sensor {
-            board_time_us: k.wrapping_mul(10_000),
-            encoder: [counts, counts],
-            gyro: [0, gyro, 0],
-            accel: [
-                (theta.sin() * 16_393.0) as i16,
-                0,
-                (theta.cos() * 16_393.0) as i16,
-            ],
+        };
+        let mut ours = Estimator::new(cfg).unwrap();
+        let mut shared = Complementary::new(&poise_control::EstimatorConfig {
+            counts_per_rad: 161.0,
+            period_s: 0.01,
+            gyro_bias_radps: 0.01,
+            pitch_zero_rad: 0.02,
+            accel_tau_s: 2.0,
             ..Default::default()
-        }
-    }
-
-    #[test]
-    fn encoders_give_phi_and_its_rate_across_the_wrap() {
-        let mut e = Estimator::new(cfg()).unwrap();
-        let start = i32::MAX - 5;
-        e.update(&frame(0, start, 0, 0.0));
-        let x = e.update(&frame(1, start.wrapping_add(10), 0, 0.0));
-        assert!((x[0] - (start as f64 + 10.0) / 161.0).abs() < 1e-6, "{x:?}");
-        // 10 counts in 10 ms: 1000/161 rad/s.
-        // (φ near 1.3e7 rad here: differencing loses digits, hence the tolerance.)
-        assert!((x[2] - 1000.0 / 161.0).abs() < 1e-5, "{}", x[2]);
-    }
-
-    #[test]
-    fn a_gyro_bias_is_held_to_bias_times_tau_by_the_accelerometer() {
-        // 1 deg/s of uncorrected bias at rest upright: pure integration would drift 60° in a
-        // minute; the correction holds the error at bias·τ = 2°.
-        let bias_lsb = (1.0 / 0.035f64) as i16;
-        let mut e = Estimator::new(cfg()).unwrap();
-        let mut x = [0.0; 4];
-        for k in 0..6000 {
-            x = e.update(&frame(k, 0, bias_lsb, 0.0));
-        }
-        let err_deg = x[1].to_degrees();
-        let want = (bias_lsb as f64 * 0.035) * 2.0;
-        assert!((err_deg - want).abs() < 0.1, "{err_deg} vs {want}");
-    }
-
-    #[test]
-    fn the_first_frame_takes_the_accelerometer_pitch() {
-        let mut e = Estimator::new(cfg()).unwrap();
-        let x = e.update(&frame(0, 0, 0, 0.05));
-        assert!((x[1] - 0.05).abs() < 1e-3, "{x:?}");
-        e.reset();
-        let x = e.update(&frame(5, 0, 0, -0.02));
-        assert!((x[1] + 0.02).abs() < 1e-3, "{x:?}");
-    }
-
-    #[test]
-    fn the_pitch_zero_is_taken_off_the_accelerometer() {
-        // An IMU that reads 8.45° at the balance point: with the zero set, the estimate
-        // there is 0, at once and after the filter has run a while.
-        let zero = 8.45f64.to_radians();
-        let mut e = Estimator::new(EstimatorConfig {
-            pitch_zero_rad: zero,
-            ..cfg()
         })
         .unwrap();
-        let x = e.update(&frame(0, 0, 0, zero));
-        assert!(x[1].abs() < 1e-3, "{x:?}");
-        let mut x = x;
-        for k in 1..1000 {
-            x = e.update(&frame(k, 0, 0, zero + 0.01));
+        for k in 0..500u32 {
+            let theta = 0.1 * (k as f64 * 0.05).sin();
+            let f = Sensor {
+                board_time_us: k.wrapping_mul(10_000).wrapping_add(k % 7),
+                encoder: [(k * 3) as i32, (k * 5) as i32 - 40],
+                gyro: [11, (k as i16 % 200) - 100, -7],
+                accel: [
+                    (theta.sin() * 16_393.0) as i16,
+                    123,
+                    (theta.cos() * 16_393.0) as i16,
+                ],
+                ..Default::default()
+            };
+            let m = RawMeasurement {
+                time_us: f.board_time_us,
+                encoder_counts: f.encoder,
+                gyro_radps: f.gyro[1] as f64 * 0.035f64.to_radians(),
+                accel_lsb: [f.accel[0], f.accel[2]],
+            };
+            let (a, b) = (ours.update(&f), shared.update(&m));
+            assert_eq!(a, b, "frame {k}");
+            assert!(a.iter().all(|v| v.is_finite()), "frame {k}: {a:?}");
         }
-        // Tilted 0.01 rad past the balance point: θ̂ converges to 0.01.
-        assert!((x[1] - 0.01).abs() < 1e-3, "{x:?}");
+        ours.reset();
+        shared.reset();
+        let f = Sensor::default();
+        assert_eq!(
+            ours.update(&Sensor {
+                accel: [0, 0, 16_393],
+                ..f
+            })[1],
+            shared.update(&RawMeasurement {
+                accel_lsb: [0, 16_393],
+                ..Default::default()
+            })[1]
+        );
     }
 }
