@@ -51,18 +51,6 @@ impl Prefilter {
     }
 }
 
-/// sgn with sgn(0) = 0: the firmware adds no friction offset at standstill, and the
-/// logged φ̇ is exactly 0 for long stretches (it is quantised to 1.25 rad/s).
-fn sgn(v: f64) -> f64 {
-    if v > 0.0 {
-        1.0
-    } else if v < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
-}
-
 /// Recorded data arranged for design. `u0` is the design input: the logged input after
 /// `prefilter`.
 #[derive(Debug, Clone, PartialEq)]
@@ -164,11 +152,11 @@ impl DataSet {
                 }
                 for k in 0..self.samples() {
                     let phi_dot = self.x0[(2, k)];
-                    self.u0[(0, k)] -= b_v_per_radps * phi_dot + c_v * sgn(phi_dot);
+                    self.u0[(0, k)] -= b_v_per_radps * phi_dot + c_v * crate::sgn(phi_dot);
                 }
             }
             Prefilter::CoulombOnInput { c_v } => {
-                self.u0.apply(|u| *u -= c_v * sgn(*u));
+                self.u0.apply(|u| *u -= c_v * crate::sgn(*u));
             }
         }
         check_finite(&self.u0, "prefiltered U0")?;

@@ -861,21 +861,11 @@ mod tests {
         [k[0], k[1], k[2], k[3]]
     }
 
-    fn sgn(v: f64) -> f64 {
-        if v > 0.0 {
-            1.0
-        } else if v < 0.0 {
-            -1.0
-        } else {
-            0.0
-        }
-    }
-
     /// u = −K x̂ + b φ̂̇ + c sgn φ̂̇, and the model input v the estimator is told: u
     /// saturated, compensation taken out again.
     fn control(k: &[f64; 4], x: &[f64; 4], p: &BalboaParams) -> (f64, f64) {
         let fb = -(0..4).map(|i| k[i] * x[i]).sum::<f64>();
-        let comp = p.motor_b_v_per_radps * x[2] + p.motor_c_v * sgn(x[2]);
+        let comp = p.motor_b_v_per_radps * x[2] + p.motor_c_v * crate::sgn(x[2]);
         let u = fb + comp;
         (u, u.clamp(-p.battery_v, p.battery_v) - comp)
     }

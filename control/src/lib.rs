@@ -74,3 +74,15 @@ pub use sim::{
 
 /// The loop period of the reference work and of poised \[s\].
 pub const DT_S: f64 = 0.01;
+
+/// sgn with sgn(0) = 0 (`f64::signum` returns 1 for +0): no friction offset at
+/// standstill, and a logged φ̇ is exactly 0 for long stretches (quantised to 1.25 rad/s).
+pub(crate) fn sgn(v: f64) -> f64 {
+    if v > 0.0 {
+        1.0
+    } else if v < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}

@@ -59,17 +59,6 @@ fn require(ok: bool, what: &str, value: f64, rule: &str) -> Result<()> {
     }
 }
 
-/// sgn with sgn(0) = 0 (`f64::signum` returns 1 for +0).
-fn sgn(v: f64) -> f64 {
-    if v > 0.0 {
-        1.0
-    } else if v < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
-}
-
 /// The motor model of DESIGN.md, `u = a·τ + b·φ̇ + c·sgn(φ̇)`, solved for the torque.
 ///
 /// The command saturates at ±`battery_v`. Below `stiction_speed_radps` the wheel is in the
@@ -151,7 +140,7 @@ impl MotorModel {
         };
         let drive = u - self.b_v_per_radps * phi_dot_radps;
         let friction = if phi_dot_radps.abs() > self.stiction_speed_radps {
-            self.c_v * sgn(phi_dot_radps)
+            self.c_v * crate::sgn(phi_dot_radps)
         } else {
             drive.clamp(-self.c_v, self.c_v)
         };
