@@ -13,7 +13,7 @@ use crate::reload::ConfigSource;
 use crate::service::Service;
 use crate::signals::Signals;
 use crate::sink::{QueueSink, SAMPLE_QUEUE};
-use crate::status::{LatestValues, StatusSnapshot};
+use crate::status::StatusSnapshot;
 use crate::systemd::Systemd;
 use crossbeam_queue::ArrayQueue;
 use poise_engine::build::{BuildOptions, Built, OnLoadFailure};
@@ -282,7 +282,18 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
     }
     Ok(Summary {
         ticks: end.ticks,
-        last: Some(LatestValues::of(&mailbox).to_sample(end.ticks.saturating_sub(1))),
+        last: Some({
+            // The fields the mailbox does not keep stay zero.
+            let l = mailbox.latest.snapshot();
+            StateSample {
+                tick: end.ticks.saturating_sub(1),
+                x: l.x,
+                r_rad: l.r_rad,
+                u_v: l.u_v,
+                flags: l.flags,
+                ..Default::default()
+            }
+        }),
         events_dropped: end.events_dropped,
         last_stats: side.service.last_stats(),
         bench: end.bench,

@@ -3,48 +3,9 @@
 //! ways: the live terminal status line and systemd's one-line `STATUS=`.
 
 use crate::service::Service;
-use poise_engine::engine::Mailbox;
-use poise_ipc::StateSample;
+use poise_engine::engine::{LatestSnapshot, Mailbox};
 use std::fmt::Write as _;
 use std::sync::atomic::Ordering;
-
-/// The last sample's values the tick leaves in the mailbox.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct LatestValues {
-    /// State x = [φ, θ, φ̇, θ̇].
-    pub x: [f64; 4],
-    /// Reference r \[rad\].
-    pub r_rad: f64,
-    /// Motor command u \[V\].
-    pub u_v: f64,
-    /// Supervisor flags.
-    pub flags: u32,
-}
-
-impl LatestValues {
-    /// Read them from the mailbox.
-    pub fn of(m: &Mailbox) -> LatestValues {
-        let l = m.latest.snapshot();
-        LatestValues {
-            x: l.x,
-            r_rad: l.r_rad,
-            u_v: l.u_v,
-            flags: l.flags,
-        }
-    }
-
-    /// As a sample of tick `tick` (the fields the mailbox does not keep are zero).
-    pub fn to_sample(self, tick: u64) -> StateSample {
-        StateSample {
-            tick,
-            x: self.x,
-            r_rad: self.r_rad,
-            u_v: self.u_v,
-            flags: self.flags,
-            ..Default::default()
-        }
-    }
-}
 
 /// Everything either status text shows.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,7 +21,7 @@ pub struct StatusSnapshot {
     /// The active gains.
     pub gains: Vec<f64>,
     /// The tick's latest values.
-    pub latest: LatestValues,
+    pub latest: LatestSnapshot,
     /// The newest statistics window: wake-up latency p99 \[µs\] and total overruns.
     pub timing: Option<(f64, u64)>,
 }
@@ -75,7 +36,7 @@ impl StatusSnapshot {
             controller: active.controller.clone(),
             gain_id: active.gain_id,
             gains: active.values.clone(),
-            latest: LatestValues::of(m),
+            latest: m.latest.snapshot(),
             timing: s
                 .last_stats()
                 .map(|st| (st.window.latency_p99_ns as f64 / 1e3, st.total.overruns)),
@@ -136,7 +97,7 @@ mod tests {
             controller: "lqr".into(),
             gain_id: 3,
             gains: vec![-0.25, -5.2512, -0.0914, -0.462],
-            latest: LatestValues {
+            latest: LatestSnapshot {
                 x: [1.5, 0.01, 0.0, 0.0],
                 r_rad: 2.0,
                 u_v: -0.5,
