@@ -10,13 +10,22 @@ use std::time::{Duration, Instant};
 
 /// The service thread's shared-memory ports.
 pub struct Ports {
-    _node: IpcNode,
+    node: IpcNode,
     gains: GainsPublisher,
     stats: StatsPublisher,
     server: ControlServer,
     last_update: Instant,
+    last_cleanup: Instant,
     senders: SenderCache,
 }
+
+/// How often the service thread looks for dead iceoryx2 nodes (peers killed with SIGKILL:
+/// a watch, a recorder, a CLI call). Nobody else does between starts: a CLI call skips
+/// the scans to stay fast, and tools that run for long scan only when they start, so each
+/// killed peer's files under the iceoryx2 root and its port slot would stay (the soak's
+/// root grew by one node's four files per kill). A scan reads each node's details file:
+/// a few ms on this thread, nothing on the loop's.
+const CLEANUP_EVERY: Duration = Duration::from_secs(10);
 
 impl Ports {
     /// Open the node and the three services.
@@ -36,8 +45,9 @@ impl Ports {
             gains: node.gains_publisher().map_err(service("gains"))?,
             stats: node.stats_publisher().map_err(service("stats"))?,
             server: node.control_server().map_err(service("control"))?,
-            _node: node,
+            node,
             last_update: Instant::now(),
+            last_cleanup: Instant::now(),
             senders: SenderCache::default(),
         })
     }
@@ -76,6 +86,17 @@ impl Ports {
             let _ = self.gains.update_connections();
             let _ = self.stats.update_connections();
             self.last_update = Instant::now();
+        }
+        if self.last_cleanup.elapsed() > CLEANUP_EVERY {
+            let cleaned = self.node.cleanup_dead_nodes();
+            if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
+                tracing::debug!(
+                    "cleaned up {} dead iceoryx2 node(s) ({} could not be cleaned)",
+                    cleaned.cleanups,
+                    cleaned.failed_cleanups
+                );
+            }
+            self.last_cleanup = Instant::now();
         }
     }
 }

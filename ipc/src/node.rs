@@ -20,7 +20,8 @@
 //! A single publisher (and a single control server) per service makes a second daemon on
 //! the same instance fail at start instead of interleaving samples. A publisher whose
 //! process died (SIGKILL) holds its slot until its node is cleaned up as dead: iceoryx2
-//! does that when a node is created or a service opened (both on by default), and
+//! does that when a node is created or a service opened (both on by default, off for a
+//! [short-lived client](IpcConfig::short_lived)), and
 //! [`IpcNode::cleanup_dead_nodes`] does it on demand.
 //!
 //! `ipc::Service` ports are single-threaded (`Rc` inside): create each port on the thread
@@ -79,11 +80,15 @@ pub struct IpcConfig {
     pub root: Option<PathBuf>,
     /// An iceoryx2 config file to load instead of searching iceoryx2's path.
     pub iceoryx2_config: Option<PathBuf>,
-    /// Whether creating and dropping a node scans for dead nodes to clean up (iceoryx2's
-    /// default). A short-lived CLI turns it off to save that scan twice per call; the
-    /// daemon cleans up at start, and a client that finds the service full cleans up and
-    /// retries ([`IpcNode::control_client`]).
-    pub cleanup_dead_nodes: bool,
+    /// A short-lived client (a CLI call) rather than a long-running port owner. Such a
+    /// node skips iceoryx2's dead-node scans (on node creation and drop, and on opening a
+    /// service: that one reads every attached node's details file, a TOML parse each and a
+    /// `Debug` format of the whole config per node, over a millisecond of a call's few),
+    /// and its client keeps 4 expired server connections instead of 128 (each slot is a
+    /// 3.6 kB structure written at creation and again at drop: 0.9 MB of copies per call,
+    /// for a service that has one server). The daemon cleans up at start, and a client
+    /// that finds the service full cleans up and retries ([`IpcNode::control_client`]).
+    pub short_lived: bool,
 }
 
 /// iceoryx2 0.10's own config file search path, in its order: `config/iceoryx2.toml`
@@ -108,7 +113,7 @@ impl IpcConfig {
             prefix: None,
             root: None,
             iceoryx2_config: None,
-            cleanup_dead_nodes: true,
+            short_lived: false,
         }
     }
 
@@ -120,14 +125,13 @@ impl IpcConfig {
             prefix: Some(prefix.to_string()),
             root: Some(root.into()),
             iceoryx2_config: None,
-            cleanup_dead_nodes: true,
+            short_lived: false,
         }
     }
 
-    /// Nodes created and dropped without scanning for dead nodes (see
-    /// [`IpcConfig::cleanup_dead_nodes`]).
-    pub fn without_dead_node_scan(mut self) -> Self {
-        self.cleanup_dead_nodes = false;
+    /// The configuration of a short-lived client (see [`IpcConfig::short_lived`]).
+    pub fn short_lived_client(mut self) -> Self {
+        self.short_lived = true;
         self
     }
 
@@ -178,9 +182,14 @@ impl IpcConfig {
             let path = Path::new(text.as_bytes()).map_err(|e| invalid(format!("{e:?}")))?;
             config.global.set_root_path(&path);
         }
-        if !self.cleanup_dead_nodes {
+        if self.short_lived {
             config.global.node.cleanup_dead_nodes_on_creation = false;
             config.global.node.cleanup_dead_nodes_on_destruction = false;
+            config.global.service.cleanup_dead_nodes_on_open = false;
+            config
+                .defaults
+                .request_response
+                .client_expired_connection_buffer = 4;
         }
         Ok(config)
     }
@@ -198,6 +207,7 @@ impl IpcConfig {
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled);
         let config = self.iceoryx_config()?;
+        set_global_config(&config);
         let node = builder
             .config(&config)
             .create::<Svc>()
@@ -242,6 +252,31 @@ impl IpcConfig {
 }
 
 /// An iceoryx2 config file, parsed as iceoryx2 does (missing keys take its defaults).
+/// Make `config` iceoryx2's process-global configuration, once per process (the first
+/// node's). iceoryx2 0.10 falls back to that global where it has no node's own: cleaning
+/// up a dead node whose details file is missing (a process killed while creating its
+/// node) calls `Config::global_config()`, which searches iceoryx2's file path, logs a WARN
+/// ("No config file was loaded") when it finds none, and then looks for the dead node's
+/// files under the default prefix and root, not ours, so they stay. iceoryx2 takes the
+/// global only from a file: the effective config is written to a temporary one, loaded,
+/// and removed. A failure leaves iceoryx2's own fallback, as before.
+fn set_global_config(config: &Config) {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let Ok(text) = toml::to_string(config) else {
+            return;
+        };
+        let file =
+            std::env::temp_dir().join(format!("poise-iceoryx2-global-{}.toml", std::process::id()));
+        if std::fs::write(&file, text).is_ok()
+            && let Some(path) = file.to_str().and_then(|p| FilePath::new(p.as_bytes()).ok())
+        {
+            let _ = Config::setup_global_config_from_file(&path);
+        }
+        let _ = std::fs::remove_file(&file);
+    });
+}
+
 fn load_config_file(file: &std::path::Path) -> Result<Config> {
     let bad = |why: String| IpcError::ConfigFile {
         path: file.display().to_string(),
@@ -726,12 +761,8 @@ impl ControlServer {
     /// # Errors
     /// [`IpcError::Iceoryx`] when the listener fails.
     pub fn wait(&self, timeout: Duration) -> Result<u64> {
-        match listener_wait(&self.listener, timeout) {
-            Ok(n) => Ok(n),
-            // A signal (SIGTERM, SIGHUP) ends the wait early: the caller looks at its flags.
-            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(0),
-            Err(e) => Err(IpcError::iceoryx("listener timed_wait", e)),
-        }
+        listener_wait(&self.listener, timeout)
+            .map_err(|e| IpcError::iceoryx("listener timed_wait", e))
     }
 
     /// Answers every waiting request with `handle`; returns how many were answered.
@@ -906,14 +937,22 @@ impl ControlClient {
 /// `timed_wait`, except that a zero timeout polls: iceoryx2 0.10 hands the timeout to the
 /// socket's receive timeout, where zero means "block forever" (a recorder draining with
 /// `wait(Duration::ZERO)` hung there until killed).
+///
+/// A signal that interrupts the wait ends it early, as a timeout: the caller looks at its
+/// own flags (SIGTERM, SIGHUP). Any other signal must not end a process either: a recorder
+/// stopped and continued, or attached to by a debugger or profiler, exited on it.
 fn listener_wait(
     l: &Listener<Svc>,
     timeout: Duration,
 ) -> core::result::Result<u64, iceoryx2::port::listener::ListenerWaitError> {
-    if timeout.is_zero() {
+    let r = if timeout.is_zero() {
         l.try_wait(|_| {})
     } else {
         l.timed_wait(|_| {}, timeout)
+    };
+    match r {
+        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(0),
+        r => r,
     }
 }
 
