@@ -193,6 +193,8 @@ impl ServiceSide {
 /// Run the daemon until `opts.duration_s` elapses or a stop signal arrives.
 pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
     let ipc = cfg.ipc.ipc_config(&cfg.instance);
+    // Before this thread leaves it: afterwards its own set no longer holds the loop's CPU.
+    let loop_cpu = poise_engine::rt::loop_cpu(&cfg.realtime);
     for w in poise_engine::rt::setup_process(&cfg.realtime)
         .into_iter()
         .chain(poise_engine::rt::keep_off_loop_cpu(&cfg.realtime))
@@ -228,6 +230,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
     );
     service.set_config_source(opts.source.describe());
     service.set_serial(serial.clone());
+    service.set_loop_cpu(loop_cpu);
     let access = Access::from_config(&cfg.control)?;
 
     // The state service first (a lossless one must exist before any reader opens it), then

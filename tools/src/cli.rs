@@ -18,44 +18,48 @@ use std::ffi::OsString;
     about = "Command line of the poise control daemon"
 )]
 pub struct Cli {
+    /// The options every command takes.
+    #[command(flatten)]
+    pub global: Global,
+    /// The command.
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+/// The options every command takes, before or after the command's name.
+#[derive(clap::Args, Debug)]
+pub struct Global {
     /// Daemon instance (service names are poise/<instance>/<topic>).
     #[arg(long, global = true, default_value = "default")]
     pub instance: String,
     /// Machine-readable JSON output.
     #[arg(long, global = true)]
     pub json: bool,
-    /// The command.
+}
+
+/// `poise` with only the commands that talk to a running daemon: what [`parse`] builds
+/// for them. A CLI call builds clap's whole command tree before it matches a word, and
+/// for every command and flag here that is ~0.5 ms of a control call's ~3 (cold code and
+/// allocations); this one is a few per cent of it.
+#[derive(Parser, Debug)]
+#[command(
+    name = "poise",
+    version,
+    about = "Command line of the poise control daemon"
+)]
+struct ControlCli {
+    #[command(flatten)]
+    global: Global,
     #[command(subcommand)]
-    pub cmd: Cmd,
+    cmd: ControlCmd,
 }
 
 /// The commands.
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
-    /// What the daemon runs with: armed, tick, controller, gains.
-    Status(crate::remote::RemoteArgs),
-    /// Show, set, revert or list the gains.
-    Gains {
-        /// What to do with the gains.
-        #[command(subcommand)]
-        cmd: control::GainsCmd,
-    },
-    /// List controller plugins or switch to one.
-    Controller {
-        /// What to do with the controller.
-        #[command(subcommand)]
-        cmd: control::ControllerCmd,
-    },
-    /// Let the supervisor drive the motors (only near upright).
-    Arm,
-    /// Motors off.
-    Disarm,
-    /// Set the wheel-angle reference r(t).
-    Reference {
-        /// The new reference.
-        #[command(subcommand)]
-        cmd: control::ReferenceCmd,
-    },
+    /// The commands that talk to a running daemon.
+    #[command(flatten)]
+    Control(ControlCmd),
     /// Live view of the state stream.
     Watch(watch::WatchArgs),
     /// Design gains from the model and print K with its closed-loop poles.
@@ -92,6 +96,35 @@ pub enum Cmd {
     },
 }
 
+/// The commands that talk to a running daemon (a control request each).
+#[derive(Subcommand, Debug)]
+pub enum ControlCmd {
+    /// What the daemon runs with: armed, tick, controller, gains.
+    Status(crate::remote::RemoteArgs),
+    /// Show, set, revert or list the gains.
+    Gains {
+        /// What to do with the gains.
+        #[command(subcommand)]
+        cmd: control::GainsCmd,
+    },
+    /// List controller plugins or switch to one.
+    Controller {
+        /// What to do with the controller.
+        #[command(subcommand)]
+        cmd: control::ControllerCmd,
+    },
+    /// Let the supervisor drive the motors (only near upright).
+    Arm,
+    /// Motors off.
+    Disarm,
+    /// Set the wheel-angle reference r(t).
+    Reference {
+        /// The new reference.
+        #[command(subcommand)]
+        cmd: control::ReferenceCmd,
+    },
+}
+
 /// Why the arguments were not accepted.
 #[derive(Debug)]
 pub enum ParseFailure {
@@ -120,14 +153,40 @@ where
     I: IntoIterator<Item = T>,
     T: Into<OsString> + Clone,
 {
+    use clap::Subcommand as _;
     let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
-    Cli::try_parse_from(&args).map_err(|e| match choice_message(&e) {
+    let parsed = match command_word(&args) {
+        Some(word) if ControlCmd::has_subcommand(word) => {
+            ControlCli::try_parse_from(&args).map(|c| Cli {
+                global: c.global,
+                cmd: Cmd::Control(c.cmd),
+            })
+        }
+        _ => Cli::try_parse_from(&args),
+    };
+    parsed.map_err(|e| match choice_message(&e) {
         Some(message) => ParseFailure::Choice {
             message,
             json: args.iter().any(|a| a == "--json"),
         },
         None => ParseFailure::Clap(e),
     })
+}
+
+/// The command's name: the first word after the program's that is neither a global
+/// option nor `--instance`'s value.
+fn command_word(args: &[OsString]) -> Option<&str> {
+    let mut words = args.iter().skip(1).map(|a| a.to_str());
+    while let Some(w) = words.next() {
+        match w? {
+            "--instance" => {
+                words.next();
+            }
+            w if w.starts_with('-') => {}
+            w => return Some(w),
+        }
+    }
+    None
 }
 
 /// `--flag VALUE: expected a, b or c` for a value outside a `ValueEnum`'s choices.
@@ -166,16 +225,18 @@ fn choice_message(e: &clap::Error) -> Option<String> {
 /// # Errors
 /// Whatever the command refuses, with a message that names the flag, file or value.
 pub fn run(cli: Cli) -> Result<(), CliError> {
-    let target = Target::new(&cli.instance);
-    let json = cli.json;
+    let target = Target::new(&cli.global.instance);
+    let json = cli.global.json;
     match cli.cmd {
-        Cmd::Status(r) if r.remote.is_some() => remote_status(&target, json, &r),
-        Cmd::Status(_) => control::status(&target, json),
-        Cmd::Gains { cmd } => control::gains(&target, json, cmd),
-        Cmd::Controller { cmd } => control::controller(&target, json, cmd),
-        Cmd::Arm => control::arm(&target, json, true),
-        Cmd::Disarm => control::arm(&target, json, false),
-        Cmd::Reference { cmd } => control::reference(&target, json, cmd),
+        Cmd::Control(c) => match c {
+            ControlCmd::Status(r) if r.remote.is_some() => remote_status(&target, json, &r),
+            ControlCmd::Status(_) => control::status(&target, json),
+            ControlCmd::Gains { cmd } => control::gains(&target, json, cmd),
+            ControlCmd::Controller { cmd } => control::controller(&target, json, cmd),
+            ControlCmd::Arm => control::arm(&target, json, true),
+            ControlCmd::Disarm => control::arm(&target, json, false),
+            ControlCmd::Reference { cmd } => control::reference(&target, json, cmd),
+        },
         Cmd::Watch(a) => watch::run(&target, json, a),
         Cmd::Tune { cmd } => tune::run(&target, json, cmd),
         Cmd::Fakebot(a) => fakebot::run(a),
@@ -186,7 +247,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Cmd::Bench { cmd } => bench::run(&target, json, cmd),
         #[cfg(feature = "foxglove")]
         Cmd::Foxglove(a) => crate::bridges::foxglove::run(&target, a),
-        Cmd::Shell => shell(&cli.instance, json),
+        Cmd::Shell => shell(&cli.global.instance, json),
         #[cfg(feature = "zenoh")]
         Cmd::Zenoh(a) => crate::bridges::zenoh::bridge::run(&target, json, a),
     }
@@ -262,6 +323,53 @@ mod tests {
         match parse(all) {
             Err(ParseFailure::Choice { message, .. }) => message,
             other => panic!("{args:?}: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_control_command_parses_alike_with_the_small_grammar_and_the_whole() {
+        let lines: [&[&str]; 8] = [
+            &["status"],
+            &["--json", "status", "--instance", "a"],
+            &[
+                "--instance",
+                "b",
+                "gains",
+                "set",
+                "--",
+                "-1",
+                "2.5",
+                "3",
+                "4",
+            ],
+            &["--instance=c", "gains", "history"],
+            &["controller", "switch", "bessel", "--param", "t_s=0.9"],
+            &["arm", "--json"],
+            &["disarm"],
+            &["reference", "step", "0.5"],
+        ];
+        for line in lines {
+            let mut args = vec!["poise"];
+            args.extend_from_slice(line);
+            let small = match parse(args.clone()) {
+                Ok(c) => c,
+                Err(e) => panic!("{line:?}: {e:?}"),
+            };
+            assert!(matches!(small.cmd, Cmd::Control(_)), "{line:?}");
+            let whole = Cli::try_parse_from(&args).expect("the whole grammar");
+            assert_eq!(format!("{small:?}"), format!("{whole:?}"), "{line:?}");
+        }
+        assert_eq!(
+            command_word(&["poise".into(), "--instance".into(), "status".into()]),
+            None
+        );
+        // What the small grammar refuses, the whole one refuses alike.
+        let bad = ["poise", "gains", "set", "x"];
+        let small = parse(bad).map(|_| ()).unwrap_err();
+        let whole = Cli::try_parse_from(bad).unwrap_err();
+        match small {
+            ParseFailure::Clap(e) => assert_eq!(e.kind(), whole.kind()),
+            other => panic!("{other:?}"),
         }
     }
 

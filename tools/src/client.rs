@@ -26,8 +26,7 @@ impl Target {
             root: std::env::var("POISE_IPC_ROOT").unwrap_or_default(),
             iceoryx2_config: std::env::var("POISE_IPC_ICEORYX2_CONFIG").unwrap_or_default(),
         };
-        // A CLI call is short: no dead-node scan when its node is created and dropped.
-        let ipc = section.ipc_config(instance).without_dead_node_scan();
+        let ipc = section.ipc_config(instance);
         Target {
             instance: instance.to_string(),
             ipc,
@@ -86,7 +85,7 @@ impl Control {
         if let Some(inner) = kept {
             return Ok(Control { inner });
         }
-        let inner = std::rc::Rc::new(Self::open(t)?);
+        let inner = std::rc::Rc::new(Self::open(t, Duration::from_millis(1500))?);
         KEPT.with(|k| {
             if let Some(slot) = &mut *k.borrow_mut() {
                 *slot = Some(inner.clone());
@@ -95,22 +94,38 @@ impl Control {
         Ok(Control { inner })
     }
 
-    fn open(t: &Target) -> Result<Connection, ClientError> {
-        let mut clock = StageClock::from_env();
+    /// Connect only if the daemon serves already (no waiting, no kept connection).
+    ///
+    /// # Errors
+    /// As [`Control::connect`].
+    pub fn connect_if_up(t: &Target) -> Result<Control, ClientError> {
+        Ok(Control {
+            inner: std::rc::Rc::new(Self::open(t, Duration::ZERO)?),
+        })
+    }
+
+    fn open(t: &Target, wait: Duration) -> Result<Connection, ClientError> {
         // The reply is polled every 20 µs at first: without this the kernel's default
         // 50 µs timer slack would stretch each poll to ~70 µs.
         let _ = nix::sys::prctl::set_timerslack(1);
-        let node = t.node(&format!("poise-cli-{}", std::process::id()))?;
-        clock.stage("node created");
+        // A control call is short: no dead-node scans, small connection buffers. (Tools
+        // that run for long open their own nodes with iceoryx2's defaults, scans included.)
+        let node = t
+            .ipc
+            .clone()
+            .short_lived_client()
+            .open_node(&format!("poise-cli-{}", std::process::id()))
+            .map_err(ClientError::Node)?;
+        stage("node created");
         let client = node.control_client().map_err(ClientError::Service)?;
-        clock.stage("control service opened");
-        if !client.wait_for_server(Duration::from_millis(1500)) {
+        stage("control service opened");
+        if !client.wait_for_server(wait) {
             return Err(ClientError::NoDaemon {
                 instance: t.instance.clone(),
                 cause: None,
             });
         }
-        clock.stage("server seen");
+        stage("server seen");
         Ok(Connection {
             _node: node,
             client,
@@ -125,9 +140,8 @@ impl Control {
     /// [`ClientError::NoDaemon`] when nobody answers in time, [`ClientError::Request`]
     /// otherwise.
     pub fn request(&self, req: &ControlRequest) -> Result<ControlReply, ClientError> {
-        let mut clock = StageClock::from_env();
         let reply = self.inner.client.request(req, REQUEST_TIMEOUT);
-        clock.stage("request answered");
+        stage("request answered");
         reply.map_err(|e| match e {
             IpcError::NoServer { .. } | IpcError::Timeout { .. } => ClientError::NoDaemon {
                 instance: self.inner.instance.clone(),
@@ -138,24 +152,65 @@ impl Control {
     }
 }
 
-/// `POISE_CLI_TIMING=1`: each stage of a control call's time on stderr, to see where a
-/// CLI round trip goes.
-struct StageClock(Option<std::time::Instant>);
-
-impl StageClock {
-    fn from_env() -> Self {
-        StageClock(std::env::var_os("POISE_CLI_TIMING").map(|_| std::time::Instant::now()))
+/// Keep the calling thread, and every thread it starts from now on, off the CPU the
+/// daemon's loop has to itself (`loop_cpu` in its status, `realtime.isolate_loop`): a
+/// bridge, recorder or watch woken on that CPU when the loop's timer fires delays the
+/// tick. Call it before starting threads. Returns that CPU; `None` when the daemon
+/// isolates none, does not answer, or this process may run nowhere else.
+pub fn keep_off_loop_cpu(t: &Target) -> Option<usize> {
+    use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
+    use nix::unistd::Pid;
+    let reply = Control::connect_if_up(t)
+        .ok()?
+        .request(&ControlRequest::new(poise_ipc::ControlKind::Status))
+        .ok()?;
+    let cpu: usize = reply
+        .text()
+        .ok()?
+        .lines()
+        .find_map(|l| l.strip_prefix("loop_cpu="))?
+        .parse()
+        .ok()?;
+    let mut set = sched_getaffinity(Pid::from_raw(0)).ok()?;
+    if !set.is_set(cpu).ok()?
+        || (0..CpuSet::count()).all(|c| c == cpu || !set.is_set(c).unwrap_or(false))
+    {
+        return None;
     }
+    set.unset(cpu).ok()?;
+    sched_setaffinity(Pid::from_raw(0), &set).ok()?;
+    Some(cpu)
+}
 
-    fn stage(&mut self, what: &str) {
-        if let Some(t) = &mut self.0 {
-            eprintln!(
-                "poise timing: {what} in {:.3} ms",
-                t.elapsed().as_secs_f64() * 1e3
-            );
-            *t = std::time::Instant::now();
-        }
+/// `POISE_CLI_TIMING=1`: each stage of a CLI call on stderr, with the time since the
+/// previous stage and the CLOCK_MONOTONIC stamp it ended at, so a caller that notes its
+/// own spawn and wait stamps sees the process start and exit too (`poise bench swap`
+/// reads them; nothing when the variable is unset).
+pub fn stage(what: &str) {
+    use std::cell::Cell;
+    thread_local! {
+        static ON: bool = std::env::var_os("POISE_CLI_TIMING").is_some();
+        static LAST: Cell<Option<u64>> = const { Cell::new(None) };
     }
+    if !ON.with(|on| *on) {
+        return;
+    }
+    let now = monotonic_ns();
+    let since = LAST.with(|l| l.replace(Some(now)));
+    match since {
+        Some(t) => eprintln!(
+            "poise timing: {what} in {:.3} ms (at {now} ns)",
+            (now - t) as f64 / 1e6
+        ),
+        None => eprintln!("poise timing: {what} (at {now} ns)"),
+    }
+}
+
+/// CLOCK_MONOTONIC in nanoseconds, the clock `stage` stamps with.
+pub fn monotonic_ns() -> u64 {
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC)
+        .map(|t| t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64)
+        .unwrap_or(0)
 }
 
 /// Why the CLI could not reach the daemon.

@@ -5,10 +5,11 @@
 
 #![forbid(unsafe_code)]
 
-use poise_tools::cli;
+use poise_tools::{cli, client};
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    client::stage("main entered");
     let cli = match cli::parse(std::env::args_os()) {
         Ok(cli) => cli,
         Err(cli::ParseFailure::Choice { message, json }) => {
@@ -17,8 +18,11 @@ fn main() -> ExitCode {
         }
         Err(cli::ParseFailure::Clap(e)) => e.exit(),
     };
-    let json = cli.json;
-    match cli::run(cli) {
+    let json = cli.global.json;
+    client::stage("arguments parsed");
+    let done = cli::run(cli);
+    client::stage("command done");
+    match done {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             // A refusal with --json has already been printed as JSON on stdout.

@@ -73,6 +73,8 @@ pub struct Service {
     reloads: u32,
     /// The serial link's counters, reported by `status` (serial driver only).
     serial: Option<SerialHandle>,
+    /// The CPU the loop thread has to itself (`realtime.isolate_loop`), if any.
+    loop_cpu: Option<usize>,
 }
 
 impl Service {
@@ -117,12 +119,19 @@ impl Service {
             config_source: "embedded default".into(),
             reloads: 0,
             serial: None,
+            loop_cpu: None,
         }
     }
 
     /// Say where the configuration came from (the `config=` line of `status`).
     pub fn set_config_source(&mut self, source: String) {
         self.config_source = source;
+    }
+
+    /// The CPU the loop has to itself: `status` says it as `loop_cpu`, and the tools that
+    /// run beside the daemon for long (bridges, recorder, watch) keep off it.
+    pub fn set_loop_cpu(&mut self, cpu: Option<usize>) {
+        self.loop_cpu = cpu;
     }
 
     /// The serial link whose counters `status` reports.
@@ -350,7 +359,9 @@ impl Service {
             self.plugin_dir.display(),
             self.cfg.control.allow,
             std::process::id()
-        )
+        ) + &self
+            .loop_cpu
+            .map_or(String::new(), |c| format!("loop_cpu={c}\n"))
     }
 
     // ---- What a configuration reload changes (reload.rs) ----

@@ -159,7 +159,9 @@ pub fn status_json(reply: &ControlReply) -> Value {
     for (key, value) in runs_with(reply) {
         let value = match key.as_str() {
             "rate_hz" => value.parse::<f64>().map_or(json!(value), |x| json!(x)),
-            "reloads" | "pid" => value.parse::<u64>().map_or(json!(value), |x| json!(x)),
+            "reloads" | "pid" | "loop_cpu" => {
+                value.parse::<u64>().map_or(json!(value), |x| json!(x))
+            }
             // The serial link's counters come as one JSON object.
             "serial" => serde_json::from_str::<Value>(&value).unwrap_or(json!(value)),
             _ => json!(value),

@@ -1025,6 +1025,7 @@ pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
     let out = prepare(&a, &t.instance)?;
     let name = format!("poise-record-{}", std::process::id());
     let mut subs = subscribe(t, &name, a.wait, &STOP)?;
+    crate::client::keep_off_loop_cpu(t);
     record_from(&mut subs, out, &a, json_out, None)
 }
 

@@ -98,6 +98,7 @@ pub fn run(t: &Target, json_out: bool, a: WatchArgs) -> Result<(), CliError> {
         &format!("poise-watch-{}", std::process::id()),
         a.idle_timeout,
     )?;
+    crate::client::keep_off_loop_cpu(t);
     let mut feed = StateFeed {
         _node: node,
         sub,

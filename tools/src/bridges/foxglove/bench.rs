@@ -4,6 +4,7 @@
 //! channel and check that every tick arrives. The bridge's CPU time comes from
 //! `/proc/<pid>/stat` over the measured window.
 
+use crate::client::Target;
 use crate::error::CliError;
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader};
@@ -63,11 +64,17 @@ fn frame_tick(frame: &[u8]) -> Option<u64> {
 }
 
 impl StateClient {
-    /// Connect to the bridge on `port`, subscribe to `topic`, and read until dropped.
+    /// Connect to the bridge on `port`, subscribe to `topic`, and read until dropped;
+    /// with `remote_of`, the reading thread keeps off that daemon's loop CPU (the client
+    /// stands in for another machine).
     ///
     /// # Errors
     /// No connection, or no advertisement of `topic` within 10 s.
-    pub fn start(port: u16, topic: &str) -> Result<StateClient, CliError> {
+    pub fn start(
+        port: u16,
+        topic: &str,
+        remote_of: Option<Target>,
+    ) -> Result<StateClient, CliError> {
         let mut ws = connect(port)?;
         let t0 = Instant::now();
         let channel_id = loop {
@@ -98,6 +105,9 @@ impl StateClient {
         let stop = Arc::new(AtomicBool::new(false));
         let (c, s) = (Arc::clone(&counts), Arc::clone(&stop));
         let thread = std::thread::spawn(move || -> Result<(), String> {
+            if let Some(t) = &remote_of {
+                crate::client::keep_off_loop_cpu(t);
+            }
             let mut last: Option<u64> = None;
             while !s.load(Ordering::Acquire) {
                 match ws.read() {
@@ -279,7 +289,11 @@ impl Drop for Attached {
 /// The bridge does not start, or the client cannot subscribe.
 pub fn attach(instance: &str, prefix: &str, root: &Path) -> Result<Attached, CliError> {
     let bridge = BridgeProcess::start(instance, prefix, root)?;
-    let client = StateClient::start(bridge.port, &super::topic(instance, "state"))?;
+    let daemon = Target {
+        instance: instance.to_string(),
+        ipc: poise_ipc::IpcConfig::isolated(instance, prefix, root),
+    };
+    let client = StateClient::start(bridge.port, &super::topic(instance, "state"), Some(daemon))?;
     Ok(Attached {
         client: Some(client),
         _bridge: bridge,
@@ -345,7 +359,7 @@ fn one_run(dir: &Path, rate_hz: f64, clients: usize, seconds: f64) -> Result<Val
     let topic = super::topic(&d.instance, "state");
     let mut cs = Vec::new();
     for _ in 0..clients {
-        cs.push(StateClient::start(bridge.port, &topic)?);
+        cs.push(StateClient::start(bridge.port, &topic, None)?);
     }
     // Warm up: every client receiving, the daemon's start behind us.
     let t0 = Instant::now();

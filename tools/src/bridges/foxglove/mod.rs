@@ -176,6 +176,8 @@ pub fn run(t: &Target, a: FoxgloveArgs) -> Result<(), crate::CliError> {
         // Only a signal that may not be caught (SIGKILL, SIGSTOP) fails to register.
         let _ = signal_hook::flag::register(sig, Arc::clone(&STOP));
     }
+    // Before the server starts its threads (a daemon not up yet is not waited for).
+    crate::client::keep_off_loop_cpu(t);
     let ctx = Context::new();
     let channels = Channels {
         state: channel(

@@ -26,7 +26,7 @@ pub struct Attached {
 pub fn attach(instance: &str, prefix: &str, root: &str) -> Result<Attached, CliError> {
     let t = Target {
         instance: instance.to_string(),
-        ipc: poise_ipc::IpcConfig::isolated(instance, prefix, root).without_dead_node_scan(),
+        ipc: poise_ipc::IpcConfig::isolated(instance, prefix, root),
     };
     let t0 = Instant::now();
     while let Err(e) = Control::connect(&t) {
@@ -36,17 +36,26 @@ pub fn attach(instance: &str, prefix: &str, root: &str) -> Result<Attached, CliE
     }
     let ep = format!("tcp/127.0.0.1:{}", free_port()?);
     let b = bridge(&t, prefix, root, Wire::Json, &ep)?;
-    let mut subscribers = Vec::new();
-    for _ in 0..SUBSCRIBERS {
-        subscribers.push(Killed(
-            Command::new(std::env::current_exe()?)
-                .args(["--json", "--instance", instance, "watch", "--remote", &ep])
-                .args(["--robot", "bench", "--idle-timeout", "3600"])
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()?,
-        ));
-    }
+    // The remote subscribers stand in for other machines: started from a thread kept off
+    // the daemon's loop CPU, they inherit that.
+    let subscribers = std::thread::scope(|s| {
+        s.spawn(|| -> std::io::Result<Vec<Killed>> {
+            crate::client::keep_off_loop_cpu(&t);
+            (0..SUBSCRIBERS)
+                .map(|_| {
+                    let child = Command::new(std::env::current_exe()?)
+                        .args(["--json", "--instance", instance, "watch", "--remote", &ep])
+                        .args(["--robot", "bench", "--idle-timeout", "3600"])
+                        .stdout(Stdio::null())
+                        .stderr(Stdio::null())
+                        .spawn()?;
+                    Ok(Killed(child))
+                })
+                .collect()
+        })
+        .join()
+        .map_err(|_| std::io::Error::other("the thread starting the subscribers panicked"))?
+    })?;
     Ok(Attached {
         _subscribers: subscribers,
         _bridge: b,

@@ -191,7 +191,7 @@ pub fn run(json_out: bool, seconds: f64, rounds: u32, rate: f64) -> Result<(), C
     let ipc = poise_ipc::IpcConfig::isolated(&instance, &prefix, &root);
     let t = Target {
         instance: instance.clone(),
-        ipc: ipc.clone().without_dead_node_scan(),
+        ipc: ipc.clone(),
     };
     let daemon = Killed(
         Command::new(crate::commands::bench::record::poised_path()?)

@@ -87,6 +87,8 @@ pub fn run(t: &Target, json_out: bool, a: ZenohArgs) -> Result<(), CliError> {
     };
     // Checked before anything is opened, so a typo fails at once.
     spec.config().map_err(CliError::from)?;
+    // Before the session starts its threads (a daemon not up yet is not waited for).
+    crate::client::keep_off_loop_cpu(t);
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, Arc::clone(&stop));
