@@ -12,7 +12,7 @@ use crate::client::{ClientError, Target};
 use poise_control::BalboaParams;
 use poise_control::design::{Method, Spec, design};
 use poise_engine::rt::now_ns;
-use poise_ipc::{ControlRequest, IpcConfig, IpcError, StateSubscriber};
+use poise_ipc::{ControlKind, ControlRequest, IpcConfig, IpcError, StateSubscriber};
 use serde_json::json;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -273,8 +273,8 @@ impl Phase {
     /// been applied (the loop takes one set per tick, and sets sent faster queue for the
     /// ticks after: back to back, the round trip would measure the loop's pace), then a
     /// random phase of the next.
-    fn pause_after_swap(&mut self) -> Duration {
-        Duration::from_nanos(((1.0 + self.next_fraction()) * 10_000_000.0) as u64)
+    fn pause_after_swap(&mut self, period_ns: u64) -> Duration {
+        Duration::from_nanos(((1.0 + self.next_fraction()) * period_ns as f64) as u64)
     }
 
     fn next_fraction(&mut self) -> f64 {
@@ -408,6 +408,22 @@ fn call_words(sets: Option<&[Vec<f64>; 2]>, i: usize) -> Vec<String> {
     }
 }
 
+/// The loop's period \[ns\], from the `rate_hz` of the daemon's status.
+fn loop_period_ns(t: &Target) -> Option<u64> {
+    let reply = crate::client::Control::connect(t)
+        .ok()?
+        .request(&ControlRequest::new(ControlKind::Status))
+        .ok()?;
+    let rate: f64 = reply
+        .text()
+        .ok()?
+        .lines()
+        .find_map(|l| l.strip_prefix("rate_hz="))?
+        .parse()
+        .ok()?;
+    (rate.is_finite() && rate > 0.0).then(|| (1e9 / rate).round() as u64)
+}
+
 /// `count` CLI processes (`poise --json gains set …`, or `poise --json status` without
 /// `sets`), each timed from spawn to exit.
 fn cli_round_trips(
@@ -416,13 +432,14 @@ fn cli_round_trips(
     env: &[(&'static str, String)],
     sets: Option<&[Vec<f64>; 2]>,
     count: usize,
+    period_ns: u64,
 ) -> Result<Vec<f64>, SwapError> {
     let mut out = Vec::with_capacity(count);
     // Swaps at random phases of the tick, a period apart (`Phase::pause_after_swap`).
     let mut phase = Phase(0x6a09_e667_f3bc_c909 ^ std::process::id() as u64);
     for i in 0..count {
         if sets.is_some() {
-            std::thread::sleep(phase.pause_after_swap());
+            std::thread::sleep(phase.pause_after_swap(period_ns));
         }
         let mut cmd = Command::new(exe);
         cmd.args(["--instance", &t.instance, "--json"]);
@@ -464,6 +481,7 @@ fn shell_round_trips(
     env: &[(&'static str, String)],
     sets: Option<&[Vec<f64>; 2]>,
     count: usize,
+    period_ns: u64,
 ) -> Result<Vec<f64>, String> {
     use std::io::{BufRead, Write};
     let mut cmd = Command::new(exe);
@@ -485,7 +503,7 @@ fn shell_round_trips(
     let mut phase = Phase(0x2545_f491_4f6c_dd1d ^ std::process::id() as u64);
     for i in 0..count {
         if sets.is_some() {
-            std::thread::sleep(phase.pause_after_swap());
+            std::thread::sleep(phase.pause_after_swap(period_ns));
         }
         let line = format!("{}\n", call_words(sets, i).join(" "));
         let t0 = Instant::now();
@@ -533,9 +551,8 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
         let env = d.env();
         (Some(d), target, env)
     };
-    // The daemon's own default is 100 Hz; an attached one says nothing of its rate, so
-    // the request phase spans 10 ms either way (the figures do not depend on it).
-    let period_ns = 10_000_000;
+    // The loop's period, from its status (`rate_hz`); 100 Hz if it does not say.
+    let period_ns = loop_period_ns(&target).unwrap_or(10_000_000);
     if a.fifo {
         // The requests' own sender must not be preempted between taking `sent` and
         // notifying the daemon, or a loaded machine's delay here is charged to the daemon.
@@ -543,12 +560,12 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
     }
     let d = direct(&target, &sets, a.count, period_ns)?;
     let exe = std::env::current_exe().map_err(SwapError::CurrentExe)?;
-    let cli = cli_round_trips(&exe, &target, &env, Some(&sets), a.cli_count)?;
-    let cli_status = cli_round_trips(&exe, &target, &env, None, a.cli_count)?;
-    let shell = shell_round_trips(&exe, &target, &env, Some(&sets), a.cli_count)
+    let cli = cli_round_trips(&exe, &target, &env, Some(&sets), a.cli_count, period_ns)?;
+    let cli_status = cli_round_trips(&exe, &target, &env, None, a.cli_count, period_ns)?;
+    let shell = shell_round_trips(&exe, &target, &env, Some(&sets), a.cli_count, period_ns)
         .map_err(SwapError::Shell)?;
-    let shell_status =
-        shell_round_trips(&exe, &target, &env, None, a.cli_count).map_err(SwapError::Shell)?;
+    let shell_status = shell_round_trips(&exe, &target, &env, None, a.cli_count, period_ns)
+        .map_err(SwapError::Shell)?;
     drop(own);
 
     let applied = percentiles(d.to_applied_us, None);
