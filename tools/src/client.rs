@@ -152,6 +152,19 @@ impl Control {
     }
 }
 
+/// One `key=value` line of the status of `t`'s daemon (`rate_hz`, `loop_cpu`, …), when
+/// it serves now and says it.
+pub fn status_field(t: &Target, key: &str) -> Option<String> {
+    let reply = Control::connect_if_up(t)
+        .ok()?
+        .request(&ControlRequest::new(poise_ipc::ControlKind::Status))
+        .ok()?;
+    let text = reply.text().ok()?;
+    text.lines()
+        .find_map(|l| l.split_once('=').filter(|(k, _)| *k == key))
+        .map(|(_, v)| v.to_string())
+}
+
 /// Keep the calling thread, and every thread it starts from now on, off the CPU the
 /// daemon's loop has to itself (`loop_cpu` in its status, `realtime.isolate_loop`): a
 /// bridge, recorder or watch woken on that CPU when the loop's timer fires delays the
@@ -160,17 +173,7 @@ impl Control {
 pub fn keep_off_loop_cpu(t: &Target) -> Option<usize> {
     use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
     use nix::unistd::Pid;
-    let reply = Control::connect_if_up(t)
-        .ok()?
-        .request(&ControlRequest::new(poise_ipc::ControlKind::Status))
-        .ok()?;
-    let cpu: usize = reply
-        .text()
-        .ok()?
-        .lines()
-        .find_map(|l| l.strip_prefix("loop_cpu="))?
-        .parse()
-        .ok()?;
+    let cpu: usize = status_field(t, "loop_cpu")?.parse().ok()?;
     let mut set = sched_getaffinity(Pid::from_raw(0)).ok()?;
     if !set.is_set(cpu).ok()?
         || (0..CpuSet::count()).all(|c| c == cpu || !set.is_set(c).unwrap_or(false))

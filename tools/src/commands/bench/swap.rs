@@ -12,7 +12,7 @@ use crate::client::{ClientError, Target};
 use poise_control::BalboaParams;
 use poise_control::design::{Method, Spec, design};
 use poise_engine::rt::now_ns;
-use poise_ipc::{ControlKind, ControlRequest, IpcConfig, IpcError, StateSubscriber};
+use poise_ipc::{ControlRequest, IpcConfig, IpcError, StateSubscriber};
 use serde_json::json;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -410,17 +410,7 @@ fn call_words(sets: Option<&[Vec<f64>; 2]>, i: usize) -> Vec<String> {
 
 /// The loop's period \[ns\], from the `rate_hz` of the daemon's status.
 fn loop_period_ns(t: &Target) -> Option<u64> {
-    let reply = crate::client::Control::connect(t)
-        .ok()?
-        .request(&ControlRequest::new(ControlKind::Status))
-        .ok()?;
-    let rate: f64 = reply
-        .text()
-        .ok()?
-        .lines()
-        .find_map(|l| l.strip_prefix("rate_hz="))?
-        .parse()
-        .ok()?;
+    let rate: f64 = crate::client::status_field(t, "rate_hz")?.parse().ok()?;
     (rate.is_finite() && rate > 0.0).then(|| (1e9 / rate).round() as u64)
 }
 
