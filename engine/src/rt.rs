@@ -136,6 +136,23 @@ pub fn set_sched_fifo(priority: i32) -> std::io::Result<()> {
     }
 }
 
+/// Give the heap's free pages back to the kernel (glibc's `malloc_trim(0)`: every arena,
+/// free chunks anywhere in the heap, not only at its top). For a process that runs for
+/// months beside the loop and frees megabytes at a time: the recorder closes a file a
+/// minute (a 3.6 MB zstd context and its chunk buffers), and glibc keeps such blocks once
+/// its dynamic mmap threshold has grown past them, so the RSS crept up (~100 kB/h in the
+/// soak, steps of a megabyte) while the live heap stayed flat. Costs a walk of the free
+/// lists: call it at such a moment, never on the loop. Elsewhere than glibc it does
+/// nothing.
+pub fn return_free_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only walks and trims glibc's own heap under its locks; it takes
+    // no pointer and is safe to call from any thread at any time.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
 /// Stack the loop thread touches before its first tick under `realtime.prefault` \[KiB\]:
 /// far more than a tick uses (a few KiB), far less than the 2 MiB a thread gets.
 pub const PREFAULT_STACK_KB: u32 = 256;

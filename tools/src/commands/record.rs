@@ -528,6 +528,11 @@ struct Outage {
 /// a minute), so a long run shows the recorder flat rather than filling for an hour.
 pub const SUMMARY_KEPT: usize = 256;
 
+/// Files the summary names (created, deleted), the newest: at a file a minute 256 paths
+/// took over four hours to fill (the soak's recorder grew ~1 kB a file meanwhile), and
+/// the directory lists them all anyway.
+pub const FILES_KEPT: usize = 16;
+
 /// Gain sets the recorder keeps to name the K of the samples in flight, the newest ids.
 const GAINS_KEPT: usize = 64;
 
@@ -537,21 +542,28 @@ const GAINS_KEPT: usize = 64;
 pub struct Newest<T> {
     items: VecDeque<T>,
     dropped: u64,
+    kept: usize,
 }
 
 impl<T> Default for Newest<T> {
     fn default() -> Self {
-        Newest {
-            items: VecDeque::new(),
-            dropped: 0,
-        }
+        Newest::keeping(SUMMARY_KEPT)
     }
 }
 
 impl<T> Newest<T> {
+    /// A list that keeps its newest `kept` entries.
+    pub fn keeping(kept: usize) -> Self {
+        Newest {
+            items: VecDeque::with_capacity(kept + 1),
+            dropped: 0,
+            kept,
+        }
+    }
+
     fn push(&mut self, v: T) {
         self.items.push_back(v);
-        if self.items.len() > SUMMARY_KEPT {
+        if self.items.len() > self.kept {
             self.items.pop_front();
             self.dropped += 1;
         }
@@ -593,9 +605,9 @@ pub(crate) struct Out {
     file: Option<Open>,
     /// The current file's size so far [bytes].
     size: Rc<Cell<u64>>,
-    /// The files this run created, in order (the newest [`SUMMARY_KEPT`]).
+    /// The files this run created, in order (the newest [`FILES_KEPT`]).
     written: Newest<PathBuf>,
-    /// The files retention deleted, in order (the newest [`SUMMARY_KEPT`]).
+    /// The files retention deleted, in order (the newest [`FILES_KEPT`]).
     deleted: Newest<PathBuf>,
     /// Set while the disk refuses writes.
     outage: Option<Outage>,
@@ -603,8 +615,9 @@ pub(crate) struct Out {
     closing: Option<(PathBuf, u64)>,
     /// The last tick written to a file.
     last_written: Option<u64>,
-    /// (last tick written, first tick written after) of each gap a full disk caused.
-    disk_gaps: Vec<(u64, u64)>,
+    /// (last tick written, first tick written after) of each gap a full disk caused (the
+    /// newest [`SUMMARY_KEPT`]).
+    disk_gaps: Newest<(u64, u64)>,
 }
 
 impl Out {
@@ -617,12 +630,12 @@ impl Out {
             series,
             file: None,
             size: Rc::new(Cell::new(0)),
-            written: Newest::default(),
-            deleted: Newest::default(),
+            written: Newest::keeping(FILES_KEPT),
+            deleted: Newest::keeping(FILES_KEPT),
             outage: None,
             closing: None,
             last_written: None,
-            disk_gaps: Vec::new(),
+            disk_gaps: Newest::default(),
         };
         if out.series.is_none() {
             out.file = Some(Open {
@@ -695,6 +708,8 @@ impl Out {
             self.closing = Some((f.path.clone(), f.first_tick));
             f.sink.close()?;
             self.closing = None;
+            // The closed file's compressor and buffers: megabytes, freed once a split.
+            poise_engine::rt::return_free_memory();
         }
         self.written.push(path.clone());
         let mut sink = Sink::create(&path, self.format, self.compression, &self.size)?;
@@ -1284,7 +1299,7 @@ fn summary(
                 "ended_by": ended_by,
                 "files": paths(&out.written), "files_dropped": out.written.dropped(),
                 "deleted": paths(&out.deleted), "deleted_dropped": out.deleted.dropped(),
-                "disk_gaps": out.disk_gaps,
+                "disk_gaps": out.disk_gaps.iter().collect::<Vec<_>>(), "disk_gaps_dropped": out.disk_gaps.dropped(),
         });
         if let Some(r) = robot {
             v["robot"] = json!(r);
@@ -1349,6 +1364,20 @@ fn summary(
 mod tests {
     use super::*;
     use poise_ipc::GainSource;
+
+    #[test]
+    fn a_list_kept_short_keeps_its_newest_and_counts_the_rest() {
+        let mut n = Newest::keeping(FILES_KEPT);
+        for i in 0..FILES_KEPT + 5 {
+            n.push(i);
+        }
+        assert_eq!(n.dropped(), 5);
+        assert_eq!(n.total(), (FILES_KEPT + 5) as u64);
+        assert_eq!(
+            n.iter().copied().collect::<Vec<_>>(),
+            (5..FILES_KEPT + 5).collect::<Vec<_>>()
+        );
+    }
 
     #[test]
     fn a_full_disk_is_recognised_also_inside_a_wrapped_io_error() {
