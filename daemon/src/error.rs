@@ -36,7 +36,7 @@ pub enum RunError {
     /// A thread could not be started.
     #[error("cannot start the {which} thread: {source}")]
     Thread {
-        /// `loop` or `publisher`.
+        /// `loop`, `publisher` or `janitor`.
         which: &'static str,
         /// Why.
         source: std::io::Error,

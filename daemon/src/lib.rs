@@ -19,6 +19,7 @@ mod check;
 mod drivers;
 mod error;
 mod gate;
+mod janitor;
 pub mod logging;
 mod ports;
 mod publisher;

@@ -252,6 +252,8 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
         idle: Duration::from_millis(cfg.service.idle_ms),
     };
     side.serve_until_start(&publisher)?;
+    // Before this thread may turn SCHED_FIFO below: the janitor must not inherit it.
+    let janitor = crate::janitor::Janitor::spawn(&ipc)?;
 
     let max_ticks = opts.duration_s.map(|d| cfg.ticks_in(d));
     let mut sink = QueueSink::new(queue, publisher.thread().clone(), opts.lockstep)
@@ -290,6 +292,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
     side.serve_until_finished(&rt, &opts, &cfg);
 
     let end = rt.join().map_err(|_| RunError::Panicked("loop"))?;
+    drop(janitor);
     let sink_errors = publisher.join()?;
     if end.queue_dropped > 0 {
         tracing::warn!(
