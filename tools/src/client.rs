@@ -187,8 +187,8 @@ pub fn keep_off_loop_cpu(t: &Target) -> Option<usize> {
 
 /// `POISE_CLI_TIMING=1`: each stage of a CLI call on stderr, with the time since the
 /// previous stage and the CLOCK_MONOTONIC stamp it ended at, so a caller that notes its
-/// own spawn and wait stamps sees the process start and exit too (`poise bench swap`
-/// reads them; nothing when the variable is unset).
+/// own spawn and wait stamps on that clock sees the process start and exit too. Nothing
+/// when the variable is unset.
 pub fn stage(what: &str) {
     use std::cell::Cell;
     thread_local! {
