@@ -2,8 +2,9 @@
 //! answered only if its sender may make it (see `access.rs`); a refusal is logged and
 //! answered with the reason.
 
-use crate::access::{Access, SenderCache};
+use crate::access::{Access, Sender, SenderCache};
 use crate::service::Service;
+use poise_ipc::socket::Peer;
 use poise_ipc::{ControlReply, ControlRequest, RequestOrigin};
 
 /// Answer a control request from process `pid` if the sender may make it (looked up
@@ -27,6 +28,29 @@ pub fn answer_cached(
     origin: RequestOrigin,
 ) -> ControlReply {
     let verdict = access.check_with(req, origin.pid, |pid| cache.sender(origin.node_id, pid));
+    decide(verdict, service, req)
+}
+
+/// As [`answer`], for a request of the control socket, whose sender the kernel names. Its
+/// uid is the kernel's; its supplementary groups come from `/proc` (only the primary group
+/// when the process is gone or no longer has that uid).
+pub fn answer_peer(
+    access: &Access,
+    service: &mut Service,
+    req: &ControlRequest,
+    peer: Peer,
+) -> ControlReply {
+    let verdict = access.check_with(req, Some(peer.pid), |pid| {
+        let gids = match Sender::of_pid(pid) {
+            Ok(s) if s.uid == peer.uid => s.gids,
+            _ => vec![peer.gid],
+        };
+        Ok(Sender {
+            pid,
+            uid: peer.uid,
+            gids,
+        })
+    });
     decide(verdict, service, req)
 }
 

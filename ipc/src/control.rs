@@ -130,7 +130,7 @@ pub struct ReferenceCommand {
 }
 
 /// A control request (client → daemon).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("poise::ControlRequest::v1")]
 #[repr(C)]
 pub struct ControlRequest {
@@ -328,7 +328,7 @@ impl ControlRequest {
 }
 
 /// The daemon's state as carried in every reply (`ControlReply::status`).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("poise::ControlStatus::v1")]
 #[repr(C)]
 pub struct ControlStatus {
@@ -400,7 +400,7 @@ impl ControlStatus {
 }
 
 /// A reply (daemon → client).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("poise::ControlReply::v1")]
 #[repr(C)]
 pub struct ControlReply {

@@ -179,6 +179,7 @@ pub mod error;
 pub mod names;
 pub mod node;
 pub mod payload;
+pub mod socket;
 pub mod text;
 
 pub use control::{

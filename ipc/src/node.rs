@@ -194,6 +194,20 @@ impl IpcConfig {
         Ok(config)
     }
 
+    /// The instance's control socket ([`crate::socket`]): `<root>/<prefix>poise_<instance>_control.sock`,
+    /// beside the iceoryx2 files of the same configuration, so whoever can reach those (the
+    /// root directory's permissions) can reach it, and a private configuration has its own.
+    ///
+    /// # Errors
+    /// [`IpcError::InvalidInstance`], or the errors of [`IpcConfig::iceoryx_config`].
+    pub fn control_socket_path(&self) -> Result<PathBuf> {
+        validate_instance(&self.instance)?;
+        let config = self.iceoryx_config()?;
+        let root = String::from_utf8_lossy(config.global.root_path().as_bytes()).into_owned();
+        let prefix = String::from_utf8_lossy(config.global.prefix.as_bytes()).into_owned();
+        Ok(PathBuf::from(root).join(format!("{prefix}poise_{}_control.sock", self.instance)))
+    }
+
     /// Creates the iceoryx2 node `node_name` (shown by `iox2 node list`) for this instance.
     ///
     /// # Errors
@@ -765,6 +779,34 @@ impl ControlServer {
             .map_err(|e| IpcError::iceoryx("listener timed_wait", e))
     }
 
+    /// As [`ControlServer::wait`], and wakes also when a datagram waits on `socket`: the
+    /// daemon's service thread sleeps on both of its ways in at once.
+    ///
+    /// # Errors
+    /// [`IpcError::Iceoryx`] when the listener or the wait fails.
+    pub fn wait_with_socket(
+        &self,
+        socket: &crate::socket::ControlSocket,
+        timeout: Duration,
+    ) -> Result<u64> {
+        use iceoryx2_bb_posix::file_descriptor_set::{
+            FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
+        };
+        let set = FileDescriptorSet::new();
+        let _listener = set
+            .add(&self.listener)
+            .map_err(|e| IpcError::iceoryx("file descriptor set add (listener)", e))?;
+        let _socket = set
+            .add(socket)
+            .map_err(|e| IpcError::iceoryx("file descriptor set add (socket)", e))?;
+        match set.timed_wait(timeout, FileEvent::Read, |_| {}) {
+            // A signal ends the wait as a timeout would (see `listener_wait`).
+            Ok(_) | Err(FileDescriptorSetWaitError::Interrupt) => {}
+            Err(e) => return Err(IpcError::iceoryx("select", e)),
+        }
+        self.wait(Duration::ZERO)
+    }
+
     /// Answers every waiting request with `handle`; returns how many were answered.
     ///
     /// # Errors
@@ -983,6 +1025,18 @@ mod tests {
             dir.to_str().unwrap().as_bytes()
         );
         assert!(dir.is_dir());
+        // The control socket lies beside the iceoryx2 files, under the same prefix.
+        assert_eq!(
+            IpcConfig::isolated("lab-1", "unit_x_", &dir)
+                .control_socket_path()
+                .unwrap(),
+            dir.join("unit_x_poise_lab-1_control.sock")
+        );
+        assert!(
+            IpcConfig::isolated("no/slash", "unit_x_", &dir)
+                .control_socket_path()
+                .is_err()
+        );
         std::fs::remove_dir(&dir).unwrap();
     }
 

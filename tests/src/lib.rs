@@ -188,6 +188,15 @@ impl World {
         }
     }
 
+    /// The daemon's tick now, from `poise status`.
+    pub fn tick(&self) -> u64 {
+        let (ok, v) = self.poise_json(&["status"]);
+        assert!(ok, "{v}");
+        v["tick"]
+            .as_u64()
+            .unwrap_or_else(|| panic!("no tick in {v}"))
+    }
+
     /// Run `poise …` and parse its JSON stdout; panics with stderr on a non-JSON answer.
     pub fn poise_json(&self, args: &[&str]) -> (bool, serde_json::Value) {
         let out = self

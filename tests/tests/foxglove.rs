@@ -467,24 +467,35 @@ fn a_client_that_stops_reading_loses_its_own_oldest_messages_only() {
     let b = Bridge::start(&w, &["--backlog", "500"]);
     let r = b.client(&["slow", &state_topic(&w), "8"]);
     eprintln!("{r}");
-    // The client that kept reading: every tick, at the loop's rate.
+    // The client that kept reading: every tick.
     let good = &r["good"];
     assert_eq!(good["gap_count"], 0, "the reading client lost ticks: {r}");
-    let rate = good["rate_per_s"].as_f64().unwrap();
-    assert!(rate >= 900.0, "the reading client got {rate:.0} msg/s: {r}");
     // The stalled one lost messages (a forward jump in its ticks), then is live again.
     let late = &r["stalled_catch_up"];
     assert!(
         late["gap_count"].as_u64().unwrap() >= 1,
         "nothing lost: {r}"
     );
-    let jumped: u64 = late["gaps"]
-        .as_array()
-        .unwrap()
+    let gaps = late["gaps"].as_array().unwrap();
+    let jumped: u64 = gaps
         .iter()
         .map(|g| g[1].as_u64().unwrap() - g[0].as_u64().unwrap() - 1)
         .sum();
     assert!(jumped >= 500, "lost only {jumped}: {r}");
+    // The ticks the stalled client lost, the reading one received, all of them, in the
+    // same seconds: it was not held back (a rate in msg/s would measure the machine: a
+    // loaded one runs the 1 kHz loop itself slower).
+    let (first, last) = (
+        good["first"].as_u64().unwrap(),
+        good["last"].as_u64().unwrap(),
+    );
+    for g in gaps {
+        let (from, to) = (g[0].as_u64().unwrap(), g[1].as_u64().unwrap());
+        assert!(
+            first <= from && to <= last,
+            "the reading client got ticks {first}..={last}, not the lost {from}..{to}: {r}"
+        );
+    }
     let after = &r["stalled_after"];
     assert_eq!(after["gap_count"], 0, "{r}");
     // Reading again, it gets consecutive ticks (Python drains at its own pace).

@@ -330,6 +330,9 @@ fn every_bad_request_is_refused_with_its_reason_and_changes_nothing() {
         assert!(e.contains(why), "{e}");
     }
 
+    // The rejections take a few ticks over the control socket: record half a second more,
+    // enough to see the loop still balancing on the set it had.
+    rec.wait_for(50);
     let s = rec.stop();
     eprintln!("rejections: {} ticks recorded", s.len());
     assert!(s.len() > 20, "{} samples", s.len());

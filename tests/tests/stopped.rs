@@ -24,14 +24,6 @@ fn stop_and_continue(children: &[&Child]) {
     }
 }
 
-fn tick(w: &World) -> u64 {
-    let (ok, v) = w.poise_json(&["status"]);
-    assert!(ok, "{v}");
-    v["tick"]
-        .as_u64()
-        .unwrap_or_else(|| panic!("no tick in {v}"))
-}
-
 #[test]
 fn stopped_and_continued_processes_keep_going() {
     let w = World::new("stopped");
@@ -67,11 +59,11 @@ fn stopped_and_continued_processes_keep_going() {
 
     // The daemon itself, stopped and continued, answers and ticks on.
     let child = d.child.as_ref().expect("daemon child");
-    let before = tick(&w);
+    let before = w.tick();
     stop_and_continue(&[child]);
     std::thread::sleep(Duration::from_millis(300));
     assert!(d.is_running(), "poised exited:\n{}", d.log_text());
-    let after = tick(&w);
+    let after = w.tick();
     assert!(after > before + 50, "ticks {before} → {after}");
 
     signal(&rec, Signal::SIGTERM);

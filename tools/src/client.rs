@@ -1,6 +1,11 @@
 //! The CLI's side of the daemon: which instance, which iceoryx2 configuration, and a
 //! control request with a timeout and a message that says what to check when nobody answers.
+//!
+//! A request goes over the daemon's control socket when it serves one (a one-shot call then
+//! costs a `socket` and a `connect`, not an iceoryx2 node and two services), else over the
+//! iceoryx2 `control` service, which waits for a daemon that is still starting.
 
+use poise_ipc::socket::{SocketClient, SocketError};
 use poise_ipc::{ControlClient, ControlReply, ControlRequest, IpcConfig, IpcError, IpcNode};
 use std::time::Duration;
 
@@ -48,10 +53,31 @@ pub struct Control {
 }
 
 struct Connection {
-    _node: IpcNode,
-    client: ControlClient,
+    way: Way,
     instance: String,
     ipc: IpcConfig,
+}
+
+/// How requests reach the daemon.
+enum Way {
+    /// Its control socket.
+    Socket(SocketClient),
+    /// Its iceoryx2 `control` service (boxed: its ports are kilobytes).
+    Shm {
+        _node: Box<IpcNode>,
+        client: Box<ControlClient>,
+    },
+}
+
+impl Connection {
+    /// Whether a kept connection still reaches a daemon (a restarted one binds a new
+    /// socket at the same path: connect to that).
+    fn usable(&self) -> bool {
+        match &self.way {
+            Way::Socket(s) => s.reconnect().is_ok(),
+            Way::Shm { client, .. } => client.server_count() > 0,
+        }
+    }
 }
 
 thread_local! {
@@ -72,14 +98,15 @@ pub fn keep_connections() {
 }
 
 impl Control {
-    /// Connect to the control service of `t`, waiting up to 1.5 s for the daemon (or the
-    /// kept connection, see [`keep_connections`]).
+    /// Connect to the daemon of `t`: its control socket if it serves one, else its control
+    /// service, waiting up to 1.5 s for the daemon (or the kept connection, see
+    /// [`keep_connections`]).
     ///
     /// # Errors
     /// A [`ClientError`]: no node, no control service, or no daemon answering.
     pub fn connect(t: &Target) -> Result<Control, ClientError> {
         let kept = KEPT.with(|k| match &*k.borrow() {
-            Some(Some(c)) if c.ipc == t.ipc && c.client.server_count() > 0 => Some(c.clone()),
+            Some(Some(c)) if c.ipc == t.ipc && c.usable() => Some(c.clone()),
             _ => None,
         });
         if let Some(inner) = kept {
@@ -105,6 +132,18 @@ impl Control {
     }
 
     fn open(t: &Target, wait: Duration) -> Result<Connection, ClientError> {
+        let connection = |way| Connection {
+            way,
+            instance: t.instance.clone(),
+            ipc: t.ipc.clone(),
+        };
+        // No socket (a daemon still starting, or one that could not bind it): iceoryx2.
+        if let Ok(path) = t.ipc.control_socket_path()
+            && let Ok(socket) = SocketClient::connect(&path)
+        {
+            stage("socket connected");
+            return Ok(connection(Way::Socket(socket)));
+        }
         // The reply is polled every 20 µs at first: without this the kernel's default
         // 50 µs timer slack would stretch each poll to ~70 µs.
         let _ = nix::sys::prctl::set_timerslack(1);
@@ -126,12 +165,10 @@ impl Control {
             });
         }
         stage("server seen");
-        Ok(Connection {
-            _node: node,
-            client,
-            instance: t.instance.clone(),
-            ipc: t.ipc.clone(),
-        })
+        Ok(connection(Way::Shm {
+            _node: Box::new(node),
+            client: Box::new(client),
+        }))
     }
 
     /// Send a request; a reply that says "not ok" is still `Ok` here (the caller prints it).
@@ -140,15 +177,24 @@ impl Control {
     /// [`ClientError::NoDaemon`] when nobody answers in time, [`ClientError::Request`]
     /// otherwise.
     pub fn request(&self, req: &ControlRequest) -> Result<ControlReply, ClientError> {
-        let reply = self.inner.client.request(req, REQUEST_TIMEOUT);
+        let no_daemon = |cause: NoReply| ClientError::NoDaemon {
+            instance: self.inner.instance.clone(),
+            cause: Some(cause),
+        };
+        let reply = match &self.inner.way {
+            Way::Socket(s) => s.request(req, REQUEST_TIMEOUT).map_err(|e| match e {
+                SocketError::NotServing { .. } | SocketError::Timeout { .. } => {
+                    no_daemon(NoReply::Socket(e))
+                }
+                other => ClientError::Socket(other),
+            }),
+            Way::Shm { client, .. } => client.request(req, REQUEST_TIMEOUT).map_err(|e| match e {
+                IpcError::NoServer { .. } | IpcError::Timeout { .. } => no_daemon(NoReply::Shm(e)),
+                other => ClientError::Request(other),
+            }),
+        };
         stage("request answered");
-        reply.map_err(|e| match e {
-            IpcError::NoServer { .. } | IpcError::Timeout { .. } => ClientError::NoDaemon {
-                instance: self.inner.instance.clone(),
-                cause: Some(e),
-            },
-            other => ClientError::Request(other),
-        })
+        reply
     }
 }
 
@@ -234,9 +280,23 @@ pub enum ClientError {
         /// The instance asked for.
         instance: String,
         /// What the request saw (no server, or a timeout); none when connecting.
-        cause: Option<IpcError>,
+        cause: Option<NoReply>,
     },
     /// The request failed otherwise.
     #[error(transparent)]
     Request(IpcError),
+    /// The control socket failed otherwise.
+    #[error(transparent)]
+    Socket(SocketError),
+}
+
+/// What a request that got no reply saw, by the way it went.
+#[derive(Debug, thiserror::Error)]
+pub enum NoReply {
+    /// Over the control socket.
+    #[error(transparent)]
+    Socket(SocketError),
+    /// Over the iceoryx2 service.
+    #[error(transparent)]
+    Shm(IpcError),
 }
