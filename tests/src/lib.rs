@@ -161,7 +161,10 @@ impl World {
         }
     }
 
-    /// Wait until `poise status` answers (the daemon's services are up).
+    /// Wait until `poise status` answers with a tick past the first: the services are up
+    /// and the loop runs, so a start-up arm has happened. The control service answers
+    /// before the first tick (while the loop waits for its subscribers), and there a
+    /// status honestly says tick 0, disarmed.
     pub fn wait_ready(&self, d: &mut Daemon) {
         let t0 = Instant::now();
         loop {
@@ -170,7 +173,11 @@ impl World {
                 .args(["--json", "status"])
                 .output()
                 .expect("poise status");
-            if out.status.success() {
+            let ticked = serde_json::from_slice::<serde_json::Value>(&out.stdout)
+                .ok()
+                .and_then(|v| v["tick"].as_u64())
+                .is_some_and(|t| t >= 1);
+            if out.status.success() && ticked {
                 return;
             }
             if let Some(st) = d.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
