@@ -12,7 +12,10 @@ use crate::client::{ClientError, Target};
 use poise_control::BalboaParams;
 use poise_control::design::{Method, Spec, design};
 use poise_engine::rt::now_ns;
-use poise_ipc::{ControlRequest, IpcConfig, IpcError, StateSubscriber};
+use poise_ipc::socket::{SocketClient, SocketError};
+use poise_ipc::{
+    ControlClient, ControlReply, ControlRequest, IpcConfig, IpcError, StateSubscriber,
+};
 use serde_json::json;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -98,13 +101,16 @@ pub enum SwapError {
     /// The sample of the tick that applied a swap never came.
     #[error("the sample of tick {0} never arrived")]
     SampleMissing(u64),
+    /// The daemon's control socket could not be connected to.
+    #[error("cannot connect to the control socket: {0}")]
+    Socket(#[source] SocketError),
     /// A swap request failed.
     #[error("swap {index}: {source}")]
     Swap {
         /// Which swap.
         index: usize,
         /// What the request saw.
-        source: IpcError,
+        source: ChannelError,
     },
     /// The daemon refused a swap.
     #[error("swap {index} refused: {reason}")]
@@ -122,6 +128,17 @@ pub enum SwapError {
         /// Its stdout and stderr.
         output: String,
     },
+}
+
+/// A direct swap's failure, by the way it went.
+#[derive(Debug, thiserror::Error)]
+pub enum ChannelError {
+    /// Over the control socket.
+    #[error("over the control socket: {0}")]
+    Socket(#[source] SocketError),
+    /// Over the iceoryx2 control service.
+    #[error("over the iceoryx2 control service: {0}")]
+    Shm(#[source] IpcError),
 }
 
 /// A daemon this benchmark started: its own instance, private iceoryx2 files, a temp dir.
@@ -285,22 +302,34 @@ impl Phase {
     }
 }
 
+/// A tick's start (its wake, the sample's `time_ns`) and its boundary (the deadline it
+/// woke for: `time_ns − wake_latency_ns`), CLOCK_MONOTONIC ns.
+#[derive(Debug, Clone, Copy)]
+struct TickTimes {
+    start_ns: u64,
+    boundary_ns: u64,
+}
+
 /// Sample times by tick, kept from the stream as it goes by.
 struct Times {
     sub: StateSubscriber,
-    by_tick: HashMap<u64, u64>,
+    by_tick: HashMap<u64, TickTimes>,
 }
 
 impl Times {
     fn drain(&mut self) -> Result<(), SwapError> {
         while let Some(s) = self.sub.receive()? {
-            self.by_tick.insert(s.tick, s.time_ns);
+            let t = TickTimes {
+                start_ns: s.time_ns,
+                boundary_ns: s.time_ns.saturating_add_signed(-s.wake_latency_ns),
+            };
+            self.by_tick.insert(s.tick, t);
         }
         Ok(())
     }
 
     /// Wait (up to 1 s) for the sample of `tick`.
-    fn time_of(&mut self, tick: u64) -> Result<u64, SwapError> {
+    fn time_of(&mut self, tick: u64) -> Result<TickTimes, SwapError> {
         let t0 = Instant::now();
         loop {
             self.drain()?;
@@ -313,29 +342,84 @@ impl Times {
             let _ = self.sub.wait(Duration::from_millis(5));
         }
     }
+
+    /// The first tick whose `at` time is at or after `ns`.
+    fn first_after(&self, ns: u64, at: fn(&TickTimes) -> u64) -> Option<u64> {
+        self.by_tick
+            .iter()
+            .filter(|(_, t)| at(t) >= ns)
+            .map(|(k, _)| *k)
+            .min()
+    }
 }
 
+/// The two ways a request reaches the daemon, measured side by side.
+enum Channel {
+    /// Its control socket (what the CLI and `poise shell` use).
+    Socket(SocketClient),
+    /// Its iceoryx2 `control` service (boxed: its ports are kilobytes).
+    Shm(Box<ControlClient>),
+}
+
+impl Channel {
+    fn request(&self, req: &ControlRequest) -> Result<ControlReply, ChannelError> {
+        let timeout = Duration::from_secs(3);
+        match self {
+            Channel::Socket(c) => c.request(req, timeout).map_err(ChannelError::Socket),
+            Channel::Shm(c) => c.request(req, timeout).map_err(ChannelError::Shm),
+        }
+    }
+}
+
+/// The direct swaps of one channel.
+#[derive(Default)]
 struct Direct {
     to_applied_us: Vec<f64>,
     round_trip_us: Vec<f64>,
-    /// Swaps applied at the first tick that started after the request was sent, the
-    /// second, and later.
+    /// Swaps applied at the first tick that started (woke) after the request was sent,
+    /// the second, and later.
     first_tick: usize,
     second_tick: usize,
     later: usize,
+    /// Swaps applied at the first tick whose boundary (deadline) came after the request
+    /// was sent: the tick a periodic loop owes a request. A tick wakes some µs after its
+    /// boundary, and a request sent in between may make it or not.
+    first_boundary: usize,
+    /// Swaps that missed the first tick to start after them: how long before that start
+    /// they were sent. The daemon's time from request to mailbox is at least this.
+    missed_lead_us: Vec<f64>,
 }
 
+impl Direct {
+    fn with_capacity(count: usize) -> Direct {
+        Direct {
+            to_applied_us: Vec::with_capacity(count),
+            round_trip_us: Vec::with_capacity(count),
+            missed_lead_us: Vec::with_capacity(count),
+            ..Direct::default()
+        }
+    }
+}
+
+/// `count` swaps over each channel, alternating (the same load for both), at random
+/// phases of the tick: the control socket's in `.0`, the iceoryx2 service's in `.1`.
 fn direct(
     t: &Target,
     sets: &[Vec<f64>; 2],
     count: usize,
     period_ns: u64,
-) -> Result<Direct, SwapError> {
+) -> Result<(Direct, Direct), SwapError> {
     let node = t.node(&format!("poise-bench-swap-{}", std::process::id()))?;
     let client = node.control_client().map_err(SwapError::Service)?;
     if !client.wait_for_server(Duration::from_secs(10)) {
         return Err(SwapError::NoDaemon(t.instance.clone()));
     }
+    let socket = t
+        .ipc
+        .control_socket_path()
+        .map_err(SwapError::Ipc)
+        .and_then(|p| SocketClient::connect(&p).map_err(SwapError::Socket))?;
+    let channels = [Channel::Socket(socket), Channel::Shm(Box::new(client))];
     let sub = node
         .state_subscriber()
         .map_err(|source| SwapError::Subscribe {
@@ -347,24 +431,20 @@ fn direct(
         by_tick: HashMap::new(),
     };
     let mut phase = Phase(0x9e37_79b9_7f4a_7c15 ^ std::process::id() as u64);
-    let mut d = Direct {
-        to_applied_us: Vec::with_capacity(count),
-        round_trip_us: Vec::with_capacity(count),
-        first_tick: 0,
-        second_tick: 0,
-        later: 0,
-    };
+    let mut ds = [Direct::with_capacity(count), Direct::with_capacity(count)];
     // Let the stream start, so every applied tick's sample is seen.
     times.time_of(0).ok();
     times.drain()?;
-    for i in 0..count {
+    for i in 0..2 * count {
+        let (channel, d) = (&channels[i % 2], &mut ds[i % 2]);
         std::thread::sleep(Duration::from_nanos(
             (phase.next_fraction() * period_ns as f64) as u64,
         ));
-        let req = ControlRequest::set_gains(&sets[i % 2], 0, false)?;
+        // The set alternates every two swaps, so each channel swaps too.
+        let req = ControlRequest::set_gains(&sets[(i / 2) % 2], 0, false)?;
         let sent = now_ns();
-        let reply = client
-            .request(&req, Duration::from_secs(3))
+        let reply = channel
+            .request(&req)
             .map_err(|source| SwapError::Swap { index: i, source })?;
         let replied = now_ns();
         if !reply.is_ok() {
@@ -374,26 +454,35 @@ fn direct(
             });
         }
         let applied = times.time_of(reply.applied_tick)?;
-        d.to_applied_us.push((applied as f64 - sent as f64) / 1e3);
+        d.to_applied_us
+            .push((applied.start_ns as f64 - sent as f64) / 1e3);
         d.round_trip_us.push((replied - sent) as f64 / 1e3);
-        // Which tick after the request was it? Ticks start every period from `applied`.
-        let first_after = times
-            .by_tick
-            .iter()
-            .filter(|(_, t)| **t >= sent)
-            .map(|(k, _)| *k)
-            .min()
+        let by_start = times
+            .first_after(sent, |t| t.start_ns)
             .unwrap_or(reply.applied_tick);
-        match reply.applied_tick.saturating_sub(first_after) {
+        match reply.applied_tick.saturating_sub(by_start) {
             0 => d.first_tick += 1,
             1 => d.second_tick += 1,
             _ => d.later += 1,
+        }
+        if reply.applied_tick > by_start
+            && let Some(missed) = times.by_tick.get(&by_start)
+        {
+            d.missed_lead_us
+                .push((missed.start_ns as f64 - sent as f64) / 1e3);
+        }
+        let by_boundary = times
+            .first_after(sent, |t| t.boundary_ns)
+            .unwrap_or(reply.applied_tick);
+        if reply.applied_tick <= by_boundary {
+            d.first_boundary += 1;
         }
         // Keep the map small: only recent ticks matter.
         let keep_from = reply.applied_tick.saturating_sub(4);
         times.by_tick.retain(|k, _| *k >= keep_from);
     }
-    Ok(d)
+    let [socket, shm] = ds;
+    Ok((socket, shm))
 }
 
 /// The words of the `i`th CLI call: a swap between the two sets, or a status query.
@@ -524,6 +613,47 @@ fn shell_round_trips(
     Ok(out)
 }
 
+/// One channel's direct swaps, summed up.
+struct Way {
+    name: &'static str,
+    applied: Figures,
+    reply: Figures,
+    missed_lead: Option<Figures>,
+    first_percent: f64,
+    first_boundary_percent: f64,
+    d: Direct,
+}
+
+impl Way {
+    fn of(name: &'static str, mut d: Direct, count: usize) -> Way {
+        let percent = |n: usize| 100.0 * n as f64 / count as f64;
+        Way {
+            name,
+            applied: percentiles(std::mem::take(&mut d.to_applied_us), None),
+            reply: percentiles(std::mem::take(&mut d.round_trip_us), None),
+            missed_lead: (!d.missed_lead_us.is_empty())
+                .then(|| percentiles(std::mem::take(&mut d.missed_lead_us), None)),
+            first_percent: percent(d.first_tick),
+            first_boundary_percent: percent(d.first_boundary),
+            d,
+        }
+    }
+
+    fn json(&self) -> serde_json::Value {
+        json!({
+            "sent_to_applied_us": self.applied,
+            "sent_to_reply_us": self.reply,
+            "missed_tick_start_after_send_us": self.missed_lead,
+            "applied_at_tick_after_send": {
+                "first": self.d.first_tick, "second": self.d.second_tick, "later": self.d.later
+            },
+            "first_tick_percent": self.first_percent,
+            "first_boundary": self.d.first_boundary,
+            "first_boundary_percent": self.first_boundary_percent,
+        })
+    }
+}
+
 /// Measure and print the swap latencies.
 pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
     if a.count == 0 {
@@ -548,7 +678,7 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
         // notifying the daemon, or a loaded machine's delay here is charged to the daemon.
         poise_engine::rt::set_sched_fifo(78).map_err(SwapError::Fifo)?;
     }
-    let d = direct(&target, &sets, a.count, period_ns)?;
+    let (socket, shm) = direct(&target, &sets, a.count, period_ns)?;
     let exe = std::env::current_exe().map_err(SwapError::CurrentExe)?;
     let cli = cli_round_trips(&exe, &target, &env, Some(&sets), a.cli_count, period_ns)?;
     let cli_status = cli_round_trips(&exe, &target, &env, None, a.cli_count, period_ns)?;
@@ -558,32 +688,31 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
         .map_err(SwapError::Shell)?;
     drop(own);
 
-    let applied = percentiles(d.to_applied_us, None);
-    let rt = percentiles(d.round_trip_us, None);
+    let ways = [("socket", socket), ("shm", shm)].map(|(name, d)| Way::of(name, d, a.count));
     let cli = percentiles(cli, None);
     let cli_status = percentiles(cli_status, None);
     let shell = percentiles(shell, None);
     let shell_status = percentiles(shell_status, None);
-    let first_percent = 100.0 * d.first_tick as f64 / a.count as f64;
     if json_out {
-        println!(
-            "{}",
-            json!({
-                "swaps": a.count,
-                "sent_to_applied_us": applied,
-                "sent_to_reply_us": rt,
-                "cli_round_trip_us": cli,
-                "cli_status_round_trip_us": cli_status,
-                "shell_round_trip_us": shell,
-                "shell_status_round_trip_us": shell_status,
-                "applied_at_tick_after_send": {"first": d.first_tick, "second": d.second_tick, "later": d.later},
-                "first_tick_percent": first_percent,
-                "load_average": load_average(),
-            })
-        );
+        let mut v = json!({
+            "swaps": a.count,
+            "cli_round_trip_us": cli,
+            "cli_status_round_trip_us": cli_status,
+            "shell_round_trip_us": shell,
+            "shell_status_round_trip_us": shell_status,
+            "load_average": load_average(),
+        });
+        for w in &ways {
+            v[w.name] = w.json();
+        }
+        // The socket's figures also at the top level: the channel the CLI uses.
+        for (k, x) in ways[0].json().as_object().into_iter().flatten() {
+            v[k] = x.clone();
+        }
+        println!("{v}");
     } else {
         println!(
-            "gain swap latency, {} swaps at random phases of the 10 ms tick{} (µs)",
+            "gain swap latency, {} swaps per channel at random phases of the 10 ms tick{} (µs)",
             a.count,
             if a.fifo {
                 ", loop and service thread SCHED_FIFO"
@@ -592,25 +721,44 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
             }
         );
         println!(
-            "{:<34} {:>8} {:>9} {:>9} {:>9} {:>9}",
+            "{:<44} {:>8} {:>9} {:>9} {:>9} {:>9}",
             "", "samples", "p50", "p99", "p99.9", "max"
         );
         let row = |name: &str, f: &Figures| {
             println!(
-                "{:<34} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+                "{:<44} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
                 name, f.samples, f.p50_us, f.p99_us, f.p999_us, f.max_us
             )
         };
-        row("request sent -> tick applied", &applied);
-        row("request sent -> reply received", &rt);
+        for w in &ways {
+            row(
+                &format!("{}: request sent -> tick applied", w.name),
+                &w.applied,
+            );
+            row(
+                &format!("{}: request sent -> reply received", w.name),
+                &w.reply,
+            );
+            if let Some(m) = &w.missed_lead {
+                row(&format!("{}: missed tick's start - sent", w.name), m);
+            }
+        }
         row("CLI round trip, poise status", &cli_status);
         row("CLI round trip, poise gains set", &cli);
         row("shell round trip, status", &shell_status);
         row("shell round trip, gains set", &shell);
-        println!(
-            "applied at the first tick after the request: {} ({first_percent:.1} %), the second: {}, later: {}",
-            d.first_tick, d.second_tick, d.later
-        );
+        for w in &ways {
+            println!(
+                "{}: applied at the first tick to start after the request: {} ({:.1} %), the second: {}, later: {}; at the first tick boundary after it: {} ({:.1} %)",
+                w.name,
+                w.d.first_tick,
+                w.first_percent,
+                w.d.second_tick,
+                w.d.later,
+                w.d.first_boundary,
+                w.first_boundary_percent
+            );
+        }
         println!(
             "a swap's reply names the tick that applies it and leaves before it runs, unless the request met the tick taking its commands"
         );
