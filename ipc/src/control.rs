@@ -401,7 +401,7 @@ impl ControlStatus {
 
 /// A reply (daemon → client).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-#[type_name("poise::ControlReply::v1")]
+#[type_name("poise::ControlReply::v2")]
 #[repr(C)]
 pub struct ControlReply {
     /// 1 on success, 0 on failure (then `error` says why).
@@ -426,6 +426,12 @@ pub struct ControlReply {
     pub error: [u8; REPLY_ERROR_LEN],
     /// Listing (plugins, gain history), NUL-padded, truncated on a char boundary.
     pub text: [u8; REPLY_TEXT_LEN],
+    /// When the daemon's service thread took the request, CLOCK_MONOTONIC ns (the
+    /// client's clock too: `poise bench swap` splits a swap's latency with it).
+    pub received_ns: u64,
+    /// When the request's command entered the tick's mailbox, CLOCK_MONOTONIC ns (0 for
+    /// a request that sends the tick none, or was refused before).
+    pub queued_ns: u64,
 }
 
 impl Default for ControlReply {
@@ -441,6 +447,8 @@ impl Default for ControlReply {
             status: ControlStatus::default(),
             error: [0; REPLY_ERROR_LEN],
             text: [0; REPLY_TEXT_LEN],
+            received_ns: 0,
+            queued_ns: 0,
         }
     }
 }

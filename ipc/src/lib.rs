@@ -154,7 +154,7 @@
 //! | 24 | k | f64\[16\] |
 //! | 152 | controller | u8\[32\] |
 //!
-//! `ControlReply` — `poise::ControlReply::v1`, 1656 bytes:
+//! `ControlReply` — `poise::ControlReply::v2`, 1672 bytes:
 //!
 //! | offset | field | type |
 //! |---:|---|---|
@@ -168,6 +168,8 @@
 //! | 288 | status | ControlStatus |
 //! | 472 | error | u8\[160\] |
 //! | 632 | text | u8\[1024\] |
+//! | 1656 | received_ns | u64 |
+//! | 1664 | queued_ns | u64 |
 //!
 //! The publish-subscribe and request-response services use no user header (`()`).
 

@@ -780,7 +780,8 @@ impl ControlServer {
     }
 
     /// As [`ControlServer::wait`], and wakes also when a datagram waits on `socket`: the
-    /// daemon's service thread sleeps on both of its ways in at once.
+    /// daemon's service thread sleeps on both of its ways in at once. The listener is
+    /// drained only when it fired: a datagram's request is served without that syscall.
     ///
     /// # Errors
     /// [`IpcError::Iceoryx`] when the listener or the wait fails.
@@ -799,12 +800,20 @@ impl ControlServer {
         let _socket = set
             .add(socket)
             .map_err(|e| IpcError::iceoryx("file descriptor set add (socket)", e))?;
-        match set.timed_wait(timeout, FileEvent::Read, |_| {}) {
+        let mut listener_fired = false;
+        let woke = set.timed_wait(timeout, FileEvent::Read, |fd| {
+            listener_fired |= fd != socket.file_descriptor();
+        });
+        match woke {
             // A signal ends the wait as a timeout would (see `listener_wait`).
             Ok(_) | Err(FileDescriptorSetWaitError::Interrupt) => {}
             Err(e) => return Err(IpcError::iceoryx("select", e)),
         }
-        self.wait(Duration::ZERO)
+        if listener_fired {
+            self.wait(Duration::ZERO)
+        } else {
+            Ok(0)
+        }
     }
 
     /// Answers every waiting request with `handle`; returns how many were answered.

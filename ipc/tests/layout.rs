@@ -67,10 +67,10 @@ fn control_layout() {
     layout!(ControlStatus, "poise::ControlStatus::v1", 184;
         (tick, 0, 8), (gain_id, 8, 8), (armed, 16, 4), (k_len, 20, 4), (k, 24, 128),
         (controller, 152, 32));
-    layout!(ControlReply, "poise::ControlReply::v1", 1656;
+    layout!(ControlReply, "poise::ControlReply::v2", 1672;
         (ok, 0, 4), (kind, 4, 4), (gain_id, 8, 8), (applied_tick, 16, 8),
         (pole_count, 24, 4), (_pad0, 28, 4), (poles, 32, 256), (status, 288, 184),
-        (error, 472, 160), (text, 632, 1024));
+        (error, 472, 160), (text, 632, 1024), (received_ns, 1656, 8), (queued_ns, 1664, 8));
 }
 
 #[test]

@@ -65,6 +65,9 @@ pub struct Service {
     /// tick). Any other request first waits for them (`settle`), so its reply sees them.
     scheduled: VecDeque<(u64, u64)>,
     last_stats: Option<LoopStats>,
+    /// When the request being handled sent its command to the mailbox (its reply's
+    /// `queued_ns`; 0 before it does).
+    queued_ns: u64,
     /// Statistics to publish on `stats` (taken by the caller, which owns the publisher).
     stats_to_publish: Vec<LoopStats>,
     /// Where the configuration came from (a file path, or the embedded default).
@@ -115,6 +118,7 @@ impl Service {
             pending: HashMap::new(),
             scheduled: VecDeque::new(),
             last_stats: None,
+            queued_ns: 0,
             stats_to_publish: Vec::new(),
             config_source: "embedded default".into(),
             reloads: 0,
@@ -201,6 +205,7 @@ impl Service {
             .mailbox
             .push_for_next_tick(cmd(request))
             .map_err(|_| RequestError::MailboxFull)?;
+        self.queued_ns = poise_engine::rt::now_ns();
         Ok((request, at))
     }
 

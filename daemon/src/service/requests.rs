@@ -11,9 +11,14 @@ use std::fmt::Write as _;
 impl Service {
     /// Answer one control request.
     pub fn handle(&mut self, req: &ControlRequest) -> ControlReply {
-        self.drain_events();
-        // Gain sets may queue for successive ticks; anything else sees them applied.
+        let received_ns = poise_engine::rt::now_ns();
+        self.queued_ns = 0;
+        // A gain set goes to the mailbox before the tick's events are processed (their log
+        // lines and history take tens of µs, which a request near a tick boundary has not
+        // got); `set_gains` processes them after. Gain sets may queue for successive ticks;
+        // anything else sees them applied.
         if !matches!(req.kind(), Ok(ControlKind::SetGains)) {
+            self.drain_events();
             self.settle();
         }
         let kind = req.kind;
@@ -29,7 +34,14 @@ impl Service {
             Ok(ControlKind::Disarm) => self.disarm(),
             Ok(ControlKind::SetReference) => self.set_reference_from(req),
         };
-        result.unwrap_or_else(|e| self.reply_err(kind, &e))
+        let mut reply = result.unwrap_or_else(|e| {
+            // A refused gain set's reply has as fresh a status block as any other's.
+            self.drain_events();
+            self.reply_err(kind, &e)
+        });
+        reply.received_ns = received_ns;
+        reply.queued_ns = self.queued_ns;
+        reply
     }
 
     /// A success reply for a command the tick applied (`applied_tick` set).
@@ -80,6 +92,8 @@ impl Service {
             u_max_v: self.cfg.trial.u_max_v,
         });
         let a = self.apply_gains(values, GainSource::Cli, trial)?;
+        // In the mailbox now: the events may be processed (the reply's status block).
+        self.drain_events();
         Ok(self.reply_gains(ControlKind::SetGains, &a, &check))
     }
 

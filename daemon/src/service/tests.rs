@@ -149,14 +149,25 @@ fn status_says_what_the_daemon_runs_with() {
     assert_eq!(r.status.gain_id, 1);
     assert_eq!(r.status.controller().unwrap(), "lqr");
     assert_eq!(r.status.k().unwrap(), &K_LQR4);
+    // Taken, and nothing sent to the tick.
+    assert!(r.received_ns > 0 && r.queued_ns == 0);
 }
 
 #[test]
 fn set_gains_applies_with_a_new_id_the_tick_and_the_poles() {
     let mut rig = rig(true, |_| {});
     let s = &mut rig.service;
+    let before = poise_engine::rt::now_ns();
     let r = set(s, &K_LQR8);
+    let after = poise_engine::rt::now_ns();
     assert!(r.is_ok(), "{:?}", r.error());
+    // Stamped on the caller's clock: taken, then queued for the tick, within the call.
+    assert!(
+        before <= r.received_ns && r.received_ns <= r.queued_ns && r.queued_ns <= after,
+        "{before} {} {} {after}",
+        r.received_ns,
+        r.queued_ns
+    );
     assert_eq!(r.gain_id, 2);
     assert_eq!(r.pole_count, 4);
     assert_eq!(r.status.gain_id, 2);
@@ -221,7 +232,9 @@ fn back_to_back_sets_are_promised_successive_ticks_and_a_status_sees_the_last() 
 fn rejected_gains_change_nothing_and_use_no_id() {
     let mut rig = rig(true, |_| {});
     let s = &mut rig.service;
-    let e = error_of(&set(s, &[1.0, 2.0]));
+    let refused = set(s, &[1.0, 2.0]);
+    assert_eq!(refused.queued_ns, 0, "a refused set never reaches the tick");
+    let e = error_of(&refused);
     assert_eq!(e, "gains rejected: expected 4 gains K1..K4, got 2");
     let e = error_of(&set(s, &[0.25, 5.3, 0.091, 0.46]));
     assert!(

@@ -1,11 +1,14 @@
 //! `poise bench swap`: how long a gain swap takes. Against a daemon running in real time on
 //! the simulated robot (its own, started and stopped here, or a running one with
-//! `--attach`), it measures three latencies over many swaps between two stabilizing LQR
-//! sets: request sent → start of the tick that applied it (from the reply's `applied_tick`
-//! and that sample's CLOCK_MONOTONIC `time_ns`), request sent → reply received, and the
-//! full CLI round trip (spawning `poise gains set … --json` and waiting for it to exit),
-//! and the same through one `poise shell` (a line written, its reply line read).
-//! Requests go out at a random phase of the tick, so the figures cover every phase.
+//! `--attach`), it measures over many swaps between two stabilizing LQR sets, sent in turn
+//! over the control socket and the iceoryx2 `control` service: request sent → start of
+//! the tick that applied it (from the reply's `applied_tick` and that sample's
+//! CLOCK_MONOTONIC `time_ns`), request sent → reply received, and the daemon's part from
+//! the reply's stamps (sent → taken by its service thread, taken → in the tick's mailbox).
+//! Beside them, in the same rounds, the machine's floor: a datagram to a thread asleep in
+//! `recv`. Then the full CLI round trip (spawning `poise gains set … --json` and waiting
+//! for it to exit), and the same through one `poise shell` (a line written, its reply line
+//! read). Requests go out at a random phase of the tick, so the figures cover every phase.
 
 use super::latency::{Figures, percentiles};
 use crate::client::{ClientError, Target};
@@ -18,6 +21,7 @@ use poise_ipc::{
 };
 use serde_json::json;
 use std::collections::HashMap;
+use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -101,6 +105,9 @@ pub enum SwapError {
     /// The sample of the tick that applied a swap never came.
     #[error("the sample of tick {0} never arrived")]
     SampleMissing(u64),
+    /// The floor measurement's socket pair or echo thread failed.
+    #[error("floor datagrams: {0}")]
+    Floor(#[source] std::io::Error),
     /// The daemon's control socket could not be connected to.
     #[error("cannot connect to the control socket: {0}")]
     Socket(#[source] SocketError),
@@ -371,6 +378,57 @@ impl Channel {
     }
 }
 
+/// The machine's floor under `sent → taken by the daemon`: one datagram to a thread asleep
+/// in `recv`, at the same random phases and idle gaps as the swaps (an idle vCPU pays its
+/// wake-up, and its cold caches, on every request that comes after a quiet period).
+struct Floor {
+    near: UnixDatagram,
+    echo: Option<std::thread::JoinHandle<()>>,
+    one_way_us: Vec<f64>,
+}
+
+impl Floor {
+    fn start(count: usize) -> Result<Floor, SwapError> {
+        let (near, far) = UnixDatagram::pair().map_err(SwapError::Floor)?;
+        let echo = std::thread::Builder::new()
+            .name("floor-echo".into())
+            .spawn(move || {
+                let mut buf = [0u8; 8];
+                while let Ok(8) = far.recv(&mut buf) {
+                    // The time it woke with the datagram, back to the sender.
+                    let _ = far.send(&now_ns().to_ne_bytes());
+                }
+            })
+            .map_err(SwapError::Floor)?;
+        Ok(Floor {
+            near,
+            echo: Some(echo),
+            one_way_us: Vec::with_capacity(count),
+        })
+    }
+
+    fn measure(&mut self) -> Result<(), SwapError> {
+        let sent = now_ns();
+        self.near
+            .send(&sent.to_ne_bytes())
+            .map_err(SwapError::Floor)?;
+        let mut buf = [0u8; 8];
+        self.near.recv(&mut buf).map_err(SwapError::Floor)?;
+        let woke = u64::from_ne_bytes(buf);
+        self.one_way_us.push((woke as f64 - sent as f64) / 1e3);
+        Ok(())
+    }
+
+    fn finish(mut self) -> Vec<f64> {
+        // An empty datagram ends the echo's loop.
+        let _ = self.near.send(&[]);
+        if let Some(e) = self.echo.take() {
+            let _ = e.join();
+        }
+        std::mem::take(&mut self.one_way_us)
+    }
+}
+
 /// The direct swaps of one channel.
 #[derive(Default)]
 struct Direct {
@@ -388,6 +446,13 @@ struct Direct {
     /// Swaps that missed the first tick to start after them: how long before that start
     /// they were sent. The daemon's time from request to mailbox is at least this.
     missed_lead_us: Vec<f64>,
+    /// Of the swaps that missed, those the daemon took only after that tick had started:
+    /// lost to the wake-up of its service thread, before any of its own work.
+    missed_before_taken: usize,
+    /// Request sent → the daemon's service thread took it (the reply's `received_ns`).
+    to_received_us: Vec<f64>,
+    /// Taken → its gain set in the tick's mailbox (`queued_ns`).
+    received_to_queued_us: Vec<f64>,
 }
 
 impl Direct {
@@ -396,29 +461,46 @@ impl Direct {
             to_applied_us: Vec::with_capacity(count),
             round_trip_us: Vec::with_capacity(count),
             missed_lead_us: Vec::with_capacity(count),
+            to_received_us: Vec::with_capacity(count),
+            received_to_queued_us: Vec::with_capacity(count),
             ..Direct::default()
         }
     }
 }
 
-/// `count` swaps over each channel, alternating (the same load for both), at random
-/// phases of the tick: the control socket's in `.0`, the iceoryx2 service's in `.1`.
+/// The direct swaps and the floor under them.
+struct Directs {
+    socket: Direct,
+    shm: Direct,
+    /// One datagram between two threads of this process, µs (`Floor`).
+    floor_us: Vec<f64>,
+}
+
+/// `count` swaps over each channel and `count` floor datagrams, in turn (the same load for
+/// all three), at random phases of the tick.
 fn direct(
     t: &Target,
     sets: &[Vec<f64>; 2],
     count: usize,
     period_ns: u64,
-) -> Result<(Direct, Direct), SwapError> {
+) -> Result<Directs, SwapError> {
     let node = t.node(&format!("poise-bench-swap-{}", std::process::id()))?;
     let client = node.control_client().map_err(SwapError::Service)?;
     if !client.wait_for_server(Duration::from_secs(10)) {
         return Err(SwapError::NoDaemon(t.instance.clone()));
     }
-    let socket = t
-        .ipc
-        .control_socket_path()
-        .map_err(SwapError::Ipc)
-        .and_then(|p| SocketClient::connect(&p).map_err(SwapError::Socket))?;
+    // The daemon binds its socket just after the control server: it may not be there yet.
+    let path = t.ipc.control_socket_path()?;
+    let t0 = Instant::now();
+    let socket = loop {
+        match SocketClient::connect(&path) {
+            Ok(s) => break s,
+            Err(SocketError::NotServing { .. }) if t0.elapsed() < Duration::from_secs(10) => {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(e) => return Err(SwapError::Socket(e)),
+        }
+    };
     let channels = [Channel::Socket(socket), Channel::Shm(Box::new(client))];
     let sub = node
         .state_subscriber()
@@ -435,13 +517,18 @@ fn direct(
     // Let the stream start, so every applied tick's sample is seen.
     times.time_of(0).ok();
     times.drain()?;
-    for i in 0..2 * count {
-        let (channel, d) = (&channels[i % 2], &mut ds[i % 2]);
+    let mut floor = Floor::start(count)?;
+    for i in 0..3 * count {
         std::thread::sleep(Duration::from_nanos(
             (phase.next_fraction() * period_ns as f64) as u64,
         ));
-        // The set alternates every two swaps, so each channel swaps too.
-        let req = ControlRequest::set_gains(&sets[(i / 2) % 2], 0, false)?;
+        if i % 3 == 2 {
+            floor.measure()?;
+            continue;
+        }
+        let (channel, d) = (&channels[i % 3], &mut ds[i % 3]);
+        // The set alternates every round of three, so each channel swaps too.
+        let req = ControlRequest::set_gains(&sets[(i / 3) % 2], 0, false)?;
         let sent = now_ns();
         let reply = channel
             .request(&req)
@@ -457,6 +544,11 @@ fn direct(
         d.to_applied_us
             .push((applied.start_ns as f64 - sent as f64) / 1e3);
         d.round_trip_us.push((replied - sent) as f64 / 1e3);
+        // The daemon's stamps, on the same clock: where the time before the mailbox went.
+        let us = |from: u64, to: u64| (to as f64 - from as f64) / 1e3;
+        d.to_received_us.push(us(sent, reply.received_ns));
+        d.received_to_queued_us
+            .push(us(reply.received_ns, reply.queued_ns));
         let by_start = times
             .first_after(sent, |t| t.start_ns)
             .unwrap_or(reply.applied_tick);
@@ -470,6 +562,9 @@ fn direct(
         {
             d.missed_lead_us
                 .push((missed.start_ns as f64 - sent as f64) / 1e3);
+            if reply.received_ns >= missed.start_ns {
+                d.missed_before_taken += 1;
+            }
         }
         let by_boundary = times
             .first_after(sent, |t| t.boundary_ns)
@@ -482,7 +577,11 @@ fn direct(
         times.by_tick.retain(|k, _| *k >= keep_from);
     }
     let [socket, shm] = ds;
-    Ok((socket, shm))
+    Ok(Directs {
+        socket,
+        shm,
+        floor_us: floor.finish(),
+    })
 }
 
 /// The words of the `i`th CLI call: a swap between the two sets, or a status query.
@@ -618,6 +717,8 @@ struct Way {
     name: &'static str,
     applied: Figures,
     reply: Figures,
+    received: Figures,
+    queued: Figures,
     missed_lead: Option<Figures>,
     first_percent: f64,
     first_boundary_percent: f64,
@@ -631,6 +732,8 @@ impl Way {
             name,
             applied: percentiles(std::mem::take(&mut d.to_applied_us), None),
             reply: percentiles(std::mem::take(&mut d.round_trip_us), None),
+            received: percentiles(std::mem::take(&mut d.to_received_us), None),
+            queued: percentiles(std::mem::take(&mut d.received_to_queued_us), None),
             missed_lead: (!d.missed_lead_us.is_empty())
                 .then(|| percentiles(std::mem::take(&mut d.missed_lead_us), None)),
             first_percent: percent(d.first_tick),
@@ -643,6 +746,8 @@ impl Way {
         json!({
             "sent_to_applied_us": self.applied,
             "sent_to_reply_us": self.reply,
+            "sent_to_received_us": self.received,
+            "received_to_queued_us": self.queued,
             "missed_tick_start_after_send_us": self.missed_lead,
             "applied_at_tick_after_send": {
                 "first": self.d.first_tick, "second": self.d.second_tick, "later": self.d.later
@@ -650,6 +755,7 @@ impl Way {
             "first_tick_percent": self.first_percent,
             "first_boundary": self.d.first_boundary,
             "first_boundary_percent": self.first_boundary_percent,
+            "missed_before_taken": self.d.missed_before_taken,
         })
     }
 }
@@ -678,7 +784,11 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
         // notifying the daemon, or a loaded machine's delay here is charged to the daemon.
         poise_engine::rt::set_sched_fifo(78).map_err(SwapError::Fifo)?;
     }
-    let (socket, shm) = direct(&target, &sets, a.count, period_ns)?;
+    let Directs {
+        socket,
+        shm,
+        floor_us,
+    } = direct(&target, &sets, a.count, period_ns)?;
     let exe = std::env::current_exe().map_err(SwapError::CurrentExe)?;
     let cli = cli_round_trips(&exe, &target, &env, Some(&sets), a.cli_count, period_ns)?;
     let cli_status = cli_round_trips(&exe, &target, &env, None, a.cli_count, period_ns)?;
@@ -689,6 +799,7 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
     drop(own);
 
     let ways = [("socket", socket), ("shm", shm)].map(|(name, d)| Way::of(name, d, a.count));
+    let floor = percentiles(floor_us, None);
     let cli = percentiles(cli, None);
     let cli_status = percentiles(cli_status, None);
     let shell = percentiles(shell, None);
@@ -700,6 +811,7 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
             "cli_status_round_trip_us": cli_status,
             "shell_round_trip_us": shell,
             "shell_status_round_trip_us": shell_status,
+            "floor_one_way_us": floor,
             "load_average": load_average(),
         });
         for w in &ways {
@@ -739,10 +851,19 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
                 &format!("{}: request sent -> reply received", w.name),
                 &w.reply,
             );
+            row(
+                &format!("{}: sent -> taken by the daemon", w.name),
+                &w.received,
+            );
+            row(
+                &format!("{}: taken -> in the tick's mailbox", w.name),
+                &w.queued,
+            );
             if let Some(m) = &w.missed_lead {
                 row(&format!("{}: missed tick's start - sent", w.name), m);
             }
         }
+        row("floor: a datagram to a sleeping thread", &floor);
         row("CLI round trip, poise status", &cli_status);
         row("CLI round trip, poise gains set", &cli);
         row("shell round trip, status", &shell_status);
@@ -757,6 +878,12 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
                 w.d.later,
                 w.d.first_boundary,
                 w.first_boundary_percent
+            );
+            println!(
+                "{}: of the {} that missed the first tick, {} reached the daemon's service thread only after it had started",
+                w.name,
+                w.d.second_tick + w.d.later,
+                w.d.missed_before_taken
             );
         }
         println!(
