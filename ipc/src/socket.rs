@@ -45,7 +45,7 @@ use nix::sys::socket::{
     bind, connect, recv, recvmsg, send, sendto, setsockopt, socket, sockopt,
 };
 use std::io::IoSliceMut;
-use std::os::fd::{AsFd, AsRawFd, OwnedFd};
+use std::os::fd::{AsFd, AsRawFd, BorrowedFd, OwnedFd};
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -126,7 +126,11 @@ pub struct Peer {
     pub gid: u32,
 }
 
-fn io<'a>(path: &'a Path, what: &'static str) -> impl FnOnce(Errno) -> SocketError + 'a {
+/// `what` on `path` failed (an `Errno` of nix or an `io::Error` of std).
+fn io<'a, E: Into<std::io::Error>>(
+    path: &'a Path,
+    what: &'static str,
+) -> impl FnOnce(E) -> SocketError + 'a {
     move |e| SocketError::Io {
         path: path.to_path_buf(),
         what,
@@ -143,6 +147,18 @@ fn address(path: &Path) -> Result<UnixAddr, SocketError> {
         });
     }
     UnixAddr::new(path).map_err(io(path, "address"))
+}
+
+/// Sleep until `fd` is readable or `timeout` passes; `true` if it is. Rounded up to whole
+/// ms: a wait rounded down to 0 would return at once, and its caller would spin.
+fn wait_readable(fd: BorrowedFd<'_>, timeout: Duration) -> bool {
+    use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
+    let ms = timeout.as_nanos().div_ceil(1_000_000).min(i32::MAX as u128) as i32;
+    let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+    matches!(
+        poll(&mut fds, PollTimeout::try_from(ms).unwrap_or(PollTimeout::MAX)),
+        Ok(n) if n > 0
+    )
 }
 
 fn datagram_socket() -> Result<OwnedFd, Errno> {
@@ -184,27 +200,14 @@ impl ControlSocket {
                     });
                 }
                 // A file nobody serves: a daemon that died without removing it.
-                std::fs::remove_file(path).map_err(|source| SocketError::Io {
-                    path: path.to_path_buf(),
-                    what: "remove a stale socket file",
-                    source,
-                })?;
+                std::fs::remove_file(path).map_err(io(path, "remove a stale socket file"))?;
                 bind(fd.as_raw_fd(), &addr).map_err(io(path, "bind"))?;
             }
             Err(e) => return Err(io(path, "bind")(e)),
         }
-        let meta = std::fs::metadata(path).map_err(|source| SocketError::Io {
-            path: path.to_path_buf(),
-            what: "stat",
-            source,
-        })?;
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o666)).map_err(
-            |source| SocketError::Io {
-                path: path.to_path_buf(),
-                what: "chmod 0666",
-                source,
-            },
-        )?;
+        let meta = std::fs::metadata(path).map_err(io(path, "stat"))?;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o666))
+            .map_err(io(path, "chmod 0666"))?;
         setsockopt(&fd, sockopt::PassCred, &true).map_err(io(path, "SO_PASSCRED"))?;
         let iox = FileDescriptor::non_owning_new(fd.as_raw_fd())
             .ok_or_else(|| io(path, "iceoryx2 file descriptor")(Errno::EBADF))?;
@@ -223,15 +226,7 @@ impl ControlSocket {
 
     /// Sleep until a datagram is waiting or `timeout` passes; `true` if one is.
     pub fn wait(&self, timeout: Duration) -> bool {
-        let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
-        let mut fds = [nix::poll::PollFd::new(
-            self.fd.as_fd(),
-            nix::poll::PollFlags::POLLIN,
-        )];
-        matches!(
-            nix::poll::poll(&mut fds, nix::poll::PollTimeout::try_from(ms).unwrap_or(nix::poll::PollTimeout::MAX)),
-            Ok(n) if n > 0
-        )
+        wait_readable(self.fd.as_fd(), timeout)
     }
 
     /// Answer every waiting request with `handle`, without blocking; returns how many
@@ -352,15 +347,24 @@ impl SocketClient {
     }
 
     fn reconnect_to(&self, addr: &UnixAddr) -> Result<(), SocketError> {
-        connect(self.fd.as_raw_fd(), addr).map_err(|e| match e {
-            Errno::ENOENT | Errno::ECONNREFUSED | Errno::ENOTSOCK | Errno::EPROTOTYPE => {
-                SocketError::NotServing {
-                    path: self.path.clone(),
-                    source: e.into(),
-                }
-            }
-            e => io(&self.path, "connect")(e),
-        })
+        connect(self.fd.as_raw_fd(), addr).map_err(|e| self.failed("connect", e))
+    }
+
+    /// `what` failed with `e`: [`SocketError::NotServing`] for the errors that say nobody
+    /// serves the path (no file, a file a dead daemon left, not a datagram socket, or a
+    /// peer gone since), [`SocketError::Io`] for the rest.
+    fn failed(&self, what: &'static str, e: Errno) -> SocketError {
+        match e {
+            Errno::ENOENT
+            | Errno::ECONNREFUSED
+            | Errno::ENOTCONN
+            | Errno::ENOTSOCK
+            | Errno::EPROTOTYPE => SocketError::NotServing {
+                path: self.path.clone(),
+                source: e.into(),
+            },
+            e => io(&self.path, what)(e),
+        }
     }
 
     /// The daemon's path.
@@ -383,13 +387,7 @@ impl SocketClient {
             ) {
                 Ok(_) => return Ok(()),
                 Err(Errno::EINTR) => continue,
-                Err(e @ (Errno::ECONNREFUSED | Errno::ENOTCONN)) => {
-                    return Err(SocketError::NotServing {
-                        path: self.path.clone(),
-                        source: e.into(),
-                    });
-                }
-                Err(e) => return Err(io(&self.path, "send")(e)),
+                Err(e) => return Err(self.failed("send", e)),
             }
         }
     }
@@ -399,7 +397,6 @@ impl SocketClient {
     /// # Errors
     /// [`SocketError::Timeout`], [`SocketError::BadReply`], [`SocketError::Io`].
     pub fn receive(&self, timeout: Duration) -> Result<ControlReply, SocketError> {
-        use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
         let deadline = Instant::now() + timeout;
         let mut buf = [0u8; REPLY_BYTES + 1];
         loop {
@@ -412,13 +409,7 @@ impl SocketClient {
                     });
                 }
                 Err(Errno::EAGAIN | Errno::EINTR) => {}
-                Err(e @ (Errno::ECONNREFUSED | Errno::ENOTCONN)) => {
-                    return Err(SocketError::NotServing {
-                        path: self.path.clone(),
-                        source: e.into(),
-                    });
-                }
-                Err(e) => return Err(io(&self.path, "recv")(e)),
+                Err(e) => return Err(self.failed("recv", e)),
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
@@ -427,12 +418,7 @@ impl SocketClient {
                     timeout_ms: timeout.as_millis() as u64,
                 });
             }
-            let ms = left.as_millis().clamp(1, i32::MAX as u128) as i32;
-            let mut fds = [PollFd::new(self.fd.as_fd(), PollFlags::POLLIN)];
-            let _ = poll(
-                &mut fds,
-                PollTimeout::try_from(ms).unwrap_or(PollTimeout::MAX),
-            );
+            wait_readable(self.fd.as_fd(), left);
         }
     }
 
