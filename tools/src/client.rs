@@ -131,19 +131,52 @@ impl Control {
         })
     }
 
+    /// Connect over the control socket only (`poise bench swap` measures each way).
+    ///
+    /// # Errors
+    /// [`ClientError::Socket`] when nobody serves it (or the path does not fit), else as
+    /// [`Control::connect`].
+    pub fn connect_socket(t: &Target) -> Result<Control, ClientError> {
+        Ok(Control {
+            inner: std::rc::Rc::new(Self::open_socket(t)?),
+        })
+    }
+
+    /// Connect over the iceoryx2 `control` service only, waiting up to `wait` for the
+    /// daemon.
+    ///
+    /// # Errors
+    /// As [`Control::connect`].
+    pub fn connect_shm(t: &Target, wait: Duration) -> Result<Control, ClientError> {
+        Ok(Control {
+            inner: std::rc::Rc::new(Self::open_shm(t, wait)?),
+        })
+    }
+
     fn open(t: &Target, wait: Duration) -> Result<Connection, ClientError> {
-        let connection = |way| Connection {
+        // No socket (a daemon still starting, or one that could not bind it): iceoryx2.
+        Self::open_socket(t).or_else(|_| Self::open_shm(t, wait))
+    }
+
+    fn connection(t: &Target, way: Way) -> Connection {
+        Connection {
             way,
             instance: t.instance.clone(),
             ipc: t.ipc.clone(),
-        };
-        // No socket (a daemon still starting, or one that could not bind it): iceoryx2.
-        if let Ok(path) = t.ipc.control_socket_path()
-            && let Ok(socket) = SocketClient::connect(&path)
-        {
-            stage("socket connected");
-            return Ok(connection(Way::Socket(socket)));
         }
+    }
+
+    fn open_socket(t: &Target) -> Result<Connection, ClientError> {
+        let path = t
+            .ipc
+            .control_socket_path()
+            .map_err(ClientError::SocketPath)?;
+        let socket = SocketClient::connect(&path).map_err(ClientError::Socket)?;
+        stage("socket connected");
+        Ok(Self::connection(t, Way::Socket(socket)))
+    }
+
+    fn open_shm(t: &Target, wait: Duration) -> Result<Connection, ClientError> {
         // The reply is polled every 20 µs at first: without this the kernel's default
         // 50 µs timer slack would stretch each poll to ~70 µs.
         let _ = nix::sys::prctl::set_timerslack(1);
@@ -165,10 +198,13 @@ impl Control {
             });
         }
         stage("server seen");
-        Ok(connection(Way::Shm {
-            _node: Box::new(node),
-            client: Box::new(client),
-        }))
+        Ok(Self::connection(
+            t,
+            Way::Shm {
+                _node: Box::new(node),
+                client: Box::new(client),
+            },
+        ))
     }
 
     /// Send a request; a reply that says "not ok" is still `Ok` here (the caller prints it).
@@ -288,6 +324,9 @@ pub enum ClientError {
     /// The control socket failed otherwise.
     #[error(transparent)]
     Socket(SocketError),
+    /// The control socket's path could not be made from the iceoryx2 configuration.
+    #[error("control socket path: {0}")]
+    SocketPath(#[source] IpcError),
 }
 
 /// What a request that got no reply saw, by the way it went.

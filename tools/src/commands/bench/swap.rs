@@ -11,14 +11,12 @@
 //! read). Requests go out at a random phase of the tick, so the figures cover every phase.
 
 use super::latency::{Figures, percentiles};
-use crate::client::{ClientError, Target};
+use crate::client::{ClientError, Control, Target};
 use poise_control::BalboaParams;
 use poise_control::design::{Method, Spec, design};
 use poise_engine::rt::now_ns;
-use poise_ipc::socket::{SocketClient, SocketError};
-use poise_ipc::{
-    ControlClient, ControlReply, ControlRequest, IpcConfig, IpcError, StateSubscriber,
-};
+use poise_ipc::socket::SocketError;
+use poise_ipc::{ControlRequest, IpcConfig, IpcError, StateSubscriber};
 use serde_json::json;
 use std::collections::HashMap;
 use std::os::unix::net::UnixDatagram;
@@ -82,15 +80,10 @@ pub enum SwapError {
     /// The LQR design of a swapped set failed.
     #[error("design failed: {0}")]
     Design(#[source] poise_control::ControlError),
-    /// The node could not be opened.
+    /// The node, or a control connection (socket or iceoryx2 service, 10 s for the
+    /// daemon), could not be opened.
     #[error(transparent)]
     Client(#[from] ClientError),
-    /// The control service could not be opened.
-    #[error("cannot open the control service: {0}")]
-    Service(#[source] IpcError),
-    /// Nobody serves the control service within 10 s.
-    #[error("no daemon answers on poise/{0}/control")]
-    NoDaemon(String),
     /// The state stream could not be subscribed to.
     #[error("cannot subscribe to poise/{instance}/state: {source}")]
     Subscribe {
@@ -108,16 +101,13 @@ pub enum SwapError {
     /// The floor measurement's socket pair or echo thread failed.
     #[error("floor datagrams: {0}")]
     Floor(#[source] std::io::Error),
-    /// The daemon's control socket could not be connected to.
-    #[error("cannot connect to the control socket: {0}")]
-    Socket(#[source] SocketError),
     /// A swap request failed.
     #[error("swap {index}: {source}")]
     Swap {
-        /// Which swap.
+        /// Which swap (of its way in).
         index: usize,
         /// What the request saw.
-        source: ChannelError,
+        source: ClientError,
     },
     /// The daemon refused a swap.
     #[error("swap {index} refused: {reason}")]
@@ -135,17 +125,6 @@ pub enum SwapError {
         /// Its stdout and stderr.
         output: String,
     },
-}
-
-/// A direct swap's failure, by the way it went.
-#[derive(Debug, thiserror::Error)]
-pub enum ChannelError {
-    /// Over the control socket.
-    #[error("over the control socket: {0}")]
-    Socket(#[source] SocketError),
-    /// Over the iceoryx2 control service.
-    #[error("over the iceoryx2 control service: {0}")]
-    Shm(#[source] IpcError),
 }
 
 /// A daemon this benchmark started: its own instance, private iceoryx2 files, a temp dir.
@@ -360,24 +339,6 @@ impl Times {
     }
 }
 
-/// The two ways a request reaches the daemon, measured side by side.
-enum Channel {
-    /// Its control socket (what the CLI and `poise shell` use).
-    Socket(SocketClient),
-    /// Its iceoryx2 `control` service (boxed: its ports are kilobytes).
-    Shm(Box<ControlClient>),
-}
-
-impl Channel {
-    fn request(&self, req: &ControlRequest) -> Result<ControlReply, ChannelError> {
-        let timeout = Duration::from_secs(3);
-        match self {
-            Channel::Socket(c) => c.request(req, timeout).map_err(ChannelError::Socket),
-            Channel::Shm(c) => c.request(req, timeout).map_err(ChannelError::Shm),
-        }
-    }
-}
-
 /// The machine's floor under `sent → taken by the daemon`: one datagram to a thread asleep
 /// in `recv`, at the same random phases and idle gaps as the swaps (an idle vCPU pays its
 /// wake-up, and its cold caches, on every request that comes after a quiet period).
@@ -415,7 +376,7 @@ impl Floor {
         let mut buf = [0u8; 8];
         self.near.recv(&mut buf).map_err(SwapError::Floor)?;
         let woke = u64::from_ne_bytes(buf);
-        self.one_way_us.push((woke as f64 - sent as f64) / 1e3);
+        self.one_way_us.push(us_between(sent, woke));
         Ok(())
     }
 
@@ -468,6 +429,12 @@ impl Direct {
     }
 }
 
+/// µs from `from` to `to`, CLOCK_MONOTONIC ns stamps of this process or the daemon (signed:
+/// a stamp of another process may precede one taken here).
+fn us_between(from: u64, to: u64) -> f64 {
+    (to as f64 - from as f64) / 1e3
+}
+
 /// The direct swaps and the floor under them.
 struct Directs {
     socket: Direct,
@@ -485,23 +452,21 @@ fn direct(
     period_ns: u64,
 ) -> Result<Directs, SwapError> {
     let node = t.node(&format!("poise-bench-swap-{}", std::process::id()))?;
-    let client = node.control_client().map_err(SwapError::Service)?;
-    if !client.wait_for_server(Duration::from_secs(10)) {
-        return Err(SwapError::NoDaemon(t.instance.clone()));
-    }
+    let shm = Control::connect_shm(t, Duration::from_secs(10))?;
     // The daemon binds its socket just after the control server: it may not be there yet.
-    let path = t.ipc.control_socket_path()?;
     let t0 = Instant::now();
     let socket = loop {
-        match SocketClient::connect(&path) {
-            Ok(s) => break s,
-            Err(SocketError::NotServing { .. }) if t0.elapsed() < Duration::from_secs(10) => {
+        match Control::connect_socket(t) {
+            Ok(c) => break c,
+            Err(ClientError::Socket(SocketError::NotServing { .. }))
+                if t0.elapsed() < Duration::from_secs(10) =>
+            {
                 std::thread::sleep(Duration::from_millis(20));
             }
-            Err(e) => return Err(SwapError::Socket(e)),
+            Err(e) => return Err(e.into()),
         }
     };
-    let channels = [Channel::Socket(socket), Channel::Shm(Box::new(client))];
+    let channels = [socket, shm];
     let sub = node
         .state_subscriber()
         .map_err(|source| SwapError::Subscribe {
@@ -530,9 +495,10 @@ fn direct(
         // The set alternates every round of three, so each channel swaps too.
         let req = ControlRequest::set_gains(&sets[(i / 3) % 2], 0, false)?;
         let sent = now_ns();
-        let reply = channel
-            .request(&req)
-            .map_err(|source| SwapError::Swap { index: i, source })?;
+        let reply = channel.request(&req).map_err(|source| SwapError::Swap {
+            index: i / 3,
+            source,
+        })?;
         let replied = now_ns();
         if !reply.is_ok() {
             return Err(SwapError::Refused {
@@ -541,14 +507,12 @@ fn direct(
             });
         }
         let applied = times.time_of(reply.applied_tick)?;
-        d.to_applied_us
-            .push((applied.start_ns as f64 - sent as f64) / 1e3);
-        d.round_trip_us.push((replied - sent) as f64 / 1e3);
+        d.to_applied_us.push(us_between(sent, applied.start_ns));
+        d.round_trip_us.push(us_between(sent, replied));
         // The daemon's stamps, on the same clock: where the time before the mailbox went.
-        let us = |from: u64, to: u64| (to as f64 - from as f64) / 1e3;
-        d.to_received_us.push(us(sent, reply.received_ns));
+        d.to_received_us.push(us_between(sent, reply.received_ns));
         d.received_to_queued_us
-            .push(us(reply.received_ns, reply.queued_ns));
+            .push(us_between(reply.received_ns, reply.queued_ns));
         let by_start = times
             .first_after(sent, |t| t.start_ns)
             .unwrap_or(reply.applied_tick);
@@ -560,8 +524,7 @@ fn direct(
         if reply.applied_tick > by_start
             && let Some(missed) = times.by_tick.get(&by_start)
         {
-            d.missed_lead_us
-                .push((missed.start_ns as f64 - sent as f64) / 1e3);
+            d.missed_lead_us.push(us_between(sent, missed.start_ns));
             if reply.received_ns >= missed.start_ns {
                 d.missed_before_taken += 1;
             }
@@ -843,24 +806,20 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
             )
         };
         for w in &ways {
-            row(
-                &format!("{}: request sent -> tick applied", w.name),
-                &w.applied,
-            );
-            row(
-                &format!("{}: request sent -> reply received", w.name),
-                &w.reply,
-            );
-            row(
-                &format!("{}: sent -> taken by the daemon", w.name),
-                &w.received,
-            );
-            row(
-                &format!("{}: taken -> in the tick's mailbox", w.name),
-                &w.queued,
-            );
-            if let Some(m) = &w.missed_lead {
-                row(&format!("{}: missed tick's start - sent", w.name), m);
+            let missed = w
+                .missed_lead
+                .as_ref()
+                .map(|m| ("missed tick's start - sent", m));
+            for (what, f) in [
+                ("request sent -> tick applied", &w.applied),
+                ("request sent -> reply received", &w.reply),
+                ("sent -> taken by the daemon", &w.received),
+                ("taken -> in the tick's mailbox", &w.queued),
+            ]
+            .into_iter()
+            .chain(missed)
+            {
+                row(&format!("{}: {what}", w.name), f);
             }
         }
         row("floor: a datagram to a sleeping thread", &floor);
