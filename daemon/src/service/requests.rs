@@ -17,12 +17,14 @@ impl Service {
         // lines and history take tens of µs, which a request near a tick boundary has not
         // got); `set_gains` processes them after. Gain sets may queue for successive ticks;
         // anything else sees them applied.
-        if !matches!(req.kind(), Ok(ControlKind::SetGains)) {
+        let parsed = req.kind();
+        let set_gains = matches!(parsed, Ok(ControlKind::SetGains));
+        if !set_gains {
             self.drain_events();
             self.settle();
         }
         let kind = req.kind;
-        let result = match req.kind() {
+        let result = match parsed {
             Err(e) => Err(RequestError::Malformed(e)),
             Ok(ControlKind::Status) => Ok(self.status()),
             Ok(ControlKind::SetGains) => self.set_gains(req),
@@ -35,8 +37,11 @@ impl Service {
             Ok(ControlKind::SetReference) => self.set_reference_from(req),
         };
         let mut reply = result.unwrap_or_else(|e| {
-            // A refused gain set's reply has as fresh a status block as any other's.
-            self.drain_events();
+            if set_gains {
+                // Refused before the mailbox: its reply's status block is as fresh as
+                // any other's.
+                self.drain_events();
+            }
             self.reply_err(kind, &e)
         });
         reply.received_ns = received_ns;
