@@ -1,8 +1,8 @@
 //! The linear discrete plant x⁺ = A_d x + B_d u + n.
 
-use super::{PLANT_STREAM, gaussian, require, seeded_rng};
 use crate::error::{ControlError, Result};
 use crate::model::DiscreteStateSpace;
+use crate::sim::noise::{PLANT_STREAM, gaussian, require, seeded_rng};
 use nalgebra::{Matrix4, Vector4};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};

@@ -7,9 +7,10 @@
 //! a·τ). Physically the stator's reaction acts on the body too, `[τ, −τ]`; the
 //! `reaction_torque` option turns that on (A unchanged, B = E⁻¹\[1, −1\]ᵀ/a).
 
-use super::{MotorModel, PLANT_STREAM, gaussian, require, seeded_rng};
 use crate::error::{ControlError, Result};
 use crate::model::BalboaParams;
+use crate::sim::motor::MotorModel;
+use crate::sim::noise::{PLANT_STREAM, gaussian, require, seeded_rng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 

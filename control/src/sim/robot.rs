@@ -1,13 +1,14 @@
 //! A whole simulated Balboa: plant + motor + sensors, one call per tick.
 
-use super::{
-    LinearPlant, MEASUREMENT_STREAM, MotorModel, NonlinearPlant, NonlinearPlantConfig,
-    SensorConfig, SensorReading, Sensors, gaussian, require, seeded_rng,
-};
 use crate::c2d::c2d;
 use crate::error::Result;
 use crate::estimator::RawMeasurement;
 use crate::model::BalboaParams;
+use crate::sim::linear::LinearPlant;
+use crate::sim::motor::MotorModel;
+use crate::sim::noise::{MEASUREMENT_STREAM, gaussian, require, seeded_rng};
+use crate::sim::nonlinear::{NonlinearPlant, NonlinearPlantConfig};
+use crate::sim::sensors::{SensorConfig, SensorReading, Sensors};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 

@@ -21,10 +21,10 @@
 //! not change the other draws. With the defaults (no walk, no jitter) the counts, the gyro
 //! and the estimate are bit-identical to the model without accelerometer.
 
-use super::{
+use crate::error::Result;
+use crate::sim::noise::{
     ACCEL_STREAM, ENCODER_STREAM, GYRO_WALK_STREAM, SENSOR_STREAM, gaussian, require, seeded_rng,
 };
-use crate::error::Result;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
