@@ -1,51 +1,19 @@
-//! The CLI's side of the daemon: which instance, which iceoryx2 configuration, and a
-//! control request with a timeout and a message that says what to check when nobody answers.
+//! A control request with a timeout, and a message that says what to check when nobody
+//! answers.
 //!
 //! A request goes over the daemon's control socket when it serves one (a one-shot call then
 //! costs a `socket` and a `connect`, not an iceoryx2 node and two services), else over the
 //! iceoryx2 `control` service, which waits for a daemon that is still starting.
 
+use crate::Target;
+use crate::error::{ClientError, NoReply};
+use crate::timing::stage;
 use poise_ipc::socket::{SocketClient, SocketError};
 use poise_ipc::{ControlClient, ControlReply, ControlRequest, IpcConfig, IpcError, IpcNode};
 use std::time::Duration;
 
 /// How long a control request waits for its reply.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(3);
-
-/// The daemon a command talks to.
-#[derive(Debug, Clone)]
-pub struct Target {
-    /// Its instance name (service names are `poise/<instance>/<topic>`).
-    pub instance: String,
-    /// The iceoryx2 configuration it runs under.
-    pub ipc: IpcConfig,
-}
-
-impl Target {
-    /// `POISE_IPC_PREFIX` / `POISE_IPC_ROOT` select a private iceoryx2 configuration (tests);
-    /// otherwise iceoryx2's global one, as the deployed daemon uses.
-    /// `POISE_IPC_ICEORYX2_CONFIG` names the iceoryx2 config file, as `[ipc] iceoryx2_config`.
-    pub fn new(instance: &str) -> Target {
-        let section = poise_engine::config::IpcSection {
-            prefix: std::env::var("POISE_IPC_PREFIX").unwrap_or_default(),
-            root: std::env::var("POISE_IPC_ROOT").unwrap_or_default(),
-            iceoryx2_config: std::env::var("POISE_IPC_ICEORYX2_CONFIG").unwrap_or_default(),
-        };
-        let ipc = section.ipc_config(instance);
-        Target {
-            instance: instance.to_string(),
-            ipc,
-        }
-    }
-
-    /// An iceoryx2 node named `name` under the target's configuration.
-    ///
-    /// # Errors
-    /// [`ClientError::Node`] with what iceoryx2 said.
-    pub fn node(&self, name: &str) -> Result<IpcNode, ClientError> {
-        self.ipc.open_node(name).map_err(ClientError::Node)
-    }
-}
 
 /// A connected control client.
 pub struct Control {
@@ -245,97 +213,4 @@ pub fn status_field(t: &Target, key: &str) -> Option<String> {
     text.lines()
         .find_map(|l| l.split_once('=').filter(|(k, _)| *k == key))
         .map(|(_, v)| v.to_string())
-}
-
-/// Keep the calling thread, and every thread it starts from now on, off the CPU the
-/// daemon's loop has to itself (`loop_cpu` in its status, `realtime.isolate_loop`): a
-/// bridge, recorder or watch woken on that CPU when the loop's timer fires delays the
-/// tick. Call it before starting threads. Returns that CPU; `None` when the daemon
-/// isolates none, does not answer, or this process may run nowhere else.
-pub fn keep_off_loop_cpu(t: &Target) -> Option<usize> {
-    use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
-    use nix::unistd::Pid;
-    let cpu: usize = status_field(t, "loop_cpu")?.parse().ok()?;
-    let mut set = sched_getaffinity(Pid::from_raw(0)).ok()?;
-    if !set.is_set(cpu).ok()?
-        || (0..CpuSet::count()).all(|c| c == cpu || !set.is_set(c).unwrap_or(false))
-    {
-        return None;
-    }
-    set.unset(cpu).ok()?;
-    sched_setaffinity(Pid::from_raw(0), &set).ok()?;
-    Some(cpu)
-}
-
-/// `POISE_CLI_TIMING=1`: each stage of a CLI call on stderr, with the time since the
-/// previous stage and the CLOCK_MONOTONIC stamp it ended at, so a caller that notes its
-/// own spawn and wait stamps on that clock sees the process start and exit too. Nothing
-/// when the variable is unset.
-pub fn stage(what: &str) {
-    use std::cell::Cell;
-    thread_local! {
-        static ON: bool = std::env::var_os("POISE_CLI_TIMING").is_some();
-        static LAST: Cell<Option<u64>> = const { Cell::new(None) };
-    }
-    if !ON.with(|on| *on) {
-        return;
-    }
-    let now = monotonic_ns();
-    let since = LAST.with(|l| l.replace(Some(now)));
-    match since {
-        Some(t) => eprintln!(
-            "poise timing: {what} in {:.3} ms (at {now} ns)",
-            (now - t) as f64 / 1e6
-        ),
-        None => eprintln!("poise timing: {what} (at {now} ns)"),
-    }
-}
-
-/// CLOCK_MONOTONIC in nanoseconds, the clock `stage` stamps with.
-pub fn monotonic_ns() -> u64 {
-    nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC)
-        .map(|t| t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64)
-        .unwrap_or(0)
-}
-
-/// Why the CLI could not reach the daemon.
-#[derive(Debug, thiserror::Error)]
-pub enum ClientError {
-    /// The iceoryx2 node could not be opened.
-    #[error("cannot open iceoryx2 node: {0}")]
-    Node(#[source] IpcError),
-    /// The control service could not be opened.
-    #[error("cannot open the control service: {0}")]
-    Service(#[source] IpcError),
-    /// Nobody serves the instance's control service (or it did not answer in time).
-    #[error(
-        "no daemon answers on poise/{instance}/control: is poised running with instance `{instance}` (and the same iceoryx2 configuration)?{}",
-        cause.as_ref().map(|e| format!(" ({e})")).unwrap_or_default()
-    )]
-    NoDaemon {
-        /// The instance asked for.
-        instance: String,
-        /// What the request saw (no server, or a timeout); none when connecting.
-        cause: Option<NoReply>,
-    },
-    /// The request failed otherwise.
-    #[error(transparent)]
-    Request(IpcError),
-    /// The control socket failed otherwise.
-    #[error(transparent)]
-    Socket(SocketError),
-    /// The control socket's path could not be made from the iceoryx2 configuration.
-    #[error("control socket path: {0}")]
-    SocketPath(#[source] IpcError),
-}
-
-/// What a request that got no reply saw, by the way it went.
-#[derive(Debug, thiserror::Error)]
-pub enum NoReply {
-    /// Over the control socket.
-    #[error(transparent)]
-    Socket(SocketError),
-    /// Over the iceoryx2 service.
-    #[error(transparent)]
-    Shm(IpcError),
 }

@@ -1,14 +1,15 @@
-//! Where `poise watch`, `record` and `status` read from: the daemon's shared memory, or with
-//! `--remote ENDPOINT` a `poise zenoh` bridge over Zenoh (`bridges::zenoh::remote`). Both
-//! hand the commands the same [`Feed`] of payloads.
+//! A stream of a daemon's payloads, whatever carries it: the daemon's shared memory
+//! ([`crate::subscribe`]), or a bridge on another transport (`poise-zenoh`'s remote feed).
+//! `poise watch` and `poise record` read any [`Feed`] alike.
 
-use crate::error::CliError;
+use crate::error::FeedError;
 use clap::Args;
 use poise_ipc::{GainSet, LoopStats, StateSample};
 use std::path::PathBuf;
 use std::time::Duration;
 
-/// `--remote ENDPOINT [--robot NAME] [--zenoh-config FILE]`.
+/// `--remote ENDPOINT [--robot NAME] [--zenoh-config FILE]`: read through a `poise zenoh`
+/// bridge instead of shared memory (`poise` hands such a call to `poise-zenoh`).
 #[derive(Args, Debug, Clone, Default)]
 pub struct RemoteArgs {
     /// Read from a `poise zenoh` bridge through this Zenoh endpoint (e.g.
@@ -30,31 +31,23 @@ pub trait Feed {
     ///
     /// # Errors
     /// The source failed (a signal interrupting the wait is one).
-    fn wait(&mut self, timeout: Duration) -> Result<(), CliError>;
+    fn wait(&mut self, timeout: Duration) -> Result<(), FeedError>;
     /// The next state sample, if one is there.
     ///
     /// # Errors
     /// The source failed.
-    fn state(&mut self) -> Result<Option<StateSample>, CliError>;
+    fn state(&mut self) -> Result<Option<StateSample>, FeedError>;
     /// The next gain set, if one is there.
     ///
     /// # Errors
     /// The source failed.
-    fn gains(&mut self) -> Result<Option<GainSet>, CliError>;
+    fn gains(&mut self) -> Result<Option<GainSet>, FeedError>;
     /// The next loop statistics, if there are.
     ///
     /// # Errors
     /// The source failed.
-    fn stats(&mut self) -> Result<Option<LoopStats>, CliError>;
+    fn stats(&mut self) -> Result<Option<LoopStats>, FeedError>;
     /// The state topic's name for messages: `poise/<instance>/state` or
     /// `poise/<robot>/<instance>/state`.
     fn source(&self) -> String;
-}
-
-#[cfg(not(feature = "zenoh"))]
-/// Without the `zenoh` feature, `--remote` is refused.
-pub fn unavailable() -> CliError {
-    CliError::Message(
-        "--remote: this poise was built without the `zenoh` feature of poise-tools".into(),
-    )
 }

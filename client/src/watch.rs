@@ -1,8 +1,9 @@
-//! `poise watch`: subscribe to the state stream, sleeping on its event, and show it — a
-//! table refreshed in place on a terminal, or one JSON object per sample with `--json`.
+//! `poise watch`: show a state stream, sleeping on its event — a table refreshed in place
+//! on a terminal, one line per sample on a pipe, or one JSON object per sample with
+//! `--json`. Any [`Feed`] shows alike: shared memory, or a remote bridge.
 
-use crate::client::Target;
-use crate::error::CliError;
+use crate::error::FeedError;
+use crate::feed::{Feed, RemoteArgs};
 use clap::Args;
 use poise_ipc::{StateSample, state_flags};
 use serde_json::json;
@@ -23,34 +24,7 @@ pub struct WatchArgs {
     pub idle_timeout: f64,
     /// Watch a `poise zenoh` bridge instead of shared memory.
     #[command(flatten)]
-    pub remote: crate::remote::RemoteArgs,
-}
-
-/// The state subscription as a [`Feed`](crate::remote::Feed) (gains and stats are not
-/// watched).
-struct StateFeed {
-    _node: poise_ipc::IpcNode,
-    sub: poise_ipc::StateSubscriber,
-    instance: String,
-}
-
-impl crate::remote::Feed for StateFeed {
-    fn wait(&mut self, timeout: Duration) -> Result<(), CliError> {
-        self.sub.wait(timeout)?;
-        Ok(())
-    }
-    fn state(&mut self) -> Result<Option<StateSample>, CliError> {
-        Ok(self.sub.receive()?)
-    }
-    fn gains(&mut self) -> Result<Option<poise_ipc::GainSet>, CliError> {
-        Ok(None)
-    }
-    fn stats(&mut self) -> Result<Option<poise_ipc::LoopStats>, CliError> {
-        Ok(None)
-    }
-    fn source(&self) -> String {
-        format!("poise/{}/state", self.instance)
-    }
+    pub remote: RemoteArgs,
 }
 
 /// A sample as `poise watch --json` prints it (NaN as null).
@@ -63,69 +37,11 @@ pub fn sample_json(s: &StateSample) -> serde_json::Value {
     })
 }
 
-/// Subscribe to the state stream, waiting up to `timeout_s` for a daemon to publish it.
-pub fn subscribe_state(
-    t: &Target,
-    name: &str,
-    timeout_s: f64,
-) -> Result<(poise_ipc::IpcNode, poise_ipc::StateSubscriber), CliError> {
-    let t0 = Instant::now();
-    loop {
-        let node = t.node(name)?;
-        match node.state_subscriber() {
-            Ok(s) => return Ok((node, s)),
-            Err(e) if t0.elapsed().as_secs_f64() >= timeout_s => {
-                return Err(CliError::Message(format!(
-                    "cannot subscribe to poise/{}/state: {e}",
-                    t.instance
-                )));
-            }
-            Err(_) => std::thread::sleep(Duration::from_millis(50)),
-        }
-    }
-}
-
-/// Show the state stream until the limit, or fail when it goes quiet.
-///
-/// # Errors
-/// No daemon, or no sample for `--idle-timeout` seconds.
-pub fn run(t: &Target, json_out: bool, a: WatchArgs) -> Result<(), CliError> {
-    if a.remote.remote.is_some() {
-        return remote_watch(t, json_out, &a);
-    }
-    let (node, sub) = subscribe_state(
-        t,
-        &format!("poise-watch-{}", std::process::id()),
-        a.idle_timeout,
-    )?;
-    crate::client::keep_off_loop_cpu(t);
-    let mut feed = StateFeed {
-        _node: node,
-        sub,
-        instance: t.instance.clone(),
-    };
-    watch_from(&mut feed, json_out, &a)
-}
-
-#[cfg(feature = "zenoh")]
-fn remote_watch(t: &Target, json_out: bool, a: &WatchArgs) -> Result<(), CliError> {
-    crate::bridges::zenoh::remote::watch(t, json_out, a)
-}
-
-#[cfg(not(feature = "zenoh"))]
-fn remote_watch(_: &Target, _: bool, _: &WatchArgs) -> Result<(), CliError> {
-    Err(crate::remote::unavailable())
-}
-
 /// Show the state of `sub` until the limit, or fail when it goes quiet.
 ///
 /// # Errors
 /// The feed fails, or no sample for `--idle-timeout` seconds.
-pub(crate) fn watch_from(
-    sub: &mut dyn crate::remote::Feed,
-    json_out: bool,
-    a: &WatchArgs,
-) -> Result<(), CliError> {
+pub fn watch_from(sub: &mut dyn Feed, json_out: bool, a: &WatchArgs) -> Result<(), FeedError> {
     let table = !json_out && std::io::stdout().is_terminal();
     let start = Instant::now();
     let mut last_rx = Instant::now();
@@ -183,11 +99,11 @@ pub(crate) fn watch_from(
             break;
         }
         if last_rx.elapsed().as_secs_f64() > a.idle_timeout {
-            return Err(CliError::Message(format!(
-                "no sample on {} for {} s (is poised running?)",
-                sub.source(),
-                a.idle_timeout
-            )));
+            return Err(FeedError::Quiet {
+                source_name: sub.source(),
+                idle_timeout_s: a.idle_timeout,
+                hint: "is poised running?",
+            });
         }
     }
     out.flush()?;

@@ -412,21 +412,12 @@ impl IpcSection {
     /// prefix `poise_` and root `$TMPDIR/poise-iox2` standing in for an empty key. The
     /// daemon and the tools (`POISE_IPC_PREFIX` / `POISE_IPC_ROOT`) derive it here alike.
     pub fn ipc_config(&self, instance: &str) -> poise_ipc::IpcConfig {
-        let file = (!self.iceoryx2_config.is_empty()).then(|| PathBuf::from(&self.iceoryx2_config));
-        if self.prefix.is_empty() && self.root.is_empty() {
-            return poise_ipc::IpcConfig::deployed(instance).with_iceoryx2_config(file);
-        }
-        let root = if self.root.is_empty() {
-            std::env::temp_dir().join("poise-iox2")
-        } else {
-            PathBuf::from(&self.root)
-        };
-        let prefix = if self.prefix.is_empty() {
-            "poise_"
-        } else {
-            &self.prefix
-        };
-        poise_ipc::IpcConfig::isolated(instance, prefix, root).with_iceoryx2_config(file)
+        poise_ipc::IpcConfig::from_settings(
+            instance,
+            &self.prefix,
+            &self.root,
+            &self.iceoryx2_config,
+        )
     }
 }
 

@@ -129,6 +129,24 @@ impl IpcConfig {
         }
     }
 
+    /// The configuration the settings `prefix`, `root` and `iceoryx2_config` select (the
+    /// daemon's `[ipc]` section, the CLI's `POISE_IPC_*` variables; empty means unset):
+    /// [`IpcConfig::deployed`] when neither prefix nor root is set, else
+    /// [`IpcConfig::isolated`] with `poise_` and `$TMPDIR/poise-iox2` for the one not set.
+    pub fn from_settings(instance: &str, prefix: &str, root: &str, iceoryx2_config: &str) -> Self {
+        let file = (!iceoryx2_config.is_empty()).then(|| PathBuf::from(iceoryx2_config));
+        if prefix.is_empty() && root.is_empty() {
+            return IpcConfig::deployed(instance).with_iceoryx2_config(file);
+        }
+        let root = if root.is_empty() {
+            std::env::temp_dir().join("poise-iox2")
+        } else {
+            PathBuf::from(root)
+        };
+        let prefix = if prefix.is_empty() { "poise_" } else { prefix };
+        IpcConfig::isolated(instance, prefix, root).with_iceoryx2_config(file)
+    }
+
     /// The configuration of a short-lived client (see [`IpcConfig::short_lived`]).
     pub fn short_lived_client(mut self) -> Self {
         self.short_lived = true;

@@ -10,14 +10,15 @@
 //! retention allows, else closes the current file, logs one error and retries every few
 //! seconds; it resumes in a new file and reports the gap in ticks.
 
-use crate::client::Target;
-use crate::error::CliError;
-use crate::formats::csv as csvrec;
-use crate::formats::mcap::{Compression, McapOut, source_name, torn_safe};
-use crate::formats::rotation::{self, Retention, SizedFile};
+use crate::csv as csvrec;
+use crate::error::RecordError;
+use crate::mcap::{Compression, McapOut, source_name, torn_safe};
+use crate::rotation::{self, Retention, SizedFile};
 use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
 use nix::errno::Errno;
-use poise_ipc::{GainSet, GainsSubscriber, IpcNode, StateSample, StateSubscriber, StatsSubscriber};
+use poise_client::{Feed, FeedError, RemoteArgs};
+use poise_ipc::{GainSet, StateSample};
 use serde_json::json;
 use std::cell::Cell;
 use std::collections::{HashMap, VecDeque};
@@ -70,7 +71,7 @@ pub struct RecordArgs {
     pub idle_timeout: f64,
     /// Record from a `poise zenoh` bridge instead of shared memory.
     #[command(flatten)]
-    pub remote: crate::remote::RemoteArgs,
+    pub remote: RemoteArgs,
 }
 
 /// The file format of a recording.
@@ -127,56 +128,6 @@ pub fn out_format(a: &RecordArgs) -> OutFormat {
 /// `--out DIR/` (a trailing slash) or a directory that exists: a series of files.
 pub fn is_dir_out(out: &Path) -> bool {
     out.as_os_str().as_encoded_bytes().ends_with(b"/") || out.is_dir()
-}
-
-/// Why `poise record` refused its options before recording.
-#[derive(Debug, thiserror::Error)]
-pub enum RecordError {
-    /// A split or keep bound that is not a positive number.
-    #[error("--{flag} {value}: must be a positive number{unit}")]
-    NotPositive {
-        /// The flag, without dashes.
-        flag: &'static str,
-        /// The value as given.
-        value: String,
-        /// What the number counts.
-        unit: &'static str,
-    },
-    /// A split or keep flag with `--out FILE`.
-    #[error("--{flag} needs --out DIR/ (a directory for the series of files), not the file {out}")]
-    NeedsDir {
-        /// The flag, without dashes.
-        flag: &'static str,
-        /// The `--out` given.
-        out: String,
-    },
-    /// `--out DIR/` that is not a directory and cannot be made one.
-    #[error("--out {dir}: cannot create the directory: {source}")]
-    CreateDir {
-        /// The directory.
-        dir: String,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
-    /// `--out DIR/` where a file cannot be created.
-    #[error("--out {dir}: not writable: {source}")]
-    Unwritable {
-        /// The directory.
-        dir: String,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
-    /// A file of the recording could not be created.
-    #[error("--out {file}: cannot create: {source}")]
-    Create {
-        /// The file.
-        file: String,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
 }
 
 /// A rotating recording's directory and bounds.
@@ -253,88 +204,23 @@ fn series(a: &RecordArgs, instance: &str) -> Result<Option<Series>, RecordError>
 /// Set by SIGINT or SIGTERM: finish the file and exit.
 static STOP: LazyLock<Arc<AtomicBool>> = LazyLock::new(|| Arc::new(AtomicBool::new(false)));
 
+/// The flag SIGINT and SIGTERM set (after [`install_signal_handlers`]): what a
+/// subscription waiting for the daemon gives up on.
+pub fn stop_flag() -> &'static AtomicBool {
+    &STOP
+}
+
 /// Whether SIGINT or SIGTERM asked the recording to stop (a fleet's recorders share it).
-#[cfg_attr(not(feature = "zenoh"), allow(dead_code))]
-pub(crate) fn stopped() -> bool {
+pub fn stopped() -> bool {
     STOP.load(Ordering::Acquire)
 }
 
 /// SIGINT and SIGTERM set [`stopped`].
-pub(crate) fn install_signal_handlers() {
+pub fn install_signal_handlers() {
     use signal_hook::consts::{SIGINT, SIGTERM};
     for sig in [SIGINT, SIGTERM] {
         // Only a signal that may not be caught (SIGKILL, SIGSTOP) fails to register.
         let _ = signal_hook::flag::register(sig, Arc::clone(&STOP));
-    }
-}
-
-/// The three subscriptions, opened on a fresh node per attempt until the daemon has
-/// created all three services (it creates state first, then gains and stats); the
-/// recorder's feed, and what the Zenoh bridge reads.
-pub(crate) struct Subs {
-    _node: IpcNode,
-    instance: String,
-    pub(crate) state: StateSubscriber,
-    pub(crate) gains: GainsSubscriber,
-    pub(crate) stats: StatsSubscriber,
-}
-
-impl crate::remote::Feed for Subs {
-    fn wait(&mut self, timeout: Duration) -> Result<(), CliError> {
-        self.state.wait(timeout)?;
-        Ok(())
-    }
-    fn state(&mut self) -> Result<Option<StateSample>, CliError> {
-        Ok(self.state.receive()?)
-    }
-    fn gains(&mut self) -> Result<Option<GainSet>, CliError> {
-        Ok(self.gains.receive()?)
-    }
-    fn stats(&mut self) -> Result<Option<poise_ipc::LoopStats>, CliError> {
-        Ok(self.stats.receive()?)
-    }
-    fn source(&self) -> String {
-        format!("poise/{}/state", self.instance)
-    }
-}
-
-/// [`Subs`] of `t` on a node named `node_name`, retried every 50 ms for `timeout_s` or
-/// until `stop` is set.
-pub(crate) fn subscribe(
-    t: &Target,
-    node_name: &str,
-    timeout_s: f64,
-    stop: &AtomicBool,
-) -> Result<Subs, CliError> {
-    let t0 = Instant::now();
-    loop {
-        let node = t.node(node_name)?;
-        let opened = node.state_subscriber().and_then(|state| {
-            let gains = node.gains_subscriber()?;
-            let stats = node.stats_subscriber()?;
-            Ok((state, gains, stats))
-        });
-        match opened {
-            Ok((state, gains, stats)) => {
-                return Ok(Subs {
-                    _node: node,
-                    instance: t.instance.clone(),
-                    state,
-                    gains,
-                    stats,
-                });
-            }
-            Err(e) if t0.elapsed().as_secs_f64() >= timeout_s => {
-                return Err(CliError::Message(format!(
-                    "cannot subscribe to poise/{}/{{state,gains,stats}} within {timeout_s} s: {e} (is poised running with instance `{}`?)",
-                    t.instance, t.instance
-                )));
-            }
-            Err(_) => std::thread::sleep(Duration::from_millis(50)),
-        }
-        if stop.load(Ordering::Acquire) {
-            return Err("stopped before the daemon appeared".into());
-        }
     }
 }
 
@@ -350,7 +236,7 @@ impl Sink {
         format: OutFormat,
         compression: Compression,
         size: &Rc<Cell<u64>>,
-    ) -> Result<Sink, CliError> {
+    ) -> Result<Sink, RecordError> {
         let file = std::fs::File::create(path).map_err(|source| RecordError::Create {
             file: path.display().to_string(),
             source,
@@ -365,7 +251,7 @@ impl Sink {
         })
     }
 
-    fn state(&mut self, s: &StateSample, k: &[f64; 4]) -> Result<(), CliError> {
+    fn state(&mut self, s: &StateSample, k: &[f64; 4]) -> Result<(), RecordError> {
         match self {
             Sink::Csv(w) => csvrec::write_row(w, s, k)?,
             Sink::Mcap(m) => m.state(s)?,
@@ -374,7 +260,7 @@ impl Sink {
     }
 
     /// Finish the file (MCAP: summary and footer) and flush it to the disk.
-    fn close(self) -> Result<(), CliError> {
+    fn close(self) -> Result<(), RecordError> {
         let w = match self {
             Sink::Csv(mut w) => {
                 w.flush()?;
@@ -396,7 +282,7 @@ const DISK_RETRY: Duration = Duration::from_secs(3);
 
 /// The cause when `e` is the disk refusing a write (full, quota, I/O error): what a series
 /// survives. Anything else stops the recording.
-fn disk_refusal(e: &CliError) -> Option<String> {
+fn disk_refusal(e: &RecordError) -> Option<String> {
     let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(e);
     while let Some(x) = cur {
         if let Some(io) = x.downcast_ref::<std::io::Error>()
@@ -492,14 +378,14 @@ fn salvage(path: &Path, compression: Compression) -> Option<(u64, u64)> {
     });
     drop(bytes);
     let _ = std::fs::remove_file(path);
-    let state = |m: &&(String, u64, Vec<u8>)| m.0 == crate::formats::mcap::STATE_TOPIC;
+    let state = |m: &&(String, u64, Vec<u8>)| m.0 == crate::mcap::STATE_TOPIC;
     let samples = kept.iter().filter(state).count() as u64;
     let last_tick = kept
         .iter()
         .rfind(state)
         .and_then(|m| serde_json::from_slice::<serde_json::Value>(&m.2).ok())
         .and_then(|v| v["tick"].as_u64())?;
-    let write = || -> Result<(), CliError> {
+    let write = || -> Result<(), RecordError> {
         let size = Rc::new(Cell::new(0));
         let Sink::Mcap(mut m) = Sink::create(path, OutFormat::Mcap, compression, &size)? else {
             return Ok(());
@@ -597,8 +483,9 @@ struct Open {
     first_tick: u64,
 }
 
-/// Where the samples go: one file, or a series of them in a directory.
-pub(crate) struct Out {
+/// Where the samples go: one file, or a series of them in a directory ([`prepare`] makes
+/// it ready, [`record_from`] writes it).
+pub struct Out {
     format: OutFormat,
     compression: Compression,
     series: Option<Series>,
@@ -623,7 +510,7 @@ pub(crate) struct Out {
 impl Out {
     /// `--out FILE` is created at once (so a bad path fails before recording); a series
     /// opens its first file with the first sample, whose tick names it.
-    fn new(a: &RecordArgs, format: OutFormat, series: Option<Series>) -> Result<Out, CliError> {
+    fn new(a: &RecordArgs, format: OutFormat, series: Option<Series>) -> Result<Out, RecordError> {
         let mut out = Out {
             format,
             compression: a.compression.into(),
@@ -675,7 +562,7 @@ impl Out {
         period_ns: Option<u64>,
         gains: &HashMap<u64, GainSet>,
         gains_to_write: &mut Vec<GainSet>,
-    ) -> Result<bool, CliError> {
+    ) -> Result<bool, RecordError> {
         if let Some(o) = &self.outage
             && Instant::now() < o.next_try
         {
@@ -693,7 +580,7 @@ impl Out {
         s: &StateSample,
         gains: &HashMap<u64, GainSet>,
         gains_to_write: &mut Vec<GainSet>,
-    ) -> Result<(), CliError> {
+    ) -> Result<(), RecordError> {
         let Some(sr) = &self.series else {
             return Ok(());
         };
@@ -750,7 +637,7 @@ impl Out {
     /// closed (or removed when it cannot be read whole), the oldest file deleted if
     /// retention allows (and the next sample tries a new file), else an outage begins:
     /// one ERROR, and a retry every [`DISK_RETRY`].
-    fn guard<T>(&mut self, r: Result<T, CliError>) -> Result<Option<T>, CliError> {
+    fn guard<T>(&mut self, r: Result<T, RecordError>) -> Result<Option<T>, RecordError> {
         let e = match r {
             Ok(v) => return Ok(Some(v)),
             Err(e) => e,
@@ -844,7 +731,7 @@ impl Out {
     }
 
     /// Write one sample (after [`Out::before`] said to).
-    fn state(&mut self, s: &StateSample, k: &[f64; 4]) -> Result<(), CliError> {
+    fn state(&mut self, s: &StateSample, k: &[f64; 4]) -> Result<(), RecordError> {
         let r = match self.sink() {
             Some(sink) => sink.state(s, k),
             None => return Ok(()),
@@ -856,18 +743,18 @@ impl Out {
     }
 
     /// Write a gain set into the current MCAP file.
-    fn gains(&mut self, g: &GainSet, time_ns: u64) -> Result<(), CliError> {
+    fn gains(&mut self, g: &GainSet, time_ns: u64) -> Result<(), RecordError> {
         if let Some(Sink::Mcap(m)) = self.sink() {
-            let r = m.gains(g, time_ns).map_err(CliError::from);
+            let r = m.gains(g, time_ns).map_err(RecordError::from);
             self.guard(r)?;
         }
         Ok(())
     }
 
     /// Write a statistics message into the current MCAP file.
-    fn stats(&mut self, st: &poise_ipc::LoopStats) -> Result<(), CliError> {
+    fn stats(&mut self, st: &poise_ipc::LoopStats) -> Result<(), RecordError> {
         if let Some(Sink::Mcap(m)) = self.sink() {
-            let r = m.stats(st).map_err(CliError::from);
+            let r = m.stats(st).map_err(RecordError::from);
             self.guard(r)?;
         }
         Ok(())
@@ -898,15 +785,15 @@ impl Out {
         }
     }
 
-    fn flush(&mut self) -> Result<(), CliError> {
+    fn flush(&mut self) -> Result<(), RecordError> {
         if let Some(Sink::Csv(w)) = self.sink() {
-            let r = w.flush().map_err(CliError::from);
+            let r = w.flush().map_err(RecordError::from);
             self.guard(r)?;
         }
         Ok(())
     }
 
-    fn close(&mut self) -> Result<(), CliError> {
+    fn close(&mut self) -> Result<(), RecordError> {
         if let Some(f) = self.file.take() {
             let path = f.path.clone();
             let r = f.sink.close();
@@ -1029,47 +916,20 @@ fn median(v: &[u64]) -> Option<u64> {
 /// daemon publishes a new set on its service thread a few ms after the tick that applied it.
 const GAIN_WAIT_SAMPLES: usize = 200;
 
-/// Record until the limit, a signal or an idle stream, then print the summary.
-///
-/// # Errors
-/// Bad limits, an uncreatable file, no daemon, or a write that fails.
-pub fn run(t: &Target, json_out: bool, a: RecordArgs) -> Result<(), CliError> {
-    if a.remote.remote.is_some() {
-        return remote_record(t, json_out, &a);
-    }
-    let out = prepare(&a, &t.instance)?;
-    let name = format!("poise-record-{}", std::process::id());
-    let mut subs = subscribe(t, &name, a.wait, &STOP)?;
-    crate::client::keep_off_loop_cpu(t);
-    record_from(&mut subs, out, &a, json_out, None)
-}
-
-#[cfg(feature = "zenoh")]
-fn remote_record(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), CliError> {
-    crate::bridges::zenoh::remote::record(t, json_out, a)
-}
-
-#[cfg(not(feature = "zenoh"))]
-fn remote_record(_: &Target, _: bool, _: &RecordArgs) -> Result<(), CliError> {
-    Err(crate::remote::unavailable())
-}
-
 /// Check the limits and output options, make `--out` ready (a series named `name`), and
 /// install the signal handlers: everything before the first sample.
 ///
 /// # Errors
 /// Bad limits or split/keep flags, or an uncreatable file or directory.
-pub(crate) fn prepare(a: &RecordArgs, name: &str) -> Result<Out, CliError> {
+pub fn prepare(a: &RecordArgs, name: &str) -> Result<Out, RecordError> {
     let format = out_format(a);
     if let Some(d) = a.duration
         && !(d.is_finite() && d > 0.0)
     {
-        return Err(CliError::Message(format!(
-            "--duration {d}: must be a positive number of seconds"
-        )));
+        return Err(RecordError::Duration(d));
     }
     if a.ticks == Some(0) {
-        return Err("--ticks 0: record at least one sample".into());
+        return Err(RecordError::ZeroTicks);
     }
     let series = series(a, name)?;
     install_signal_handlers();
@@ -1081,14 +941,21 @@ pub(crate) fn prepare(a: &RecordArgs, name: &str) -> Result<Out, CliError> {
 ///
 /// # Errors
 /// The feed fails, or a write that fails.
-pub(crate) fn record_from(
-    subs: &mut dyn crate::remote::Feed,
+pub fn record_from(
+    subs: &mut dyn Feed,
     mut out: Out,
     a: &RecordArgs,
     json_out: bool,
     robot: Option<&str>,
-) -> Result<(), CliError> {
+) -> Result<(), RecordError> {
     let progress_tty = std::io::stderr().is_terminal();
+    // On a terminal a line redrawn in place; on a pipe a plain line now and then.
+    let bar = progress_tty.then(|| {
+        ProgressBar::new_spinner().with_style(
+            ProgressStyle::with_template("poise record: {msg} ({elapsed})")
+                .expect("a valid template"),
+        )
+    });
     let format = out.format;
     let mut tally = Tally::default();
     let mut gains: HashMap<u64, GainSet> = HashMap::new();
@@ -1115,7 +982,7 @@ pub(crate) fn record_from(
             if STOP.load(Ordering::Acquire) {
                 break;
             }
-            return Err(e);
+            return Err(e.into());
         }
         while let Some(g) = subs.gains()? {
             keep_gains(g, &mut gains, &mut gains_to_write, &mut tally, format);
@@ -1176,16 +1043,17 @@ pub(crate) fn record_from(
         }
         if last_progress.elapsed() > Duration::from_millis(if progress_tty { 250 } else { 10_000 })
         {
-            progress(&tally, progress_tty);
+            progress(&tally, bar.as_ref());
             last_progress = Instant::now();
         }
         if last_rx.elapsed().as_secs_f64() > a.idle_timeout {
             if tally.samples == 0 {
-                return Err(CliError::Message(format!(
-                    "no sample on {} for {} s (is poised running, or waiting for --wait-subscribers?)",
-                    subs.source(),
-                    a.idle_timeout
-                )));
+                return Err(FeedError::Quiet {
+                    source_name: subs.source(),
+                    idle_timeout_s: a.idle_timeout,
+                    hint: "is poised running, or waiting for --wait-subscribers?",
+                }
+                .into());
             }
             ended_by = "idle";
             break;
@@ -1210,8 +1078,8 @@ pub(crate) fn record_from(
     for g in gains.values() {
         tally.name(g);
     }
-    if progress_tty {
-        eprint!("\r\x1b[2K");
+    if let Some(b) = &bar {
+        b.finish_and_clear();
     }
     summary(&tally, a, &out, ended_by, json_out, robot);
     Ok(())
@@ -1226,7 +1094,7 @@ fn write_ready(
     gains: &HashMap<u64, GainSet>,
     gains_to_write: &mut Vec<GainSet>,
     all: bool,
-) -> Result<(), CliError> {
+) -> Result<(), RecordError> {
     while let Some(s) = pending.front() {
         let known = gains.get(&s.gain_id);
         if known.is_none() && !all && pending.len() < GAIN_WAIT_SAMPLES {
@@ -1253,18 +1121,17 @@ fn write_ready(
     Ok(())
 }
 
-fn progress(t: &Tally, tty: bool) {
+fn progress(t: &Tally, bar: Option<&ProgressBar>) {
     let line = format!(
-        "poise record: {} samples, tick {}, {} gap(s), {} gain change(s)",
+        "{} samples, tick {}, {} gap(s), {} gain change(s)",
         t.samples,
         t.last_tick.map_or("-".into(), |v| v.to_string()),
         t.gaps.total(),
         t.changes.total()
     );
-    if tty {
-        eprint!("\r\x1b[2K{line}");
-    } else {
-        eprintln!("{line}");
+    match bar {
+        Some(b) => b.set_message(line),
+        None => eprintln!("poise record: {line}"),
     }
 }
 
@@ -1382,11 +1249,7 @@ mod tests {
     #[test]
     fn a_full_disk_is_recognised_also_inside_a_wrapped_io_error() {
         let enospc = || std::io::Error::from_raw_os_error(Errno::ENOSPC as i32);
-        let mcap = |io| {
-            CliError::from(crate::formats::mcap::McapError::Write(mcap::McapError::Io(
-                io,
-            )))
-        };
+        let mcap = |io| RecordError::from(crate::mcap::McapError::Write(mcap::McapError::Io(io)));
         assert!(disk_refusal(&mcap(enospc())).is_some());
         // What a compression stream hands on: the OS error inside another io::Error.
         let wrapped = std::io::Error::new(enospc().kind(), enospc());

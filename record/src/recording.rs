@@ -8,8 +8,8 @@
 //! named in [`Recording::torn`]: an MCAP without summary loses at most its last chunk (a
 //! second of samples), a CSV its last, unended line.
 
-use crate::formats::csv::{self as csvrec, CsvError};
-use crate::formats::mcap::{self as mcaprec, GainInfo, McapError};
+use crate::csv::{self as csvrec, CsvError};
+use crate::mcap::{self as mcaprec, GainInfo, McapError};
 use poise_control::LogError;
 use poise_control::estimator::{
     EstimatorConfig, EstimatorError, EstimatorKind, RawMeasurement, reestimate,

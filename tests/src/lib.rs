@@ -18,12 +18,15 @@ use std::time::{Duration, Instant};
 const PACKAGES: &[&str] = &[
     "poise-daemon",
     "poise-tools",
+    "poise-foxglove",
+    "poise-zenoh",
     "poise-plugin-lqr",
     "poise-plugin-bessel",
     "poise-plugin-itae",
     "poise-plugin-dd",
     "poise-plugin-testkit",
     "poise-example-subscriber",
+    "poise-example-control",
 ];
 
 /// `target/<profile>/` with poised, poise and the plugins built and fresh.

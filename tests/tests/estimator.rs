@@ -8,8 +8,8 @@
 use poise_control::EstimatorKind;
 use poise_engine::Config;
 use poise_ipc::{StateSample, state_flags};
+use poise_record::recording::Recording;
 use poise_tests::{World, bin_dir};
-use poise_tools::formats::recording::Recording;
 
 /// The embedded default (nonlinear plant, LQR at cost factor 4) on thesis-tracking.
 fn config(kind: EstimatorKind) -> Config {

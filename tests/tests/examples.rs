@@ -98,6 +98,57 @@ fn rust_subscriber_prints_samples_of_a_running_daemon() {
 }
 
 #[test]
+fn rust_control_sets_gains_sees_them_at_their_tick_and_reverts() {
+    let w = World::new("rustctl");
+    let mut d = w.spawn_daemon("", &[]);
+    w.wait_ready(&mut d);
+    let (_, before) = w.poise_json(&["status"]);
+    let out = Command::new(bin_dir().join("poise-example-control"))
+        .args(["--instance", &w.instance, "--ipc-prefix", &w.prefix])
+        .arg("--ipc-root")
+        .arg(&w.root)
+        .args(["--k", "-0.25", "-5.25", "-0.0914", "-0.462"])
+        .output()
+        .expect("run poise-example-control");
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 3, "{text}");
+    // "… applied at tick T; first sample with it: tick S": the sample of tick T is the
+    // first computed with the new set.
+    for (line, step) in lines[1..].iter().zip(["set:", "revert:"]) {
+        assert!(line.starts_with(step), "{line}");
+        let tick_after = |key: &str| -> u64 {
+            let rest =
+                &line[line.find(key).unwrap_or_else(|| panic!("{key} in {line}")) + key.len()..];
+            rest.split(|c: char| !c.is_ascii_digit())
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap()
+        };
+        assert_eq!(
+            tick_after("applied at tick "),
+            tick_after("with it: tick "),
+            "{line}"
+        );
+    }
+    assert!(lines[1].contains("gain set "), "{text}");
+    // Reverted: the daemon runs the gains it started with, under a newer set.
+    let (_, after) = w.poise_json(&["status"]);
+    assert_eq!(after["k"], before["k"], "{text}");
+    assert!(
+        after["gain_id"].as_u64() > before["gain_id"].as_u64(),
+        "{after}"
+    );
+    d.stop();
+}
+
+#[test]
 fn python_subscriber_prints_samples_of_a_running_daemon() {
     if !python_or_skip("python_subscriber", &["iceoryx2"]) {
         return;

@@ -84,6 +84,23 @@ fn simulate_gives_the_samples_poised_writes() {
 }
 
 /// Every path under `dir` (recursively), or nothing if it does not exist.
+/// Whether the file name of `path` holds `number` as a whole run of digits (`t123x0_…`
+/// holds 123, not 12).
+fn carries_number(path: &str, number: &str) -> bool {
+    let name = path.rsplit('/').next().unwrap_or(path);
+    name.split(|c: char| !c.is_ascii_digit())
+        .any(|run| run == number)
+}
+
+#[test]
+fn a_pid_counts_only_as_a_whole_number_in_a_name() {
+    assert!(carries_number("/dev/shm/t123x0_state", "123"));
+    assert!(carries_number("/tmp/iceoryx2/poise-exp-123", "123"));
+    assert!(!carries_number("/dev/shm/t12345x0_state", "123"));
+    assert!(!carries_number("/dev/shm/t1123x0_state", "123"));
+    assert!(!carries_number("/123/other", "123"));
+}
+
 fn listing(dir: &Path) -> BTreeSet<String> {
     let mut out = BTreeSet::new();
     let mut stack = vec![dir.to_path_buf()];
@@ -141,9 +158,10 @@ fn a_sweep_creates_no_file_in_shared_memory_or_the_iceoryx2_root() {
     let look = |seen: &mut Vec<String>| {
         for (d, b) in watched.iter().zip(&before) {
             for p in listing(d).difference(b) {
-                // Other processes on the machine may make their own segments meanwhile;
-                // ours would carry the sweep's pid (prefix, instance), or be in its TMPDIR.
-                if d == &tmp || p.contains(&pid) {
+                // Other processes on the machine (a soak beside it) make their own segments
+                // meanwhile; ours would carry the sweep's pid as a number of its own in the
+                // name (prefix, instance), or be in its TMPDIR.
+                if d == &tmp || carries_number(p, &pid) {
                     seen.push(p.clone());
                 }
             }

@@ -89,3 +89,21 @@ fn a_short_soak_churns_reports_every_series_and_cleans_up() {
     );
     assert_eq!(v["left_after_cleanup"]["shm_files"], 0, "{v}");
 }
+
+#[test]
+fn a_soak_refuses_a_daemon_that_logged_errors_at_start() {
+    // poise and poised copied where no controller plugin is: the daemon starts, says at
+    // ERROR that it found no controller, and the soak must not measure it for an hour.
+    let dir = tempfile::tempdir().unwrap();
+    for bin in ["poise", "poised"] {
+        std::fs::copy(bin_dir().join(bin), dir.path().join(bin)).unwrap();
+    }
+    let out = Command::new(dir.path().join("poise"))
+        .args(["--json", "bench", "soak", "--seconds", "30"])
+        .output()
+        .expect("run poise bench soak");
+    let v = poise_tests::parse_json(&out);
+    assert!(!out.status.success(), "{v}");
+    let e = v["error"].as_str().unwrap_or("");
+    assert!(e.contains("ERROR line(s) at start"), "{v}");
+}

@@ -3,11 +3,13 @@
 //! `--flag VALUE: expected a, b or c` with the ordinary failure status (1), like every other
 //! refusal, rather than clap's usage error (status 2).
 
-use crate::client::Target;
-use crate::commands::{bench, control, experiment, fakebot, record, report, sweep, tune, watch};
+use crate::commands::{bench, control, fakebot, record, report, sweep, tune, watch};
 use crate::error::CliError;
+use crate::experiment;
+use crate::external::{self, Mode};
 use clap::error::{ContextKind, ContextValue, ErrorKind};
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use poise_client::Target;
 use std::ffi::OsString;
 
 /// `poise [--instance NAME] [--json] COMMAND …`
@@ -61,7 +63,7 @@ pub enum Cmd {
     #[command(flatten)]
     Control(ControlCmd),
     /// Live view of the state stream.
-    Watch(watch::WatchArgs),
+    Watch(poise_client::watch::WatchArgs),
     /// Design gains from the model and print K with its closed-loop poles.
     Tune {
         /// The design method.
@@ -71,7 +73,7 @@ pub enum Cmd {
     /// The Balboa emulated on a pseudo-terminal behind the wire protocol, with fault switches.
     Fakebot(fakebot::FakebotArgs),
     /// Record the state, gains and stats topics to CSV or MCAP.
-    Record(record::RecordArgs),
+    Record(poise_record::RecordArgs),
     /// Run a scenario on the simulated robot, record it, print its metrics.
     Experiment(experiment::ExperimentArgs),
     /// Run an experiment over a parameter range on all cores; write a CSV.
@@ -82,12 +84,25 @@ pub enum Cmd {
     /// replies as the command line, words split on white space), over one connection.
     Shell,
     /// Bridge one daemon instance to Zenoh: poise/<robot>/<instance>/state|gains|stats,
-    /// the status queryable, and with --allow-control the control queryable.
-    #[cfg(feature = "zenoh")]
-    Zenoh(crate::bridges::zenoh::bridge::ZenohArgs),
-    /// Live view (and with --allow-control tuning) in Foxglove: a WebSocket server.
-    #[cfg(feature = "foxglove")]
-    Foxglove(crate::bridges::foxglove::FoxgloveArgs),
+    /// the status queryable, and with --allow-control the control queryable (runs
+    /// poise-zenoh; `poise zenoh --help` shows its options).
+    #[command(disable_help_flag = true)]
+    Zenoh {
+        /// poise-zenoh's arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<OsString>,
+    },
+    /// Live view (and with --allow-control tuning) in Foxglove: a WebSocket server (runs
+    /// poise-foxglove; `poise foxglove --help` shows its options).
+    #[command(disable_help_flag = true)]
+    Foxglove {
+        /// poise-foxglove's arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<OsString>,
+    },
+    /// Any other `poise-NAME` beside poise or on PATH, as `poise NAME ARGS`.
+    #[command(external_subcommand)]
+    External(Vec<OsString>),
     /// Benchmarks.
     Bench {
         /// Which benchmark.
@@ -100,7 +115,7 @@ pub enum Cmd {
 #[derive(Subcommand, Debug)]
 pub enum ControlCmd {
     /// What the daemon runs with: armed, tick, controller, gains.
-    Status(crate::remote::RemoteArgs),
+    Status(poise_client::RemoteArgs),
     /// Show, set, revert or list the gains.
     Gains {
         /// What to do with the gains.
@@ -162,6 +177,19 @@ where
                 cmd: Cmd::Control(c.cmd),
             })
         }
+        // `poise --help` (and `poise help`) lists the external commands found: only then
+        // is the search path read.
+        None | Some("help")
+            if args
+                .iter()
+                .skip(1)
+                .any(|a| a == "--help" || a == "-h" || a == "help") =>
+        {
+            Cli::command()
+                .after_help(external::help_text())
+                .try_get_matches_from(&args)
+                .and_then(|m| Cli::from_arg_matches(&m))
+        }
         _ => Cli::try_parse_from(&args),
     };
     parsed.map_err(|e| match choice_message(&e) {
@@ -220,16 +248,29 @@ fn choice_message(e: &clap::Error) -> Option<String> {
     Some(format!("{flag} {value}: expected {expected}{note}"))
 }
 
-/// Run one parsed command line.
+/// Run one parsed command line; `args` is the line it was parsed from (program name
+/// first), handed on whole to an external command (`--remote` readers), which runs as
+/// `mode` says.
 ///
 /// # Errors
 /// Whatever the command refuses, with a message that names the flag, file or value.
-pub fn run(cli: Cli) -> Result<(), CliError> {
+pub fn run(cli: Cli, args: &[OsString], mode: Mode) -> Result<(), CliError> {
     let target = Target::new(&cli.global.instance);
     let json = cli.global.json;
+    // The options every command takes, for an external command given only its own words.
+    let global = || {
+        let mut g: Vec<OsString> = vec!["--instance".into(), cli.global.instance.clone().into()];
+        if json {
+            g.push("--json".into());
+        }
+        g
+    };
+    let all_but_program = || args.iter().skip(1).cloned().collect::<Vec<_>>();
     match cli.cmd {
         Cmd::Control(c) => match c {
-            ControlCmd::Status(r) if r.remote.is_some() => remote_status(&target, json, &r),
+            ControlCmd::Status(r) if r.remote.is_some() => {
+                external::run("zenoh", &all_but_program(), mode)
+            }
             ControlCmd::Status(_) => control::status(&target, json),
             ControlCmd::Gains { cmd } => control::gains(&target, json, cmd),
             ControlCmd::Controller { cmd } => control::controller(&target, json, cmd),
@@ -237,30 +278,33 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
             ControlCmd::Disarm => control::arm(&target, json, false),
             ControlCmd::Reference { cmd } => control::reference(&target, json, cmd),
         },
+        Cmd::Watch(a) if a.remote.remote.is_some() => {
+            external::run("zenoh", &all_but_program(), mode)
+        }
         Cmd::Watch(a) => watch::run(&target, json, a),
         Cmd::Tune { cmd } => tune::run(&target, json, cmd),
         Cmd::Fakebot(a) => fakebot::run(a),
+        Cmd::Record(a) if a.remote.remote.is_some() => {
+            external::run("zenoh", &all_but_program(), mode)
+        }
         Cmd::Record(a) => record::run(&target, json, a),
         Cmd::Experiment(a) => experiment::run(&target, json, a),
         Cmd::Sweep(a) => sweep::run(json, a),
         Cmd::Report(a) => report::run(json, a),
-        Cmd::Bench { cmd } => bench::run(&target, json, cmd),
-        #[cfg(feature = "foxglove")]
-        Cmd::Foxglove(a) => crate::bridges::foxglove::run(&target, a),
+        Cmd::Bench { cmd } => bench::run(&target, json, cmd, mode),
+        Cmd::Foxglove { args: rest } => external::run("foxglove", &[global(), rest].concat(), mode),
+        Cmd::Zenoh { args: rest } => external::run("zenoh", &[global(), rest].concat(), mode),
+        // clap hands an external subcommand's name first.
+        Cmd::External(words) => match words.split_first() {
+            Some((name, rest)) => external::run(
+                &name.to_string_lossy(),
+                &[global(), rest.to_vec()].concat(),
+                mode,
+            ),
+            None => Ok(()),
+        },
         Cmd::Shell => shell(&cli.global.instance, json),
-        #[cfg(feature = "zenoh")]
-        Cmd::Zenoh(a) => crate::bridges::zenoh::bridge::run(&target, json, a),
     }
-}
-
-#[cfg(feature = "zenoh")]
-fn remote_status(t: &Target, json: bool, r: &crate::remote::RemoteArgs) -> Result<(), CliError> {
-    crate::bridges::zenoh::remote::status(t, json, r)
-}
-
-#[cfg(not(feature = "zenoh"))]
-fn remote_status(_: &Target, _: bool, _: &crate::remote::RemoteArgs) -> Result<(), CliError> {
-    Err(crate::remote::unavailable())
 }
 
 /// `poise shell`: each line of stdin run as `poise [--instance I] [--json] LINE`. A refused
@@ -268,7 +312,7 @@ fn remote_status(_: &Target, _: bool, _: &crate::remote::RemoteArgs) -> Result<(
 /// shell goes on; it ends at end of input, failing when any line failed.
 fn shell(instance: &str, json: bool) -> Result<(), CliError> {
     use std::io::{BufRead, Write};
-    crate::client::keep_connections();
+    poise_client::keep_connections();
     let mut failed = 0usize;
     for line in std::io::stdin().lock().lines() {
         let line = line?;
@@ -281,9 +325,10 @@ fn shell(instance: &str, json: bool) -> Result<(), CliError> {
             args.push("--json");
         }
         args.extend(&words);
-        let outcome = match parse(args) {
+        let args: Vec<OsString> = args.into_iter().map(OsString::from).collect();
+        let outcome = match parse(args.clone()) {
             Ok(c) if matches!(c.cmd, Cmd::Shell) => Err("shell: already in a shell".to_string()),
-            Ok(c) => run(c).map_err(|e| {
+            Ok(c) => run(c, &args, Mode::Child).map_err(|e| {
                 if json && e.is_printed() {
                     String::new()
                 } else {

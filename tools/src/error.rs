@@ -1,14 +1,17 @@
-//! The one error type of the commands. The libraries below them (formats, analysis,
-//! `poise-control`, `poise-ipc`, `poise-plugin`) have their own typed errors; a command
-//! adds what it knows (which flag, which daemon) and hands one of these to `main`.
+//! The one error type of the commands. The libraries below them (`poise-client`,
+//! `poise-record`, the analysis, `poise-control`, `poise-ipc`, `poise-plugin`) have their
+//! own typed errors; a command adds what it knows (which flag, which daemon) and hands one
+//! of these to `main`. It sits below every command: a command's own error type (a
+//! benchmark's) comes here boxed, as [`CliError::Command`].
 
 use crate::analysis::metrics::MetricsError;
 use crate::analysis::plot::PlotError;
 use crate::analysis::sweep_table::SweepCsvError;
-use crate::formats::csv::CsvError;
-use crate::formats::mcap::McapError;
-use crate::formats::recording::RecordingError;
+use poise_client::{ClientError, FeedError, RequestError, SubscribeError};
 use poise_plugin::ParamError;
+use poise_record::csv::CsvError;
+use poise_record::mcap::McapError;
+use poise_record::recording::RecordingError;
 
 /// Why a command failed.
 #[derive(Debug, thiserror::Error)]
@@ -21,7 +24,7 @@ pub enum CliError {
     Mcap(#[from] McapError),
     /// `poise record` refused its output options.
     #[error(transparent)]
-    Record(#[from] crate::commands::record::RecordError),
+    Record(#[from] poise_record::RecordError),
     /// A recording of any format could not be read.
     #[error(transparent)]
     Recording(#[from] RecordingError),
@@ -49,26 +52,38 @@ pub enum CliError {
     /// A configuration value (or the flag that set it) is out of range.
     #[error(transparent)]
     InvalidConfig(#[from] poise_engine::config::InvalidKey),
-    /// A Zenoh bridge or remote reader refused or failed.
-    #[cfg(feature = "zenoh")]
-    #[error(transparent)]
-    Zenoh(#[from] crate::bridges::zenoh::ZenohError),
     /// The daemon could not be reached.
     #[error(transparent)]
-    Client(#[from] crate::client::ClientError),
-    /// `poise foxglove` could not start.
-    #[cfg(feature = "foxglove")]
+    Client(#[from] ClientError),
+    /// The daemon's topics could not be subscribed to.
     #[error(transparent)]
-    Foxglove(#[from] crate::bridges::foxglove::FoxgloveError),
-    /// `poise bench swap` stopped.
+    Subscribe(#[from] SubscribeError),
+    /// A stream failed or went quiet.
     #[error(transparent)]
-    Swap(#[from] crate::commands::bench::swap::SwapError),
-    /// `poise bench soak` stopped.
+    Feed(#[from] FeedError),
+    /// A request could not be built from the command's words.
     #[error(transparent)]
-    Soak(#[from] crate::commands::bench::soak::SoakError),
-    /// A `--vary` that is not `NAME=FROM:TO:COUNT`.
+    BadRequest(#[from] RequestError),
+    /// The daemon under test of a benchmark is not there.
     #[error(transparent)]
-    Vary(#[from] crate::commands::sweep::VaryError),
+    Daemon(#[from] poise_bench::DaemonNotFound),
+    /// A benchmark's run failed.
+    #[error(transparent)]
+    Bench(#[from] poise_bench::BenchError),
+    /// A command's own error (`bench swap`, `bench soak`, `sweep --vary`), boxed here so
+    /// this module needs no command.
+    #[error(transparent)]
+    Command(Box<dyn std::error::Error + Send + Sync>),
+    /// `poise NAME` for an external command that is not built.
+    #[error("{}", external_missing(name, beside.as_deref(), *package))]
+    External {
+        /// NAME.
+        name: String,
+        /// The directory of the running poise.
+        beside: Option<String>,
+        /// The package that builds it, when known.
+        package: Option<&'static str>,
+    },
     /// One run of a sweep failed.
     #[error("{name} = {value}, seed {seed}: {source}")]
     SweepRun {
@@ -107,6 +122,11 @@ pub enum CliError {
 }
 
 impl CliError {
+    /// A command's own typed error.
+    pub fn command(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        CliError::Command(Box::new(e))
+    }
+
     /// An I/O error on `what` (a file or program, and what was being done with it).
     pub fn io_at(what: impl std::fmt::Display, source: std::io::Error) -> Self {
         CliError::IoAt {
@@ -130,5 +150,18 @@ impl From<String> for CliError {
 impl From<&str> for CliError {
     fn from(message: &str) -> Self {
         CliError::Message(message.to_string())
+    }
+}
+
+/// The message of [`CliError::External`].
+fn external_missing(name: &str, beside: Option<&str>, package: Option<&str>) -> String {
+    let place = beside.map(|d| format!(" (in {d})")).unwrap_or_default();
+    match package {
+        Some(p) => format!(
+            "`poise {name}` runs poise-{name}, found neither beside poise{place} nor on PATH: build it with `cargo build --release -p {p}` (or `cargo build --release --workspace`)"
+        ),
+        None => format!(
+            "`{name}` is not a poise command, and there is no poise-{name} beside poise{place} or on PATH (poise --help lists the commands)"
+        ),
     }
 }

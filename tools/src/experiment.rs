@@ -8,13 +8,10 @@
 //! daemon's own config then decides noise, excitation and seed.
 
 use crate::analysis::metrics::{metrics_json, print_metrics, recording_metrics};
-use crate::client::{Control, Target};
-use crate::commands::watch::subscribe_state;
 use crate::error::CliError;
-use crate::formats::csv as csvrec;
-use crate::formats::mcap::{GainInfo, McapOut};
-use crate::formats::recording::{Format, Recording};
 use clap::{Args, ValueEnum};
+use poise_client::subscribe_state;
+use poise_client::{Control, Target};
 use poise_control::Window;
 use poise_engine::build::BuildError;
 use poise_engine::config::{Config, EstimateKind, ParamValue, PlantKind};
@@ -22,6 +19,9 @@ use poise_engine::lockstep::LockstepError;
 use poise_ipc::{
     ControlRequest, GainSet, GainSource, ReferenceCommand, ReferenceMode, StateSample,
 };
+use poise_record::csv as csvrec;
+use poise_record::mcap::{GainInfo, McapOut};
+use poise_record::recording::{Format, Recording};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -352,7 +352,8 @@ fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, CliError> {
     };
     let pairs = parse_params(&a.params)?;
     let params: String = pairs.iter().map(|(k, v)| format!("{k}={v}\n")).collect();
-    let (_node, sub) = subscribe_state(t, &format!("poise-exp-{}", std::process::id()), 5.0)?;
+    let feed = subscribe_state(t, &format!("poise-exp-{}", std::process::id()), 5.0)?;
+    let sub = &feed.sub;
     let c = Control::connect(t)?;
     let reply = c.request(&ControlRequest::switch_controller(&a.controller, &params)?)?;
     if !reply.is_ok() {

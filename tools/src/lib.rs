@@ -1,18 +1,17 @@
-//! `poise_tools`: everything the `poise` command line does, as a library, so the binary is
-//! a thin `main` and each piece can be tested and reused on its own. The CLI talks to a
-//! running daemon only through shared memory (`poise-ipc`): it never links the daemon.
+//! `poise_tools`: the `poise` command line as a library, so the binary is a thin `main` and
+//! each command can be tested on its own. The CLI talks to a running daemon through
+//! `poise-client` and writes and reads recordings with `poise-record`; it never links the
+//! daemon, and the bridges are separate binaries it runs ([`external`]).
 //!
-//! The modules form layers, each using only those below it:
+//! The modules form layers, each using only those below it (and the libraries):
 //! - [`cli`]: the argument grammar (clap) and the dispatch of one command;
-//! - [`bridges`]: `poise foxglove`, the daemon's topics and parameters over a WebSocket;
 //! - [`commands`]: one module per command (status, gains, controller, arm, reference,
-//!   watch, record, tune, experiment, sweep, report, fakebot, bench);
+//!   watch, record, tune, sweep, report, fakebot, bench); a command never takes from a
+//!   sibling command, only from the layers below;
+//! - [`experiment`]: scenarios run on the simulated robot, lockstep or against a live
+//!   daemon (the `experiment` command, and what `sweep` and the benchmarks run);
+//! - [`external`]: `poise NAME` as `poise-NAME` (the bridges);
 //! - [`analysis`]: the reference work's metrics tables, sweep tables and plots;
-//! - [`formats`]: the recording formats (our CSV and MCAP) and the reader that takes any
-//!   recording, the reference firmware's logs included;
-//! - [`bridges`]: `poise zenoh`, the daemon on other middleware, and the remote side of
-//!   `--remote` behind [`remote`]'s feed;
-//! - [`client`]: which daemon instance and iceoryx2 configuration, and control requests;
 //! - [`error`]: the one error type the commands return.
 
 #![deny(missing_docs)]
@@ -23,13 +22,11 @@
 #![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 
 pub mod analysis;
-pub mod bridges;
 pub mod cli;
-pub mod client;
 pub mod commands;
 pub mod error;
-pub mod formats;
-pub mod remote;
+pub mod experiment;
+pub mod external;
 
 pub use cli::Cli;
 pub use error::CliError;

@@ -5,12 +5,16 @@
 
 #![forbid(unsafe_code)]
 
-use poise_tools::{cli, client};
+use poise_client::{error::with_causes, stage};
+use poise_tools::cli;
+use poise_tools::external::Mode;
+use std::ffi::OsString;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    client::stage("main entered");
-    let cli = match cli::parse(std::env::args_os()) {
+    stage("main entered");
+    let args: Vec<OsString> = std::env::args_os().collect();
+    let cli = match cli::parse(args.clone()) {
         Ok(cli) => cli,
         Err(cli::ParseFailure::Choice { message, json }) => {
             report(&message, json);
@@ -19,9 +23,10 @@ fn main() -> ExitCode {
         Err(cli::ParseFailure::Clap(e)) => e.exit(),
     };
     let json = cli.global.json;
-    client::stage("arguments parsed");
-    let done = cli::run(cli);
-    client::stage("command done");
+    stage("arguments parsed");
+    // An external command (a bridge) runs in place of this process.
+    let done = cli::run(cli, &args, Mode::Replace);
+    stage("command done");
     match done {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -32,21 +37,6 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
-}
-
-/// The error and each cause its message does not already say (`MCAP: I/O error …: No
-/// space left on device`), so the user reads what was wrong, not only where.
-fn with_causes(e: &dyn std::error::Error) -> String {
-    let mut message = e.to_string();
-    let mut cause = e.source();
-    while let Some(c) = cause {
-        let text = c.to_string();
-        if !message.contains(&text) {
-            message = format!("{message}: {text}");
-        }
-        cause = c.source();
-    }
-    message
 }
 
 fn report(message: &str, json: bool) {

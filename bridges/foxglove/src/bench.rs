@@ -4,8 +4,9 @@
 //! channel and check that every tick arrives. The bridge's CPU time comes from
 //! `/proc/<pid>/stat` over the measured window.
 
-use crate::client::Target;
-use crate::error::CliError;
+use crate::bridge::topic;
+use poise_bench::{BenchError, poised_path};
+use poise_client::Target;
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader};
 use std::net::TcpStream;
@@ -74,7 +75,7 @@ impl StateClient {
         port: u16,
         topic: &str,
         remote_of: Option<Target>,
-    ) -> Result<StateClient, CliError> {
+    ) -> Result<StateClient, BenchError> {
         let mut ws = connect(port)?;
         let t0 = Instant::now();
         let channel_id = loop {
@@ -106,7 +107,7 @@ impl StateClient {
         let (c, s) = (Arc::clone(&counts), Arc::clone(&stop));
         let thread = std::thread::spawn(move || -> Result<(), String> {
             if let Some(t) = &remote_of {
-                crate::client::keep_off_loop_cpu(t);
+                poise_client::keep_off_loop_cpu(t);
             }
             let mut last: Option<u64> = None;
             while !s.load(Ordering::Acquire) {
@@ -185,15 +186,10 @@ impl BridgeProcess {
     ///
     /// # Errors
     /// It does not start, or does not say its port within 20 s.
-    pub fn start(instance: &str, prefix: &str, root: &Path) -> Result<BridgeProcess, CliError> {
-        let mut child = Command::new(std::env::current_exe()?)
-            .args([
-                "--instance",
-                instance,
-                "foxglove",
-                "--listen",
-                "127.0.0.1:0",
-            ])
+    pub fn start(instance: &str, prefix: &str, root: &Path) -> Result<BridgeProcess, BenchError> {
+        let exe = std::env::current_exe().map_err(BenchError::io("this executable"))?;
+        let mut child = Command::new(exe)
+            .args(["--instance", instance, "--listen", "127.0.0.1:0"])
             .env("POISE_IPC_PREFIX", prefix)
             .env("POISE_IPC_ROOT", root)
             .stdout(Stdio::null())
@@ -224,7 +220,7 @@ impl BridgeProcess {
     }
 
     /// Its CPU time so far [s].
-    pub fn cpu_s(&self) -> Result<f64, CliError> {
+    pub fn cpu_s(&self) -> Result<f64, BenchError> {
         cpu_s(self.child.id())
     }
 }
@@ -246,8 +242,9 @@ impl Drop for BridgeProcess {
 }
 
 /// utime + stime of process `pid` [s], from `/proc/<pid>/stat`.
-fn cpu_s(pid: u32) -> Result<f64, CliError> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat"))?;
+fn cpu_s(pid: u32) -> Result<f64, BenchError> {
+    let path = format!("/proc/{pid}/stat");
+    let stat = std::fs::read_to_string(&path).map_err(BenchError::io(&path))?;
     // The command name may hold spaces: the fields start after its closing parenthesis.
     let rest = stat
         .rsplit_once(')')
@@ -287,17 +284,36 @@ impl Drop for Attached {
 ///
 /// # Errors
 /// The bridge does not start, or the client cannot subscribe.
-pub fn attach(instance: &str, prefix: &str, root: &Path) -> Result<Attached, CliError> {
+pub fn attach(instance: &str, prefix: &str, root: &Path) -> Result<Attached, BenchError> {
     let bridge = BridgeProcess::start(instance, prefix, root)?;
     let daemon = Target {
         instance: instance.to_string(),
         ipc: poise_ipc::IpcConfig::isolated(instance, prefix, root),
     };
-    let client = StateClient::start(bridge.port, &super::topic(instance, "state"), Some(daemon))?;
+    let client = StateClient::start(bridge.port, &topic(instance, "state"), Some(daemon))?;
     Ok(Attached {
         client: Some(client),
         _bridge: bridge,
     })
+}
+
+/// `poise-foxglove attach`: [`attach`], kept until SIGINT or SIGTERM; then the messages
+/// its client received. The load of `poise bench daemon --attach foxglove`, which runs it
+/// as a process of its own so that `poise` links no Foxglove code.
+///
+/// # Errors
+/// As [`attach`].
+pub fn attach_until_stopped(instance: &str, prefix: &str, root: &Path) -> Result<u64, BenchError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // Only a signal that may not be caught (SIGKILL, SIGSTOP) fails to register.
+        let _ = signal_hook::flag::register(sig, Arc::clone(&stop));
+    }
+    let attached = attach(instance, prefix, root)?;
+    while !stop.load(Ordering::Acquire) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(attached.received())
 }
 
 /// A `poised` of its own at `rate_hz`, stopped when dropped.
@@ -309,7 +325,7 @@ struct BenchDaemon {
 }
 
 impl BenchDaemon {
-    fn start(dir: &Path, rate_hz: f64, tag: &str) -> Result<BenchDaemon, CliError> {
+    fn start(dir: &Path, rate_hz: f64, tag: &str) -> Result<BenchDaemon, BenchError> {
         let pid = std::process::id();
         let instance = format!("bench-fox-{pid}-{tag}");
         let prefix = format!("bf{pid}x{tag}_");
@@ -322,7 +338,7 @@ impl BenchDaemon {
                 root.display()
             ),
         )?;
-        let child = Command::new(crate::commands::bench::record::poised_path()?)
+        let child = Command::new(poised_path()?)
             .arg("--config")
             .arg(&cfg)
             .arg("--quiet")
@@ -352,11 +368,11 @@ impl Drop for BenchDaemon {
 }
 
 /// One measurement: `clients` clients on a bridge of a daemon at `rate_hz`.
-fn one_run(dir: &Path, rate_hz: f64, clients: usize, seconds: f64) -> Result<Value, CliError> {
+fn one_run(dir: &Path, rate_hz: f64, clients: usize, seconds: f64) -> Result<Value, BenchError> {
     let tag = format!("{}-{clients}", rate_hz.round() as u64);
     let d = BenchDaemon::start(dir, rate_hz, &tag)?;
     let bridge = BridgeProcess::start(&d.instance, &d.prefix, &d.root)?;
-    let topic = super::topic(&d.instance, "state");
+    let topic = topic(&d.instance, "state");
     let mut cs = Vec::new();
     for _ in 0..clients {
         cs.push(StateClient::start(bridge.port, &topic, None)?);
@@ -411,7 +427,12 @@ fn one_run(dir: &Path, rate_hz: f64, clients: usize, seconds: f64) -> Result<Val
 ///
 /// # Errors
 /// Bad arguments, or a daemon, bridge or client that fails.
-pub fn run(json_out: bool, seconds: f64, rates: &[f64], clients: &[usize]) -> Result<(), CliError> {
+pub fn run(
+    json_out: bool,
+    seconds: f64,
+    rates: &[f64],
+    clients: &[usize],
+) -> Result<(), BenchError> {
     if !(seconds.is_finite() && seconds > 0.0) || rates.is_empty() || clients.is_empty() {
         return Err("--seconds must be positive, --rates and --clients non-empty".into());
     }

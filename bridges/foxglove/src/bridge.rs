@@ -1,38 +1,18 @@
-//! `poise foxglove`: a WebSocket server (the Foxglove SDK, subprotocol `foxglove.sdk.v1`)
-//! that shows one daemon instance live in Foxglove and, with `--allow-control`, lets it be
-//! tuned from Foxglove's Parameters panel.
-//!
-//! - Channels `/poise/<instance>/state` (every tick), `/poise/<instance>/gains` and
-//!   `/poise/<instance>/stats`: JSON with a JSON Schema, the very messages and schemas of
-//!   the MCAP recorder ([`crate::formats::mcap`]), so a live view and a recording look the
-//!   same. Log times are the bridge's wall clock; the daemon's clock is in `time_ns`.
-//! - Parameters [`params::NAMES`]: read from the daemon's status (r from the newest
-//!   sample); a write goes through the daemon's control service exactly as the CLI command
-//!   of the same change, so the daemon's validation and access rule apply. A refused write
-//!   leaves the value as it was, and the client gets the daemon's reason as an error status.
-//! - The bridge is a subscriber like `poise record`: it never sits in the loop's path.
-//!   Each client has its own queue (`--backlog`, [`BACKLOG_MESSAGES`]); a client that stops reading
-//!   loses its own oldest messages (the SDK drops them), never slowing the bridge or others.
-//! - A daemon that dies is reported (stderr, and a warning status to every client) and
-//!   picked up again when it comes back.
-//!
-//! It listens on loopback unless `--listen` names another address: anyone who can reach
-//! that port can then watch, and with `--allow-control` tune and arm the robot.
+//! The bridge itself: the daemon's shared memory read into three channels, and the
+//! parameters served by the control worker.
 
-pub mod bench;
-pub mod params;
-mod worker;
-
-use crate::client::Target;
-use crate::formats::mcap::{
-    gains_json, gains_schema, state_json, state_schema, stats_json, stats_schema,
-};
+use crate::params;
+use crate::worker::{self, Shared};
 use clap::Args;
 use foxglove::websocket::{ChannelView, Client, Parameter, ServerListener, Status};
 use foxglove::{
     ChannelBuilder, Context, RawChannel, Schema, WebSocketServer, WebSocketServerHandle,
 };
+use poise_client::Target;
 use poise_ipc::{GainsSubscriber, IpcNode, StateSubscriber, StatsSubscriber, state_flags};
+use poise_record::mcap::{
+    gains_json, gains_schema, state_json, state_schema, stats_json, stats_schema,
+};
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, LazyLock, Mutex};
@@ -103,19 +83,6 @@ pub fn listen_addr(s: &str) -> Result<SocketAddr, FoxgloveError> {
     s.parse().map_err(|_| FoxgloveError::Listen(s.to_string()))
 }
 
-/// What the shared-memory reader and the control worker both know.
-pub(crate) struct Shared {
-    /// r of the newest sample as f64 bits (NaN before the first).
-    reference_bits: AtomicU64,
-}
-
-impl Shared {
-    fn reference_rad(&self) -> Option<f64> {
-        let r = f64::from_bits(self.reference_bits.load(Ordering::Acquire));
-        r.is_finite().then_some(r)
-    }
-}
-
 struct Channels {
     state: Arc<RawChannel>,
     gains: Arc<RawChannel>,
@@ -167,17 +134,17 @@ static STOP: LazyLock<Arc<AtomicBool>> = LazyLock::new(|| Arc::new(AtomicBool::n
 ///
 /// # Errors
 /// A bad `--listen`, or a server that cannot start.
-pub fn run(t: &Target, a: FoxgloveArgs) -> Result<(), crate::CliError> {
+pub fn run(t: &Target, a: FoxgloveArgs) -> Result<(), FoxgloveError> {
     let addr = listen_addr(&a.listen)?;
     if a.backlog == 0 {
-        return Err(FoxgloveError::Backlog.into());
+        return Err(FoxgloveError::Backlog);
     }
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         // Only a signal that may not be caught (SIGKILL, SIGSTOP) fails to register.
         let _ = signal_hook::flag::register(sig, Arc::clone(&STOP));
     }
     // Before the server starts its threads (a daemon not up yet is not waited for).
-    crate::client::keep_off_loop_cpu(t);
+    poise_client::keep_off_loop_cpu(t);
     let ctx = Context::new();
     let channels = Channels {
         state: channel(
@@ -430,7 +397,7 @@ mod tests {
     fn the_layout_plots_fields_the_channels_have() {
         let file = concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../deploy/foxglove-layout.json"
+            "/../../deploy/foxglove-layout.json"
         );
         let layout: Value = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
         let panels = layout["configById"].as_object().unwrap();

@@ -2,15 +2,15 @@
 //! daemon's control service and answers the clients' `getParameters` and `setParameters`
 //! one at a time, so the SDK's threads never wait on the daemon.
 
-use super::Shared;
-use super::params::{NAMES, ParamError, Snapshot, Write};
-use crate::client::{ClientError, Control, Target};
-use crate::commands::control::error_of;
+use crate::params::{NAMES, ParamError, Snapshot, Write};
 use foxglove::WebSocketServerHandle;
 use foxglove::websocket::{
     AnyClient, GetParametersResponder, Parameter, ParameterHandler, SetParametersResponder,
 };
+use poise_client::reply::error_of;
+use poise_client::{ClientError, Control, Target};
 use poise_ipc::{ControlKind, ControlReply, ControlRequest};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Weak};
 
@@ -18,7 +18,7 @@ use std::sync::{Arc, Weak};
 const QUEUE: usize = 64;
 
 /// A client's parameter request, for the worker.
-pub(super) enum Job {
+pub(crate) enum Job {
     Get {
         names: Vec<String>,
         responder: GetParametersResponder,
@@ -30,12 +30,12 @@ pub(super) enum Job {
 }
 
 /// The SDK's parameter handler: queues each request for the worker and returns.
-pub(super) struct Handler {
+pub(crate) struct Handler {
     tx: SyncSender<Job>,
 }
 
 impl Handler {
-    pub(super) fn new() -> (Handler, Receiver<Job>) {
+    pub(crate) fn new() -> (Handler, Receiver<Job>) {
         let (tx, rx) = sync_channel(QUEUE);
         (Handler { tx }, rx)
     }
@@ -94,7 +94,7 @@ struct Worker {
 }
 
 /// Start the worker thread; it ends when the server (and with it the handler) is gone.
-pub(super) fn spawn(
+pub(crate) fn spawn(
     target: Target,
     allow_control: bool,
     shared: Arc<Shared>,
@@ -238,5 +238,18 @@ impl Worker {
                 responder.respond(Vec::new());
             }
         }
+    }
+}
+
+/// What the shared-memory reader and the control worker both know.
+pub(crate) struct Shared {
+    /// r of the newest sample as f64 bits (NaN before the first).
+    pub(crate) reference_bits: AtomicU64,
+}
+
+impl Shared {
+    fn reference_rad(&self) -> Option<f64> {
+        let r = f64::from_bits(self.reference_bits.load(Ordering::Acquire));
+        r.is_finite().then_some(r)
     }
 }

@@ -1,6 +1,6 @@
 //! `poise foxglove` between real processes: a poised on the simulated robot, the bridge on
 //! a free loopback port, and a Foxglove client nobody here wrote the WebSocket side of —
-//! Python's `websockets` wheel speaking `foxglove.sdk.v1` (tests/python/foxglove_client.py).
+//! Python's `websockets` wheel speaking `foxglove.sdk.v1` (bridges/foxglove/tests/python/foxglove_client.py).
 //! The tests skip, saying why, only when python3 or the wheel is missing outside CI;
 //! `.ci/run` installs the wheel, and under CI a missing one fails.
 

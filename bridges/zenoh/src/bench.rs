@@ -7,12 +7,13 @@
 //! `time_ns` (the tick's start, same clock, same machine): it includes the tick's own
 //! compute and publish.
 
-use super::codec::{Message, Wire};
-use super::keys;
-use super::{SessionSpec, ZenohError};
-use crate::client::Target;
-use crate::commands::bench::latency::{Figures, percentiles};
-use crate::error::CliError;
+use crate::codec::{Message, Wire};
+use crate::error::Error;
+use crate::keys;
+use crate::session::{SessionSpec, ZenohError};
+use poise_bench::latency::{Figures, percentiles};
+use poise_bench::{BenchError, poised_path};
+use poise_client::Target;
 use serde_json::json;
 use std::io::BufRead;
 use std::process::{Child, Command, Stdio};
@@ -44,7 +45,7 @@ fn us_since(time_ns: u64) -> f64 {
 }
 
 /// A child process, stopped by SIGTERM (and reaped) when dropped.
-pub(super) struct Killed(pub(super) Child);
+pub(crate) struct Killed(pub(crate) Child);
 
 impl Drop for Killed {
     fn drop(&mut self) {
@@ -57,29 +58,22 @@ impl Drop for Killed {
 }
 
 /// A loopback TCP port nobody listens on now.
-pub(super) fn free_port() -> Result<u16, CliError> {
+pub(crate) fn free_port() -> Result<u16, BenchError> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port())
 }
 
 /// Start `poise zenoh` for `t` and wait for its ready line.
-pub(super) fn bridge(
+pub(crate) fn bridge(
     t: &Target,
     prefix: &str,
     root: &str,
     wire: Wire,
     ep: &str,
-) -> Result<Killed, CliError> {
+) -> Result<Killed, BenchError> {
     let mut c = Command::new(std::env::current_exe()?)
-        .args([
-            "--json",
-            "--instance",
-            &t.instance,
-            "zenoh",
-            "--robot",
-            "bench",
-        ])
+        .args(["--json", "--instance", &t.instance, "--robot", "bench"])
         .args(["--listen", ep, "--encoding"])
         .arg(match wire {
             Wire::Json => "json",
@@ -106,7 +100,7 @@ fn round(
     root: &str,
     wire: Wire,
     seconds: f64,
-) -> Result<(Vec<f64>, Vec<f64>), CliError> {
+) -> Result<(Vec<f64>, Vec<f64>), Error> {
     let ep = format!("tcp/127.0.0.1:{}", free_port()?);
     let _b = bridge(t, prefix, root, wire, &ep)?;
     let session = SessionSpec {
@@ -168,7 +162,7 @@ fn figures_json(f: &Figures) -> serde_json::Value {
 ///
 /// # Errors
 /// Bad arguments, no poised next to poise, or a bridge that did not start.
-pub fn run(json_out: bool, seconds: f64, rounds: u32, rate: f64) -> Result<(), CliError> {
+pub fn run(json_out: bool, seconds: f64, rounds: u32, rate: f64) -> Result<(), Error> {
     if !(seconds.is_finite() && seconds > 0.0) || rounds == 0 || !(rate.is_finite() && rate > 0.0) {
         return Err(
             "bench zenoh: --seconds and --rate must be positive, --rounds at least 1".into(),
@@ -194,7 +188,7 @@ pub fn run(json_out: bool, seconds: f64, rounds: u32, rate: f64) -> Result<(), C
         ipc: ipc.clone(),
     };
     let daemon = Killed(
-        Command::new(crate::commands::bench::record::poised_path()?)
+        Command::new(poised_path()?)
             .arg("--config")
             .arg(&cfg)
             .arg("--quiet")
@@ -205,7 +199,7 @@ pub fn run(json_out: bool, seconds: f64, rounds: u32, rate: f64) -> Result<(), C
     );
     // The daemon is up once its control service answers.
     let t0 = Instant::now();
-    while let Err(e) = crate::client::Control::connect(&t) {
+    while let Err(e) = poise_client::Control::connect(&t) {
         if t0.elapsed() > Duration::from_secs(30) {
             return Err(e.into());
         }

@@ -2,13 +2,13 @@
 //! thread, the queryables answered on Zenoh's threads (gains, stats) and on one thread of
 //! their own that holds the control connection (status, control).
 
-use super::codec::{Message, Wire};
-use super::control::{self as query, refusal, reply_value};
-use super::keys::{self, check_robot};
-use super::{SessionSpec, ZenohError};
-use crate::client::{Control, Target};
-use crate::error::CliError;
+use crate::codec::{Message, Wire};
+use crate::control::{self as query, refusal, reply_value};
+use crate::error::Error;
+use crate::keys::{self, check_robot};
+use crate::session::{SessionSpec, ZenohError};
 use clap::Args;
+use poise_client::{Control, Target};
 use poise_ipc::{ControlKind, ControlRequest, GainSet, LoopStats};
 use serde_json::json;
 use std::collections::VecDeque;
@@ -70,7 +70,7 @@ const QUIET_S: f64 = 2.0;
 ///
 /// # Errors
 /// A bad robot name, config or endpoint, a session that cannot be opened, or no daemon.
-pub fn run(t: &Target, json_out: bool, a: ZenohArgs) -> Result<(), CliError> {
+pub fn run(t: &Target, json_out: bool, a: ZenohArgs) -> Result<(), Error> {
     let robot = a.robot.clone().unwrap_or_else(keys::hostname);
     check_robot(&robot, false)?;
     poise_ipc::validate_instance(&t.instance)?;
@@ -86,15 +86,15 @@ pub fn run(t: &Target, json_out: bool, a: ZenohArgs) -> Result<(), CliError> {
         connect_flag: "connect",
     };
     // Checked before anything is opened, so a typo fails at once.
-    spec.config().map_err(CliError::from)?;
+    spec.config()?;
     // Before the session starts its threads (a daemon not up yet is not waited for).
-    crate::client::keep_off_loop_cpu(t);
+    poise_client::keep_off_loop_cpu(t);
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, Arc::clone(&stop));
     }
     let name = format!("poise-zenoh-{}", std::process::id());
-    let subs = crate::commands::record::subscribe(t, &name, a.wait, &stop)?;
+    let subs = poise_client::subscribe(t, &name, a.wait, &stop)?;
     let session = spec.open()?;
     let key = |topic: &str| keys::key(&robot, &t.instance, topic);
     let declare = |what: &str, topic: &str| {
@@ -175,7 +175,10 @@ pub fn run(t: &Target, json_out: bool, a: ZenohArgs) -> Result<(), CliError> {
         std::thread::Builder::new()
             .name("zenoh-queries".into())
             .spawn(move || answer_queries(&t, &rx, &status_key, &control_key))
-            .map_err(|e| CliError::io_at("poise zenoh: the query thread", e))?
+            .map_err(|e| Error::Io {
+                what: "poise zenoh: the query thread",
+                source: e,
+            })?
     };
 
     let keys_shown: Vec<String> = [keys::STATE, keys::GAINS, keys::STATS, keys::STATUS]

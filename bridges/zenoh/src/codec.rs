@@ -8,9 +8,9 @@
 //!   (`poise::StateSample::v1`, …): native byte order (little-endian on x86-64 and
 //!   ARM), the layout of `poise-ipc`'s payload types.
 
-use crate::bridges::zenoh::ZenohError;
-use crate::formats::mcap;
+use crate::session::ZenohError;
 use poise_ipc::{GainSet, GainSource, LoopStats, LoopWindow, StateSample};
+use poise_record::mcap;
 use serde_json::Value;
 use zenoh::bytes::Encoding;
 
@@ -47,9 +47,9 @@ impl Message {
     /// The topic it is published on.
     pub fn topic(&self) -> &'static str {
         match self {
-            Message::State(_) => super::keys::STATE,
-            Message::Gains(_) => super::keys::GAINS,
-            Message::Stats(_) => super::keys::STATS,
+            Message::State(_) => crate::keys::STATE,
+            Message::Gains(_) => crate::keys::GAINS,
+            Message::Stats(_) => crate::keys::STATS,
         }
     }
 
@@ -117,9 +117,9 @@ impl Message {
         let (base, schema) = text.split_once(';').unwrap_or((text.as_str(), ""));
         if base == Encoding::APPLICATION_OCTET_STREAM.to_string() {
             let want = match topic {
-                super::keys::STATE => STATE_TYPE,
-                super::keys::GAINS => GAINS_TYPE,
-                super::keys::STATS => STATS_TYPE,
+                crate::keys::STATE => STATE_TYPE,
+                crate::keys::GAINS => GAINS_TYPE,
+                crate::keys::STATS => STATS_TYPE,
                 _ => return Err(bad(format!("no topic {topic:?}"))),
             };
             if schema != want {
@@ -129,10 +129,10 @@ impl Message {
             }
             let size = |n: usize| bad(format!("{} bytes, a {want} has {n}", bytes.len()));
             return match topic {
-                super::keys::STATE => bytemuck::try_pod_read_unaligned(bytes)
+                crate::keys::STATE => bytemuck::try_pod_read_unaligned(bytes)
                     .map(Message::State)
                     .map_err(|_| size(std::mem::size_of::<StateSample>())),
-                super::keys::GAINS => bytemuck::try_pod_read_unaligned(bytes)
+                crate::keys::GAINS => bytemuck::try_pod_read_unaligned(bytes)
                     .map(Message::Gains)
                     .map_err(|_| size(std::mem::size_of::<GainSet>())),
                 _ => bytemuck::try_pod_read_unaligned(bytes)
@@ -148,11 +148,11 @@ impl Message {
         let v: Value = serde_json::from_slice(bytes).map_err(|e| bad(format!("not JSON: {e}")))?;
         let what = key.to_string();
         match topic {
-            super::keys::STATE => mcap::state_from_json(&v, &what)
+            crate::keys::STATE => mcap::state_from_json(&v, &what)
                 .map(Message::State)
                 .map_err(|e| bad(e.to_string())),
-            super::keys::GAINS => gains_from_json(&v).map(Message::Gains).map_err(bad),
-            super::keys::STATS => stats_from_json(&v).map(Message::Stats).map_err(bad),
+            crate::keys::GAINS => gains_from_json(&v).map(Message::Gains).map_err(bad),
+            crate::keys::STATS => stats_from_json(&v).map(Message::Stats).map_err(bad),
             _ => Err(bad(format!("no topic {topic:?}"))),
         }
     }

@@ -14,11 +14,9 @@
 //! A request the daemon refuses is answered (`{"accepted": false, "error": …}` with the
 //! daemon's reason); a malformed query gets a Zenoh error reply of the same shape.
 
-use crate::commands::control::{
-    ReferenceCmd, error_of, reference_request, reply_json, set_gains_request, status_json,
-    switch_request,
-};
-use crate::error::CliError;
+use poise_client::RequestError;
+use poise_client::reply::{error_of, reply_json, status_json};
+use poise_client::requests::{ReferenceCmd, reference_request, set_gains_request, switch_request};
 use poise_ipc::{ControlKind, ControlReply, ControlRequest};
 use serde_json::{Value, json};
 
@@ -43,13 +41,7 @@ pub enum QueryError {
     },
     /// The CLI's own check refused it (a `--trial` out of range, a bad parameter…).
     #[error("{0}")]
-    Refused(Box<CliError>),
-}
-
-impl From<CliError> for QueryError {
-    fn from(e: CliError) -> Self {
-        QueryError::Refused(Box::new(e))
-    }
+    Refused(#[from] RequestError),
 }
 
 /// A parsed control query: the request, and how its reply is printed.

@@ -1,7 +1,7 @@
 //! The key expressions of the bridge, `poise/<robot>/<instance>/<topic>`, and the rule a
 //! robot name follows: one Zenoh key-expression chunk.
 
-use crate::bridges::zenoh::ZenohError;
+use crate::session::ZenohError;
 
 /// The topics the bridge publishes, and its two queryables.
 pub const STATE: &str = "state";

@@ -8,15 +8,15 @@
 //! (INFO); the recording's summary lists the gap. Without `--robot`, the one robot that
 //! answers on `poise/*/<instance>/status` is taken (several: the command names them).
 
-use super::codec::Message;
-use super::keys::{self, check_robot};
-use super::{SessionSpec, ZenohError};
-use crate::client::Target;
-use crate::commands::record::{self, RecordArgs, is_dir_out};
-use crate::commands::watch::{self, WatchArgs};
-use crate::error::CliError;
-use crate::remote::{Feed, RemoteArgs};
+use crate::codec::Message;
+use crate::error::{Error, RemoteError};
+use crate::keys::{self, check_robot};
+use crate::session::{SessionSpec, ZenohError};
+use poise_client::watch::{self, WatchArgs};
+use poise_client::{Feed, FeedError, RemoteArgs, Target};
 use poise_ipc::{GainSet, LoopStats, StateSample};
+use poise_record::RecordArgs;
+use poise_record::recorder::{self as record, is_dir_out};
 use serde_json::{Value, json};
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::sync::{Mutex, mpsc};
@@ -43,7 +43,7 @@ fn spec(r: &RemoteArgs) -> SessionSpec {
     }
 }
 
-fn open(r: &RemoteArgs) -> Result<zenoh::Session, CliError> {
+fn open(r: &RemoteArgs) -> Result<zenoh::Session, Error> {
     Ok(spec(r).open()?)
 }
 
@@ -53,7 +53,7 @@ fn statuses(
     session: &zenoh::Session,
     robot: &str,
     instance: &str,
-) -> Result<BTreeMap<String, Result<Value, String>>, CliError> {
+) -> Result<BTreeMap<String, Result<Value, String>>, Error> {
     let key = keys::key(robot, instance, keys::STATUS);
     let replies = session
         .get(key.as_str())
@@ -96,7 +96,7 @@ fn resolve_robot(
     r: &RemoteArgs,
     instance: &str,
     wildcard: bool,
-) -> Result<String, CliError> {
+) -> Result<String, Error> {
     if let Some(name) = &r.robot {
         check_robot(name, wildcard)?;
         return Ok(name.clone());
@@ -108,14 +108,19 @@ fn resolve_robot(
     let endpoint = r.remote.as_deref().unwrap_or("?");
     match found.as_slice() {
         [one] => Ok(one.clone()),
-        [] => Err(CliError::Message(format!(
-            "--remote {endpoint}: no bridge answers on poise/*/{instance}/status within {} s (is `poise zenoh --instance {instance}` running there?)",
-            QUERY_TIMEOUT.as_secs()
-        ))),
-        many => Err(CliError::Message(format!(
-            "--remote {endpoint}: several robots serve instance {instance}: {}; pick one with --robot",
-            many.join(", ")
-        ))),
+        [] => Err(RemoteError::NoBridge {
+            endpoint: endpoint.to_string(),
+            key: keys::key("*", instance, keys::STATUS),
+            instance: instance.to_string(),
+            wait_s: QUERY_TIMEOUT.as_secs(),
+        }
+        .into()),
+        many => Err(RemoteError::SeveralRobots {
+            endpoint: endpoint.to_string(),
+            instance: instance.to_string(),
+            robots: many.to_vec(),
+        }
+        .into()),
     }
 }
 
@@ -176,15 +181,14 @@ impl ChannelFeed {
 }
 
 impl Feed for ChannelFeed {
-    fn wait(&mut self, timeout: Duration) -> Result<(), CliError> {
+    fn wait(&mut self, timeout: Duration) -> Result<(), FeedError> {
         match self.rx.recv_timeout(timeout) {
             Ok(item) => self.take(item),
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => {
-                return Err(CliError::Message(format!(
-                    "{}: the Zenoh subscription closed",
-                    self.source
-                )));
+                return Err(FeedError::Transport(Box::new(RemoteError::Closed {
+                    source_name: self.source.clone(),
+                })));
             }
         }
         while let Ok(item) = self.rx.try_recv() {
@@ -200,13 +204,13 @@ impl Feed for ChannelFeed {
         }
         Ok(())
     }
-    fn state(&mut self) -> Result<Option<StateSample>, CliError> {
+    fn state(&mut self) -> Result<Option<StateSample>, FeedError> {
         Ok(self.state.pop_front())
     }
-    fn gains(&mut self) -> Result<Option<GainSet>, CliError> {
+    fn gains(&mut self) -> Result<Option<GainSet>, FeedError> {
         Ok(self.gains.pop_front())
     }
-    fn stats(&mut self) -> Result<Option<LoopStats>, CliError> {
+    fn stats(&mut self) -> Result<Option<LoopStats>, FeedError> {
         Ok(self.stats.pop_front())
     }
     fn source(&self) -> String {
@@ -253,11 +257,7 @@ struct Subscription {
     feed: ChannelFeed,
 }
 
-fn subscribe(
-    session: &zenoh::Session,
-    robot: &str,
-    instance: &str,
-) -> Result<Subscription, CliError> {
+fn subscribe(session: &zenoh::Session, robot: &str, instance: &str) -> Result<Subscription, Error> {
     let (tx, rx) = mpsc::channel::<Item>();
     let key = keys::key(robot, instance, "*");
     let sender = Mutex::new(tx.clone());
@@ -284,7 +284,7 @@ fn subscribe(
 ///
 /// # Errors
 /// A bad robot name, an unreachable endpoint, or a quiet stream.
-pub fn watch(t: &Target, json_out: bool, a: &WatchArgs) -> Result<(), CliError> {
+pub fn watch(t: &Target, json_out: bool, a: &WatchArgs) -> Result<(), Error> {
     if a.remote.robot.as_deref() == Some("*") {
         return Err(ZenohError::Robot {
             name: "*".into(),
@@ -295,31 +295,33 @@ pub fn watch(t: &Target, json_out: bool, a: &WatchArgs) -> Result<(), CliError> 
     let session = open(&a.remote)?;
     let robot = resolve_robot(&session, &a.remote, &t.instance, false)?;
     let mut s = subscribe(&session, &robot, &t.instance)?;
-    watch::watch_from(&mut s.feed, json_out, a)
+    Ok(watch::watch_from(&mut s.feed, json_out, a)?)
 }
 
 /// `poise status --remote`.
 ///
 /// # Errors
 /// A bad robot name, an unreachable endpoint, or no bridge answering.
-pub fn status(t: &Target, json_out: bool, r: &RemoteArgs) -> Result<(), CliError> {
+pub fn status(t: &Target, json_out: bool, r: &RemoteArgs) -> Result<(), Error> {
     let robot = r.robot.clone().unwrap_or_else(|| "*".into());
     check_robot(&robot, true)?;
     let session = open(r)?;
     let all = statuses(&session, &robot, &t.instance)?;
     let endpoint = r.remote.as_deref().unwrap_or("?");
     if all.is_empty() {
-        return Err(CliError::Message(format!(
-            "--remote {endpoint}: no bridge answers on {} within {} s",
-            keys::key(&robot, &t.instance, keys::STATUS),
-            QUERY_TIMEOUT.as_secs()
-        )));
+        return Err(RemoteError::NoBridge {
+            endpoint: endpoint.to_string(),
+            key: keys::key(&robot, &t.instance, keys::STATUS),
+            instance: t.instance.clone(),
+            wait_s: QUERY_TIMEOUT.as_secs(),
+        }
+        .into());
     }
     let single = robot != "*" || (r.robot.is_none() && all.len() == 1);
     if let Some(Err(why)) = all.values().find(|v| v.is_err())
         && single
     {
-        return Err(CliError::Message(why.clone()));
+        return Err(RemoteError::Refused(why.clone()).into());
     }
     if json_out {
         if single {
@@ -368,14 +370,14 @@ pub fn status(t: &Target, json_out: bool, r: &RemoteArgs) -> Result<(), CliError
 ///
 /// # Errors
 /// Bad options, a bad robot name, an unreachable endpoint, no robot, or a write failure.
-pub fn record(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), CliError> {
+pub fn record(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), Error> {
     poise_ipc::validate_instance(&t.instance)?;
     if a.remote.robot.as_deref() == Some("*") {
         if !is_dir_out(&a.out) {
-            return Err(CliError::Message(format!(
-                "--robot '*' records one series of files per robot: --out must be a directory (DIR/), not {}",
-                a.out.display()
-            )));
+            return Err(RemoteError::FleetNeedsDir {
+                out: a.out.display().to_string(),
+            }
+            .into());
         }
         return fleet(t, json_out, a);
     }
@@ -386,11 +388,11 @@ pub fn record(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), CliError
     let session = open(&a.remote)?;
     let robot = resolve_robot(&session, &a.remote, &t.instance, false)?;
     let mut s = subscribe(&session, &robot, &t.instance)?;
-    record::record_from(&mut s.feed, out, a, json_out, None)
+    Ok(record::record_from(&mut s.feed, out, a, json_out, None)?)
 }
 
 /// Every robot of `poise/*/<instance>/…`, one recorder thread each.
-fn fleet(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), CliError> {
+fn fleet(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), Error> {
     // Checks the options once, before any robot: the per-robot recorders repeat it.
     drop(record::prepare(a, &format!("probe-{}", t.instance))?);
     let session = open(&a.remote)?;
@@ -426,7 +428,7 @@ fn fleet(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), CliError> {
     let mut failed = Vec::new();
     let mut last_new = Instant::now();
     let mut seen = 0usize;
-    std::thread::scope(|scope| -> Result<(), CliError> {
+    std::thread::scope(|scope| -> Result<(), Error> {
         let mut running = Vec::new();
         loop {
             match new_rx.recv_timeout(Duration::from_millis(100)) {
@@ -451,7 +453,10 @@ fn fleet(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), CliError> {
                             record::record_from(&mut feed, out, a, json_out, Some(&r))
                                 .map_err(|e| e.to_string())
                         })
-                        .map_err(|e| CliError::io_at("poise record: a recorder thread", e))?;
+                        .map_err(|e| Error::Io {
+                            what: "poise record: a recorder thread",
+                            source: e,
+                        })?;
                     running.push((robot, h));
                     seen += 1;
                 }
@@ -471,15 +476,16 @@ fn fleet(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), CliError> {
                 }
             }
             if seen == 0 && t0.elapsed().as_secs_f64() > a.wait {
-                return Err(CliError::Message(format!(
-                    "--remote {}: no robot publishes on {} within {} s (is a `poise zenoh --instance {instance}` bridge reachable there?)",
-                    a.remote.remote.as_deref().unwrap_or("?"),
-                    keys::key("*", &instance, keys::STATE),
-                    a.wait
-                )));
+                return Err(RemoteError::NoRobot {
+                    endpoint: a.remote.remote.as_deref().unwrap_or("?").to_string(),
+                    key: keys::key("*", &instance, keys::STATE),
+                    instance: instance.clone(),
+                    wait_s: a.wait,
+                }
+                .into());
             }
             if seen == 0 && record::stopped() {
-                return Err("stopped before any robot appeared".into());
+                return Err(RemoteError::Stopped.into());
             }
             let idle = last_new.elapsed().as_secs_f64() > a.idle_timeout;
             if running.is_empty()
@@ -491,10 +497,7 @@ fn fleet(t: &Target, json_out: bool, a: &RecordArgs) -> Result<(), CliError> {
         Ok(())
     })?;
     if !failed.is_empty() {
-        return Err(CliError::Message(format!(
-            "the recording of robot(s) {} failed",
-            failed.join(", ")
-        )));
+        return Err(RemoteError::FleetFailed { robots: failed }.into());
     }
     Ok(())
 }

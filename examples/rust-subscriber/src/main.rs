@@ -1,6 +1,7 @@
 //! Subscribe to `poise/<instance>/state` and print `--count` samples, one line each, then
-//! exit. The smallest reader of a running `poised`: open a node, open the `state`
-//! subscriber (with its per-tick event), sleep on the event, drain the buffer.
+//! exit. The smallest reader of a running `poised`, on `poise-client`: subscribe to the
+//! state stream (waiting for the daemon to offer it), sleep on its per-tick event, drain
+//! the buffer.
 //!
 //! Without `--ipc-prefix`/`--ipc-root` it uses iceoryx2's global configuration, as a
 //! deployed daemon does; a test daemon runs on a private prefix and root, passed here.
@@ -8,7 +9,8 @@
 #![forbid(unsafe_code)]
 
 use clap::Parser;
-use poise_ipc::{IpcConfig, IpcError, state_flags};
+use poise_client::{Target, subscribe_state};
+use poise_ipc::{IpcConfig, state_flags};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -49,18 +51,11 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         (Some(prefix), Some(root)) => IpcConfig::isolated(&args.instance, prefix, root),
         _ => IpcConfig::deployed(&args.instance),
     };
-    let node = config.open_node("example-subscriber")?;
+    let daemon = Target::with_ipc(&args.instance, config);
     let deadline = Instant::now() + Duration::from_secs_f64(args.timeout_s);
-    // The daemon creates the service; until it has, say so and retry.
-    let state = loop {
-        match node.state_subscriber() {
-            Ok(s) => break s,
-            Err(IpcError::NoPublisher { .. }) if Instant::now() < deadline => {
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            Err(e) => return Err(e.into()),
-        }
-    };
+    // The daemon creates the service; until it has, this waits (up to the timeout).
+    let feed = subscribe_state(&daemon, "example-subscriber", args.timeout_s)?;
+    let state = &feed.sub;
     println!("tick,time_ns,phi_rad,theta_rad,u_v,gain_id,armed");
     let mut printed = 0;
     while printed < args.count {

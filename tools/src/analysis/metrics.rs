@@ -2,8 +2,8 @@
 //! σ_φ = std(φ − r), σ_θ = rms(θ) — over a window of a recording, as the JSON every tool
 //! reads and as the table `poise report` and `poise experiment` print.
 
-use crate::formats::recording::Recording;
 use poise_control::{ControlError, Metrics, Window, metrics};
+use poise_record::recording::Recording;
 use serde_json::{Value, json};
 
 /// Why the metrics of a recording could not be computed.

@@ -1,105 +1,14 @@
 //! Commands that talk to the daemon's `control` service: status, gains, controller, arm and
 //! disarm, reference.
 
-use crate::client::{Control, Target};
 use crate::error::CliError;
-use clap::Subcommand;
-use poise_ipc::{ControlKind, ControlReply, ControlRequest, ReferenceCommand, ReferenceMode};
+use poise_client::reply::{error_of, format_k, format_poles, reply_json, runs_with, status_json};
+pub use poise_client::requests::{
+    ControllerCmd, GainsCmd, ReferenceCmd, reference_request, set_gains_request, switch_request,
+};
+use poise_client::{Control, Target};
+use poise_ipc::{ControlKind, ControlReply, ControlRequest};
 use serde_json::{Value, json};
-
-/// `poise gains …`
-#[derive(Subcommand, Debug)]
-pub enum GainsCmd {
-    /// The active gain set.
-    Show,
-    /// Apply a new gain set K1 K2 K3 K4, or K1..K5 for a controller with integral=true
-    /// (validated against the running controller and the model unless --force).
-    Set {
-        /// Gains. `NaN` and `inf` parse too (the daemon refuses them, by name); put `--`
-        /// before the values for `-inf`, which would otherwise read as an option.
-        #[arg(allow_negative_numbers = true, num_args = 1..)]
-        k: Vec<f64>,
-        /// Apply even if the bound or the model's closed-loop poles object.
-        #[arg(long)]
-        force: bool,
-        /// Revert by itself if |θ| or |u| leave the trial bounds within SECS.
-        #[arg(long, value_name = "SECS")]
-        trial: Option<f64>,
-    },
-    /// Back to the previous gain set, or to gain set ID.
-    Revert {
-        /// The gain set to go back to (default: the previous one).
-        id: Option<u64>,
-    },
-    /// Every gain set applied since start, newest first.
-    History,
-}
-
-/// `poise controller …`
-#[derive(Subcommand, Debug)]
-pub enum ControllerCmd {
-    /// The plugins in the daemon's plugin directory.
-    List,
-    /// Load plugin NAME, design its gains, and hand it to the loop (bumpless).
-    Switch {
-        /// The plugin's name.
-        name: String,
-        /// Plugin parameters.
-        #[arg(long = "param", value_name = "KEY=VALUE")]
-        params: Vec<String>,
-        /// Take over even if the model's closed-loop poles object.
-        #[arg(long)]
-        force: bool,
-    },
-}
-
-/// `poise reference …`
-#[derive(Subcommand, Debug)]
-pub enum ReferenceCmd {
-    /// Hold r at VALUE [rad].
-    Hold {
-        /// r [rad].
-        #[arg(allow_negative_numbers = true)]
-        value: f64,
-    },
-    /// Step r to VALUE [rad] now.
-    Step {
-        /// r [rad].
-        #[arg(allow_negative_numbers = true)]
-        value: f64,
-    },
-    /// Ramp r from where it is to TO [rad] at RATE [rad/s].
-    Ramp {
-        /// The end value [rad].
-        #[arg(allow_negative_numbers = true)]
-        to: f64,
-        /// The slope [rad/s].
-        #[arg(long)]
-        rate: f64,
-    },
-    /// r = OFFSET + AMPLITUDE·sin(2πt/PERIOD).
-    Sine {
-        /// OFFSET [rad].
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-        offset: f64,
-        /// AMPLITUDE [rad].
-        #[arg(long)]
-        amplitude: f64,
-        /// PERIOD [s].
-        #[arg(long)]
-        period: f64,
-    },
-    /// The reference work's 40 s tracking scenario, started now.
-    ThesisTracking,
-}
-
-/// Why a request was refused: the whole message, which a long one carries in `text`.
-pub fn error_of(reply: &ControlReply) -> String {
-    match reply.text() {
-        Ok(t) if !t.is_empty() => t.to_string(),
-        _ => reply.error().unwrap_or("request rejected").to_string(),
-    }
-}
 
 fn print_reply(
     json_out: bool,
@@ -123,85 +32,6 @@ fn print_reply(
         (false, true) => Err(CliError::Printed(error_of(reply))),
         (false, false) => Err(CliError::Message(error_of(reply))),
     }
-}
-
-fn poles_json(reply: &ControlReply) -> Value {
-    json!(
-        reply
-            .poles()
-            .unwrap_or(&[])
-            .iter()
-            .map(|p| [p[0], p[1]])
-            .collect::<Vec<_>>()
-    )
-}
-
-/// An accepted reply as `poise gains set --json` (and the other setters) print it.
-pub fn reply_json(reply: &ControlReply) -> Value {
-    json!({
-        "accepted": true,
-        "gain_id": reply.gain_id,
-        "applied_tick": reply.applied_tick,
-        "poles": poles_json(reply),
-    })
-}
-
-/// A status reply as `poise status --json` prints it.
-pub fn status_json(reply: &ControlReply) -> Value {
-    let s = &reply.status;
-    let mut v = json!({
-        "armed": s.armed(),
-        "tick": s.tick,
-        "controller": s.controller().unwrap_or("?"),
-        "gain_id": s.gain_id,
-        "k": s.k().unwrap_or(&[]),
-    });
-    for (key, value) in runs_with(reply) {
-        let value = match key.as_str() {
-            "rate_hz" => value.parse::<f64>().map_or(json!(value), |x| json!(x)),
-            "reloads" | "pid" | "loop_cpu" => {
-                value.parse::<u64>().map_or(json!(value), |x| json!(x))
-            }
-            // The serial link's counters come as one JSON object.
-            "serial" => serde_json::from_str::<Value>(&value).unwrap_or(json!(value)),
-            _ => json!(value),
-        };
-        let key = if key == "config" {
-            "config_source".to_string()
-        } else {
-            key
-        };
-        v[key] = value;
-    }
-    v
-}
-
-/// What the daemon runs with: the `key=value` lines of a status reply's text.
-fn runs_with(reply: &ControlReply) -> Vec<(String, String)> {
-    reply
-        .text()
-        .unwrap_or("")
-        .lines()
-        .filter_map(|l| l.split_once('='))
-        .map(|(k, v)| (k.to_string(), v.to_string()))
-        .collect()
-}
-
-fn format_k(k: &[f64]) -> String {
-    k.iter()
-        .map(|v| format!("{v:.5}"))
-        .collect::<Vec<_>>()
-        .join(" ")
-}
-
-fn format_poles(reply: &ControlReply) -> String {
-    reply
-        .poles()
-        .unwrap_or(&[])
-        .iter()
-        .map(|p| format!("{:.4}{:+.4}i (|z| {:.4})", p[0], p[1], p[0].hypot(p[1])))
-        .collect::<Vec<_>>()
-        .join(", ")
 }
 
 /// `poise status`.
@@ -252,27 +82,6 @@ pub fn status(t: &Target, json_out: bool) -> Result<(), CliError> {
         }
     }
     Ok(())
-}
-
-/// The request of `poise gains set K… [--force] [--trial SECS]`, checked as the CLI does.
-///
-/// # Errors
-/// A `--trial` outside (0, 3600] s, or gains the message cannot carry.
-pub fn set_gains_request(
-    k: &[f64],
-    force: bool,
-    trial: Option<f64>,
-) -> Result<ControlRequest, CliError> {
-    let trial_ms = match trial {
-        Some(s) if !(s.is_finite() && s > 0.0 && s <= 3600.0) => {
-            return Err(CliError::Message(format!(
-                "--trial {s}: must be a duration in (0, 3600] s"
-            )));
-        }
-        Some(s) => (s * 1000.0).round() as u32,
-        None => 0,
-    };
-    Ok(ControlRequest::set_gains(k, trial_ms, force)?)
 }
 
 /// `poise gains …`.
@@ -361,29 +170,6 @@ pub fn gains(t: &Target, json_out: bool, cmd: GainsCmd) -> Result<(), CliError> 
             }
         }
     }
-}
-
-/// The request of `poise controller switch NAME [--param K=V]… [--force]`, checked as the
-/// CLI does.
-///
-/// # Errors
-/// A `--param` that is not `KEY=VALUE`, or a name or parameters too long for the message.
-pub fn switch_request(
-    name: &str,
-    params: &[String],
-    force: bool,
-) -> Result<ControlRequest, CliError> {
-    for p in params {
-        poise_plugin::split_pair(p).map_err(|source| CliError::Param {
-            item: p.clone(),
-            source,
-        })?;
-    }
-    let mut req = ControlRequest::switch_controller(name, &params.join(";"))?;
-    if force {
-        req.flags |= poise_ipc::request_flags::FORCE;
-    }
-    Ok(req)
 }
 
 /// `poise controller …`.
@@ -494,58 +280,4 @@ pub fn reference(t: &Target, json_out: bool, cmd: ReferenceCmd) -> Result<(), Cl
     print_reply(json_out, &reply, |r| {
         format!("reference set at tick {}", r.applied_tick)
     })
-}
-
-/// The request of `poise reference …`.
-///
-/// # Errors
-/// A scenario name the message cannot carry.
-pub fn reference_request(cmd: ReferenceCmd) -> Result<ControlRequest, CliError> {
-    let base = ReferenceCommand {
-        mode: ReferenceMode::Hold,
-        value_rad: 0.0,
-        rate_rad_s: 0.0,
-        amplitude_rad: 0.0,
-        period_s: 0.0,
-    };
-    let (cmd, scenario) = match cmd {
-        ReferenceCmd::Hold { value } | ReferenceCmd::Step { value } => (
-            ReferenceCommand {
-                value_rad: value,
-                ..base
-            },
-            "",
-        ),
-        ReferenceCmd::Ramp { to, rate } => (
-            ReferenceCommand {
-                mode: ReferenceMode::Ramp,
-                value_rad: to,
-                rate_rad_s: rate,
-                ..base
-            },
-            "",
-        ),
-        ReferenceCmd::Sine {
-            offset,
-            amplitude,
-            period,
-        } => (
-            ReferenceCommand {
-                mode: ReferenceMode::Sine,
-                value_rad: offset,
-                amplitude_rad: amplitude,
-                period_s: period,
-                ..base
-            },
-            "",
-        ),
-        ReferenceCmd::ThesisTracking => (
-            ReferenceCommand {
-                mode: ReferenceMode::Scenario,
-                ..base
-            },
-            "thesis-tracking",
-        ),
-    };
-    Ok(ControlRequest::set_reference(cmd, scenario)?)
 }

@@ -7,9 +7,9 @@ use crate::analysis::metrics::{metrics_json, print_metrics, recording_metrics, w
 use crate::analysis::plot::{self, Line, Panels, PoleMap};
 use crate::analysis::sweep_table;
 use crate::error::CliError;
-use crate::formats::recording::Recording;
 use clap::Args;
 use poise_control::Window;
+use poise_record::recording::Recording;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 

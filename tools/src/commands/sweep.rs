@@ -4,10 +4,11 @@
 //! `poise report` reads back (table, metric curves).
 
 use crate::analysis::sweep_table::{Row, Table, print_table, table_json, write_csv};
-use crate::commands::experiment::{ExperimentArgs, run_lockstep};
 use crate::error::CliError;
+use crate::experiment::{ExperimentArgs, run_lockstep};
 use clap::Args;
-use std::io::{IsTerminal, Write};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -105,7 +106,7 @@ fn with_value(base: &ExperimentArgs, name: &str, value: f64, seed: u64) -> Exper
 /// # Errors
 /// Bad arguments, a failed run (named by its value and seed), or an unwritable CSV.
 pub fn run(json_out: bool, a: SweepArgs) -> Result<(), CliError> {
-    let (name, values) = parse_vary(&a.vary)?;
+    let (name, values) = parse_vary(&a.vary).map_err(CliError::command)?;
     if name == "estimator" {
         return Err(
             "--vary estimator: a sweep varies a number; the estimator is a kind, so run one sweep per --estimator raw|complementary|kalman"
@@ -121,7 +122,7 @@ pub fn run(json_out: bool, a: SweepArgs) -> Result<(), CliError> {
         .flat_map(|&v| (0..a.repeats as u64).map(move |r| (v, seed0 + r)))
         .collect();
     // Check the arguments once before fanning out, so a typo fails at once.
-    crate::commands::experiment::lockstep_config(&with_value(&a.exp, &name, values[0], seed0))?;
+    crate::experiment::lockstep_config(&with_value(&a.exp, &name, values[0], seed0))?;
     let threads = a
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
@@ -131,6 +132,16 @@ pub fn run(json_out: bool, a: SweepArgs) -> Result<(), CliError> {
     let results: Mutex<Vec<Option<Result<Row, CliError>>>> =
         Mutex::new((0..jobs.len()).map(|_| None).collect());
     let tty = std::io::stderr().is_terminal();
+    // A bar redrawn in place on a terminal; on a pipe a line per run.
+    let bar = tty.then(|| {
+        ProgressBar::new(jobs.len() as u64).with_style(
+            ProgressStyle::with_template(
+                "poise sweep [{bar:30}] {pos}/{len} runs, {elapsed} (eta {eta})",
+            )
+            .expect("a valid template")
+            .progress_chars("#."),
+        )
+    });
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(|| {
@@ -147,13 +158,16 @@ pub fn run(json_out: bool, a: SweepArgs) -> Result<(), CliError> {
                     });
                     results.lock().expect("no panics hold it")[i] = Some(r);
                     let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-                    progress(n, jobs.len(), tty);
+                    match &bar {
+                        Some(b) => b.inc(1),
+                        None => eprintln!("poise sweep: {n}/{} runs", jobs.len()),
+                    }
                 }
             });
         }
     });
-    if tty {
-        eprintln!();
+    if let Some(b) = &bar {
+        b.finish();
     }
     let mut rows = Vec::with_capacity(jobs.len());
     for (r, &(value, seed)) in results
@@ -183,22 +197,6 @@ pub fn run(json_out: bool, a: SweepArgs) -> Result<(), CliError> {
         println!("sweep written to {}", a.csv.display());
     }
     Ok(())
-}
-
-fn progress(done: usize, total: usize, tty: bool) {
-    const WIDTH: usize = 30;
-    let filled = done * WIDTH / total.max(1);
-    let bar = format!(
-        "[{}{}] {done}/{total} runs",
-        "#".repeat(filled),
-        ".".repeat(WIDTH - filled)
-    );
-    if tty {
-        eprint!("\r\x1b[2Kpoise sweep {bar}");
-    } else {
-        eprintln!("poise sweep {bar}");
-    }
-    let _ = std::io::stderr().flush();
 }
 
 #[cfg(test)]

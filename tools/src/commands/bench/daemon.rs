@@ -13,8 +13,10 @@
 //! or `attach=none` overrides `--attach`), so the effect of each candidate cause of latency
 //! is measured in the same run, in alternating order. Each run's load average is kept.
 
-use super::latency::{Figures, parse_cyclictest};
 use crate::error::CliError;
+use crate::external;
+use poise_bench::latency::{Figures, parse_cyclictest};
+use poise_bench::poised_path;
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::process::{Command, Stdio};
@@ -48,11 +50,11 @@ pub enum Attach {
     Record,
     /// `poise watch`, its lines to /dev/null.
     Watch,
-    /// `poise foxglove` with one WebSocket client subscribed to the state channel.
-    #[cfg(feature = "foxglove")]
+    /// `poise-foxglove attach`: the bridge, and one WebSocket client subscribed to the
+    /// state channel.
     Foxglove,
-    /// `poise zenoh` and three remote subscribers (`poise watch --remote`) on loopback.
-    #[cfg(feature = "zenoh")]
+    /// `poise-zenoh attach`: the bridge, and three remote subscribers (`poise-zenoh watch
+    /// --remote`) on loopback.
     Zenoh,
 }
 
@@ -61,9 +63,7 @@ impl Attach {
         match self {
             Attach::Record => "record",
             Attach::Watch => "watch",
-            #[cfg(feature = "foxglove")]
             Attach::Foxglove => "foxglove",
-            #[cfg(feature = "zenoh")]
             Attach::Zenoh => "zenoh",
         }
     }
@@ -102,9 +102,7 @@ fn parse_variant(text: &str, base: &Variant) -> Result<Variant, CliError> {
                     "none" => {}
                     "record" => v.attach.push(Attach::Record),
                     "watch" => v.attach.push(Attach::Watch),
-                    #[cfg(feature = "foxglove")]
                     "foxglove" => v.attach.push(Attach::Foxglove),
-                    #[cfg(feature = "zenoh")]
                     "zenoh" => v.attach.push(Attach::Zenoh),
                     other => {
                         return Err(bad(&format!(
@@ -212,7 +210,9 @@ struct PoisedRun {
     attached: Vec<(&'static str, u64)>,
 }
 
-/// Start the attached readers of a run on `instance`.
+/// Start the attached readers of a run on `instance`, each a process of its own: `poise
+/// record` and `poise watch`, and the bridges' loads (`poise-foxglove attach`, `poise-zenoh
+/// attach`), which wait for the daemon's services and start their own clients.
 fn start_readers(
     v: &Variant,
     instance: &str,
@@ -223,7 +223,11 @@ fn start_readers(
     let exe = std::env::current_exe()?;
     let mut readers = Readers::default();
     for &a in &v.attach {
-        let mut cmd = Command::new(&exe);
+        let mut cmd = match a {
+            Attach::Record | Attach::Watch => Command::new(&exe),
+            Attach::Foxglove => Command::new(external::find("foxglove")?),
+            Attach::Zenoh => Command::new(external::find("zenoh")?),
+        };
         cmd.args(["--instance", instance])
             .env("POISE_IPC_PREFIX", prefix)
             .env("POISE_IPC_ROOT", root)
@@ -241,79 +245,47 @@ fn start_readers(
                 cmd.args(["watch", "--idle-timeout", "60"])
                     .stdout(Stdio::null());
             }
-            // Bridges wait for the daemon's services and start their own clients.
-            #[cfg(feature = "foxglove")]
-            Attach::Foxglove => {
-                let load = crate::bridges::foxglove::bench::attach(
-                    instance,
-                    prefix,
-                    std::path::Path::new(root),
-                )?;
-                readers.loads.push((a, Box::new(load)));
-                continue;
-            }
-            #[cfg(feature = "zenoh")]
-            Attach::Zenoh => {
-                let load = crate::bridges::zenoh::attach::attach(instance, prefix, root)?;
-                readers.loads.push((a, Box::new(load)));
-                continue;
+            Attach::Foxglove | Attach::Zenoh => {
+                cmd.args(["attach", "--prefix", prefix, "--root", root])
+                    .stdout(Stdio::piped());
             }
         }
         let child = cmd
             .spawn()
-            .map_err(|e| format!("cannot start poise {}: {e}", a.name()))?;
+            .map_err(|e| CliError::io_at(format!("starting the {} reader", a.name()), e))?;
         readers.children.push((a, child));
     }
     Ok(readers)
 }
 
-/// The readers of one run: processes stopped by SIGINT, and loads (a bridge with its
-/// remote subscribers) that stop when dropped.
+/// The readers of one run: processes stopped by SIGINT.
 #[derive(Default)]
 struct Readers {
     children: Vec<(Attach, std::process::Child)>,
-    loads: Vec<(Attach, Box<dyn Attachment>)>,
 }
-
-/// A load that runs while it lives (a bridge with its clients); dropping it stops it.
-trait Attachment {
-    /// State messages its clients received (0 when it does not count them).
-    fn received(&self) -> u64 {
-        0
-    }
-}
-
-#[cfg(feature = "foxglove")]
-impl Attachment for crate::bridges::foxglove::bench::Attached {
-    fn received(&self) -> u64 {
-        crate::bridges::foxglove::bench::Attached::received(self)
-    }
-}
-
-#[cfg(feature = "zenoh")]
-impl Attachment for crate::bridges::zenoh::attach::Attached {}
 
 /// Stop the readers (SIGINT: the recorder closes its file) and say how many samples each
-/// got (the recorder's summary; the watcher's count is not printed, so 0 means "ran").
+/// got (the recorder's summary, the Foxglove client's count; the watchers' counts are not
+/// printed, so 0 means "ran").
 fn stop_readers(readers: Readers) -> Vec<(&'static str, u64)> {
     use nix::sys::signal::{Signal, kill};
     use nix::unistd::Pid;
-    let Readers { children, loads } = readers;
-    let mut got: Vec<_> = loads
-        .iter()
-        .map(|(a, l)| (a.name(), l.received()))
-        .collect();
-    drop(loads);
-    for (_, c) in &children {
+    for (_, c) in &readers.children {
         let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGINT);
     }
-    for (a, c) in children {
-        let samples = match c.wait_with_output() {
-            Ok(o) if a == Attach::Record => String::from_utf8_lossy(&o.stdout)
+    let mut got = Vec::new();
+    for (a, c) in readers.children {
+        let key = match a {
+            Attach::Record => Some("samples"),
+            Attach::Foxglove => Some("received"),
+            Attach::Watch | Attach::Zenoh => None,
+        };
+        let samples = match (c.wait_with_output(), key) {
+            (Ok(o), Some(key)) => String::from_utf8_lossy(&o.stdout)
                 .lines()
                 .rev()
                 .find_map(|l| serde_json::from_str::<Value>(l).ok())
-                .and_then(|v| v["samples"].as_u64())
+                .and_then(|v| v[key].as_u64())
                 .unwrap_or(0),
             _ => 0,
         };
@@ -341,7 +313,7 @@ fn poised_round(
         &cfg_path,
         poised_toml(&instance, &prefix, &root, a, &v.set)?,
     )?;
-    let daemon = Command::new(super::record::poised_path()?)
+    let daemon = Command::new(poised_path()?)
         .arg("--config")
         .arg(&cfg_path)
         .args(["--quiet", "--bench", &a.seconds.to_string()])

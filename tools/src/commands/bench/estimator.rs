@@ -13,8 +13,8 @@
 //! ẑ is read off a replay of the run's recorded raw measurements and commands through the
 //! same estimator (`LoopEstimator`), which reproduces the loop's estimate exactly.
 
-use crate::commands::experiment::{ExperimentArgs, Plant, Scenario, lockstep_config, run_lockstep};
 use crate::error::CliError;
+use crate::experiment::{ExperimentArgs, Plant, Scenario, lockstep_config, run_lockstep};
 use poise_control::EstimatorKind;
 use poise_control::estimator::{Estimator, RawMeasurement};
 use poise_ipc::StateSample;

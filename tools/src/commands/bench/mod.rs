@@ -4,8 +4,8 @@
 //! experiments and the recorder's cost ([`record`]), and the robot path's frame → command
 //! latency on the emulated robot ([`serial`]), the estimators' error against the
 //! simulated plant's truth ([`estimator`]), and whether anything grows over a long run with
-//! clients coming and going ([`soak`]); `bench foxglove` is with the bridge
-//! ([`crate::bridges::foxglove::bench`]).
+//! clients coming and going ([`soak`]); `bench foxglove` and `bench zenoh` are the
+//! bridges' own (`poise-foxglove bench`, `poise-zenoh bench`), run as external commands.
 
 pub mod daemon;
 pub mod estimator;
@@ -15,9 +15,10 @@ pub mod serial;
 pub mod soak;
 pub mod swap;
 
-use crate::client::Target;
 use crate::error::CliError;
+use crate::external::{self, Mode};
 use clap::Subcommand;
+use poise_client::Target;
 
 /// The benchmarks.
 #[derive(Subcommand, Debug)]
@@ -79,6 +80,10 @@ pub enum BenchCmd {
         /// CAP_SYS_NICE).
         #[arg(long, conflicts_with = "attach")]
         fifo: bool,
+        /// Another `poise` binary (an older build, say) whose CLI round trips are measured
+        /// beside this one's, in alternating rounds of 20 calls.
+        #[arg(long, value_name = "PATH")]
+        compare_cli: Option<std::path::PathBuf>,
     },
     /// Wall time of lockstep experiments (embedded daemon, virtual clock).
     Experiment {
@@ -117,18 +122,13 @@ pub enum BenchCmd {
         noise_deg: f64,
     },
     /// `poise foxglove`: messages per second to each client with no loss, and the
-    /// bridge's CPU per client, at each loop rate.
-    #[cfg(feature = "foxglove")]
+    /// bridge's CPU per client, at each loop rate (runs `poise-foxglove bench`; its
+    /// --help shows the options).
+    #[command(disable_help_flag = true)]
     Foxglove {
-        /// Measured time per run [s].
-        #[arg(long, default_value_t = 10.0)]
-        seconds: f64,
-        /// Loop rates [Hz].
-        #[arg(long, value_delimiter = ',', default_value = "100,1000")]
-        rates: Vec<f64>,
-        /// Client counts (a run without clients is added as the base of the CPU per client).
-        #[arg(long, value_delimiter = ',', default_value = "1,5")]
-        clients: Vec<usize>,
+        /// poise-foxglove bench's arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
     },
     /// Resource growth over a long run: a real daemon, a rotating recorder, a watch and a
     /// churn of CLI calls and subscribers (some killed); start, end and slope of RSS, file
@@ -165,18 +165,13 @@ pub enum BenchCmd {
         rates: Vec<f64>,
     },
     /// shm -> `poise zenoh` -> remote Zenoh subscriber latency on loopback, per encoding,
-    /// next to a direct shared-memory subscriber; starts its own daemon.
-    #[cfg(feature = "zenoh")]
+    /// next to a direct shared-memory subscriber; starts its own daemon (runs `poise-zenoh
+    /// bench`; its --help shows the options).
+    #[command(disable_help_flag = true)]
     Zenoh {
-        /// Length of each encoding's run per round [s].
-        #[arg(long, default_value_t = 10.0)]
-        seconds: f64,
-        /// Rounds (json then raw, raw then json, …).
-        #[arg(long, default_value_t = 3)]
-        rounds: u32,
-        /// Loop rate [Hz].
-        #[arg(long, default_value_t = 100.0)]
-        rate: f64,
+        /// poise-zenoh bench's arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
     },
 }
 
@@ -184,7 +179,17 @@ pub enum BenchCmd {
 ///
 /// # Errors
 /// Bad arguments, or a run that failed (its message says which).
-pub fn run(t: &Target, json_out: bool, cmd: BenchCmd) -> Result<(), CliError> {
+pub fn run(t: &Target, json_out: bool, cmd: BenchCmd, mode: Mode) -> Result<(), CliError> {
+    // A bridge's benchmark is its own binary's `bench`.
+    let bridge_bench = |name: &str, args: Vec<std::ffi::OsString>| {
+        let mut all: Vec<std::ffi::OsString> = vec!["--instance".into(), t.instance.clone().into()];
+        if json_out {
+            all.push("--json".into());
+        }
+        all.push("bench".into());
+        all.extend(args);
+        external::run(name, &all, mode)
+    };
     match cmd {
         BenchCmd::Loop {
             seconds,
@@ -216,6 +221,7 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd) -> Result<(), CliError> {
             cli_count,
             attach,
             fifo,
+            compare_cli,
         } => swap::run(
             t,
             json_out,
@@ -224,8 +230,10 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd) -> Result<(), CliError> {
                 cli_count: cli_count.unwrap_or(count),
                 attach,
                 fifo,
+                compare_cli,
             },
-        )?,
+        )
+        .map_err(CliError::command)?,
         BenchCmd::Experiment { runs, seconds } => record::experiment(json_out, runs, seconds)?,
         BenchCmd::Record { seconds, rates } => record::record(json_out, seconds, &rates)?,
         BenchCmd::Serial { seconds, fifo } => serial::run(json_out, seconds, fifo)?,
@@ -235,18 +243,8 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd) -> Result<(), CliError> {
             pitch_offset_deg,
             noise_deg,
         } => estimator::run(json_out, seed, seconds, pitch_offset_deg, noise_deg)?,
-        #[cfg(feature = "zenoh")]
-        BenchCmd::Zenoh {
-            seconds,
-            rounds,
-            rate,
-        } => crate::bridges::zenoh::bench::run(json_out, seconds, rounds, rate)?,
-        #[cfg(feature = "foxglove")]
-        BenchCmd::Foxglove {
-            seconds,
-            rates,
-            clients,
-        } => crate::bridges::foxglove::bench::run(json_out, seconds, &rates, &clients)?,
+        BenchCmd::Zenoh { args } => bridge_bench("zenoh", args)?,
+        BenchCmd::Foxglove { args } => bridge_bench("foxglove", args)?,
         BenchCmd::Soak {
             seconds,
             sample_every,
@@ -262,7 +260,8 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd) -> Result<(), CliError> {
                 keep_files,
                 history_len,
             },
-        )?,
+        )
+        .map_err(CliError::command)?,
     }
     Ok(())
 }

@@ -4,8 +4,8 @@
 //! process (`poise record`) against a real `poised`, as in use; its CPU time comes from
 //! `wait4`'s resource usage of that child.
 
-use crate::commands::experiment::{ExperimentArgs, Plant, Scenario, run_lockstep};
 use crate::error::CliError;
+use crate::experiment::{ExperimentArgs, Plant, Scenario, run_lockstep};
 use nix::sys::resource::{UsageWho, getrusage};
 use nix::sys::signal::{Signal, kill};
 use nix::sys::time::TimeVal;

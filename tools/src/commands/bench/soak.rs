@@ -32,11 +32,11 @@
 //! samples, read back as one recording) and what iceoryx2 left behind once every process
 //! exited; then it removes the run's `/dev/shm` files and directory.
 
-use crate::client::Target;
-use crate::formats::recording::Recording;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
+use poise_client::Target;
 use poise_ipc::{IpcConfig, IpcError, LoopStats};
+use poise_record::recording::Recording;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -62,6 +62,15 @@ pub struct SoakArgs {
 /// Why the soak stopped; each names the process, file or call at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum SoakError {
+    /// The daemon logged errors while starting (no controller found, a bad plugin…): a
+    /// soak of a daemon that did not start as configured would measure the wrong thing.
+    #[error("the daemon logged {count} ERROR line(s) at start, so the soak does not run: {}", first.join(" | "))]
+    StartErrors {
+        /// How many.
+        count: u64,
+        /// The first few.
+        first: Vec<String>,
+    },
     /// A non-positive or non-finite length, interval or bound.
     #[error("{0}")]
     BadArgs(String),
@@ -275,7 +284,7 @@ fn log_tail(path: &Path, lines: usize) -> String {
 /// as `gains set` arguments.
 fn two_sets() -> Result<[Vec<String>; 2], SoakError> {
     let text = |k: &[f64]| k.iter().map(|v| v.to_string()).collect::<Vec<_>>();
-    let [a, b] = super::swap::two_sets().map_err(SoakError::Design)?;
+    let [a, b] = poise_bench::two_sets().map_err(SoakError::Design)?;
     Ok([text(&a), text(&b)])
 }
 
@@ -622,7 +631,7 @@ pub fn run(json_out: bool, a: &SoakArgs) -> Result<(), SoakError> {
         let opened = target
             .node(&format!("poise-bench-soak-{pid}"))
             .map_err(|e| match e {
-                crate::client::ClientError::Node(e) => SoakError::Ipc(e),
+                poise_client::ClientError::Node(e) => SoakError::Ipc(e),
                 other => SoakError::BadArgs(other.to_string()),
             })
             .and_then(|n| Ok((n.stats_subscriber()?, n)));
@@ -646,6 +655,22 @@ pub fn run(json_out: bool, a: &SoakArgs) -> Result<(), SoakError> {
             return Err(SoakError::NoStats(instance));
         }
         std::thread::sleep(Duration::from_millis(50));
+    }
+    // Its statistics flow, so its start is over: anything it said was an ERROR stops the
+    // soak here, before an hour is spent on it.
+    let errors = &log_problems(&daemon_log)["error"];
+    if let Some(count) = errors["count"].as_u64().filter(|&n| n > 0) {
+        return Err(SoakError::StartErrors {
+            count,
+            first: errors["first"]
+                .as_array()
+                .map(|v| {
+                    v.iter()
+                        .filter_map(|l| l.as_str().map(String::from))
+                        .collect()
+                })
+                .unwrap_or_default(),
+        });
     }
 
     let (rec_log, f) = log("recorder.log")?;

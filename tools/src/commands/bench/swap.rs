@@ -10,10 +10,9 @@
 //! for it to exit), and the same through one `poise shell` (a line written, its reply line
 //! read). Requests go out at a random phase of the tick, so the figures cover every phase.
 
-use super::latency::{Figures, percentiles};
-use crate::client::{ClientError, Control, Target};
-use poise_control::BalboaParams;
-use poise_control::design::{Method, Spec, design};
+use poise_bench::latency::{Figures, percentiles};
+use poise_bench::two_sets;
+use poise_client::{ClientError, Control, Target};
 use poise_engine::rt::now_ns;
 use poise_ipc::socket::SocketError;
 use poise_ipc::{ControlRequest, IpcConfig, IpcError, StateSubscriber};
@@ -36,6 +35,8 @@ pub struct SwapArgs {
     /// Run the own daemon's loop SCHED_FIFO at 80 and its service thread at 79, and the
     /// bench's direct client at 78.
     pub fifo: bool,
+    /// Another `poise` whose CLI round trips are measured beside this one's.
+    pub compare_cli: Option<PathBuf>,
 }
 
 /// Why the swap benchmark stopped; each names the file, program, swap or tick at fault.
@@ -240,24 +241,6 @@ impl Drop for OwnDaemon {
         let _ = std::fs::remove_dir_all(&self.root);
         let _ = std::fs::remove_dir_all(&self.dir);
     }
-}
-
-/// The two sets swapped between: LQR at cost factors 4 and 8 on the physical model (also
-/// the soak's churn).
-pub(super) fn two_sets() -> Result<[Vec<f64>; 2], poise_control::ControlError> {
-    let sys = BalboaParams::default().model();
-    let k = |r: f64| -> Result<Vec<f64>, poise_control::ControlError> {
-        let d = design(
-            &sys,
-            &Spec {
-                method: Method::Lqr { cost_factor: r },
-                discrete: false,
-                dt_s: poise_control::DT_S,
-            },
-        )?;
-        Ok(d.k.iter().copied().collect())
-    };
-    Ok([k(4.0)?, k(8.0)?])
 }
 
 /// The 1-minute load average now (NaN when /proc does not say).
@@ -561,7 +544,7 @@ fn call_words(sets: Option<&[Vec<f64>; 2]>, i: usize) -> Vec<String> {
 
 /// The loop's period \[ns\], from the `rate_hz` of the daemon's status.
 fn loop_period_ns(t: &Target) -> Option<u64> {
-    let rate: f64 = crate::client::status_field(t, "rate_hz")?.parse().ok()?;
+    let rate: f64 = poise_client::status_field(t, "rate_hz")?.parse().ok()?;
     (rate.is_finite() && rate > 0.0).then(|| (1e9 / rate).round() as u64)
 }
 
@@ -753,8 +736,44 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
         floor_us,
     } = direct(&target, &sets, a.count, period_ns)?;
     let exe = std::env::current_exe().map_err(SwapError::CurrentExe)?;
-    let cli = cli_round_trips(&exe, &target, &env, Some(&sets), a.cli_count, period_ns)?;
-    let cli_status = cli_round_trips(&exe, &target, &env, None, a.cli_count, period_ns)?;
+    // With --compare-cli, both binaries in alternating rounds, so the machine's drift in
+    // load falls on both alike.
+    let mut cli = Vec::new();
+    let mut cli_status = Vec::new();
+    let mut other = (Vec::new(), Vec::new());
+    match &a.compare_cli {
+        None => {
+            cli = cli_round_trips(&exe, &target, &env, Some(&sets), a.cli_count, period_ns)?;
+            cli_status = cli_round_trips(&exe, &target, &env, None, a.cli_count, period_ns)?;
+        }
+        Some(second) => {
+            const ROUND: usize = 20;
+            let mut done = 0;
+            let mut round = 0;
+            while done < a.cli_count {
+                let n = ROUND.min(a.cli_count - done);
+                let pair = [(exe.as_path(), 0), (second.as_path(), 1)];
+                let order = if round % 2 == 0 {
+                    pair
+                } else {
+                    [pair[1], pair[0]]
+                };
+                for (bin, which) in order {
+                    let s = cli_round_trips(bin, &target, &env, None, n, period_ns)?;
+                    let g = cli_round_trips(bin, &target, &env, Some(&sets), n, period_ns)?;
+                    if which == 0 {
+                        cli_status.extend(s);
+                        cli.extend(g);
+                    } else {
+                        other.0.extend(s);
+                        other.1.extend(g);
+                    }
+                }
+                done += n;
+                round += 1;
+            }
+        }
+    }
     let shell = shell_round_trips(&exe, &target, &env, Some(&sets), a.cli_count, period_ns)
         .map_err(SwapError::Shell)?;
     let shell_status = shell_round_trips(&exe, &target, &env, None, a.cli_count, period_ns)
@@ -765,6 +784,13 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
     let floor = percentiles(floor_us, None);
     let cli = percentiles(cli, None);
     let cli_status = percentiles(cli_status, None);
+    let compared = a.compare_cli.as_ref().map(|p| {
+        (
+            p.display().to_string(),
+            percentiles(std::mem::take(&mut other.0), None),
+            percentiles(std::mem::take(&mut other.1), None),
+        )
+    });
     let shell = percentiles(shell, None);
     let shell_status = percentiles(shell_status, None);
     if json_out {
@@ -779,6 +805,14 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
         });
         for w in &ways {
             v[w.name] = w.json();
+        }
+        if let Some((path, status, set)) = &compared {
+            v["compare_cli"] = json!({
+                "exe": path,
+                "cli_status_round_trip_us": status,
+                "cli_round_trip_us": set,
+                "status_p50_ratio": cli_status.p50_us / status.p50_us,
+            });
         }
         // The socket's figures also at the top level: the channel the CLI uses.
         for (k, x) in ways[0].json().as_object().into_iter().flatten() {
@@ -825,6 +859,15 @@ pub fn run(t: &Target, json_out: bool, a: SwapArgs) -> Result<(), SwapError> {
         row("floor: a datagram to a sleeping thread", &floor);
         row("CLI round trip, poise status", &cli_status);
         row("CLI round trip, poise gains set", &cli);
+        if let Some((path, status, set)) = &compared {
+            println!("{path}, in alternating rounds with the above:");
+            row("  CLI round trip, poise status", status);
+            row("  CLI round trip, poise gains set", set);
+            println!(
+                "  status p50: this poise / that one = {:.3}",
+                cli_status.p50_us / status.p50_us
+            );
+        }
         row("shell round trip, status", &shell_status);
         row("shell round trip, gains set", &shell);
         for w in &ways {

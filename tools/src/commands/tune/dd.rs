@@ -8,12 +8,11 @@
 
 use super::model::Model;
 use crate::analysis::metrics::window_of;
-use crate::client::{Control, Target};
 use crate::error::CliError;
-use crate::formats::recording::{Format, Recording};
 use clap::{Args, ValueEnum};
 use nalgebra::DMatrix;
 use num_complex::Complex64;
+use poise_client::{Control, Target};
 use poise_control::dd::{DataSet, Prefilter};
 use poise_control::design::{DdMethod, DdReport, dd_design, dd_design_as_run};
 use poise_control::smooth::SavitzkyGolay;
@@ -21,6 +20,7 @@ use poise_control::{
     BalboaParams, EstimatorConfig, EstimatorKind, PoleSpec, Window, c2d, c2d_integral, to_discrete,
 };
 use poise_ipc::ControlRequest;
+use poise_record::recording::{Format, Recording};
 use serde_json::{Value, json};
 use std::path::PathBuf;
 

@@ -6,10 +6,10 @@
 pub mod dd;
 pub mod model;
 
-use crate::client::{Control, Target};
 use crate::error::CliError;
 use clap::{Args, Subcommand};
 use model::Model;
+use poise_client::{Control, Target};
 use poise_control::design::{Method, Spec, design, design_integral};
 use poise_control::poles::PoleTable;
 use poise_ipc::ControlRequest;
