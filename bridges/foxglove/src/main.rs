@@ -13,8 +13,7 @@ use std::process::ExitCode;
 #[command(
     name = "poise-foxglove",
     version,
-    about = "Live view (and with --allow-control tuning) in Foxglove: a WebSocket server",
-    args_conflicts_with_subcommands = true
+    about = "Live view (and with --allow-control tuning) in Foxglove: a WebSocket server"
 )]
 struct Cli {
     /// Daemon instance (service names are poise/<instance>/<topic>).

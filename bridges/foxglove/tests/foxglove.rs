@@ -24,7 +24,7 @@ const MIN_STREAMED: u64 = 50;
 const RT: &str = "[realtime]\nsched_fifo = true\npriority = 80\n";
 
 fn client_script() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("python/foxglove_client.py")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/foxglove_client.py")
 }
 
 /// Whether python3 with `websockets` is there; outside CI a missing one skips the test.

@@ -16,8 +16,7 @@ use std::process::ExitCode;
 #[command(
     name = "poise-zenoh",
     version,
-    about = "Bridge one daemon instance to Zenoh: poise/<robot>/<instance>/state|gains|stats, the status queryable, and with --allow-control the control queryable",
-    args_conflicts_with_subcommands = true
+    about = "Bridge one daemon instance to Zenoh: poise/<robot>/<instance>/state|gains|stats, the status queryable, and with --allow-control the control queryable"
 )]
 struct Cli {
     /// Daemon instance (service names are poise/<instance>/<topic>).

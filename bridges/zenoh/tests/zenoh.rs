@@ -30,13 +30,13 @@ fn python_zenoh_or_skip(test: &str) -> bool {
 
 fn script(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("python")
+        .join("tests/python")
         .join(name)
 }
 
 fn deploy(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../deploy")
+        .join("../../deploy")
         .join(name)
 }
 
