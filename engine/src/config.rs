@@ -1,6 +1,7 @@
 //! The daemon's TOML configuration: the embedded default, partial files over it, and
 //! validation that names the offending key.
 
+use crate::plant::{PlantKey, PlantOverrides};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -136,8 +137,9 @@ pub enum EstimateKind {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimSection {
-    /// `nonlinear` or `linear`.
-    pub plant: PlantKind,
+    /// The plant's kind, and the physical parameters in which the simulated robot differs
+    /// from the model (`[sim.plant]`).
+    pub plant: SimPlant,
     /// What the controller's state estimate is made from.
     pub estimate: EstimateKind,
     /// Seed of every random draw of the simulation.
@@ -185,6 +187,92 @@ pub struct SimSection {
 fn default_accel_noise_g() -> f64 {
     poise_control::sim::DEFAULT_ACCEL_SIGMA_G
 }
+
+/// `sim.plant`: which plant the simulation runs, and the physical parameters in which the
+/// simulated robot differs from the nominal ones of `[model]` (only the simulated robot
+/// takes them: see [`crate::plant`]). In TOML either the kind alone, `plant = "linear"` in
+/// `[sim]`, or the table `[sim.plant]` of `kind` and any of `BalboaParams`' fields under
+/// their own names (`m_p_kg = 0.35`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimPlant {
+    /// `nonlinear` or `linear`.
+    pub kind: PlantKind,
+    /// The simulated robot's own values.
+    pub overrides: PlantOverrides,
+}
+
+impl Serialize for SimPlant {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(None)?;
+        m.serialize_entry("kind", &self.kind)?;
+        for (k, v) in self.overrides.iter() {
+            m.serialize_entry(k.name(), &v)?;
+        }
+        m.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for SimPlant {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::{Error, MapAccess, Visitor, value::StrDeserializer};
+        struct Either;
+        impl<'de> Visitor<'de> for Either {
+            type Value = SimPlant;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a plant kind or a table of `kind` and physical parameters")
+            }
+            fn visit_str<E: Error>(self, s: &str) -> Result<SimPlant, E> {
+                Ok(SimPlant {
+                    kind: PlantKind::deserialize(StrDeserializer::<E>::new(s))?,
+                    overrides: PlantOverrides::default(),
+                })
+            }
+            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<SimPlant, A::Error> {
+                let mut kind = None;
+                let mut overrides = PlantOverrides::default();
+                while let Some(name) = map.next_key::<String>()? {
+                    match PlantKey::from_name(&name) {
+                        _ if name == "kind" => {
+                            if kind.is_some() {
+                                return Err(A::Error::duplicate_field("kind"));
+                            }
+                            kind = Some(map.next_value()?);
+                        }
+                        Some(k) => {
+                            if overrides.get(k).is_some() {
+                                return Err(A::Error::duplicate_field(k.name()));
+                            }
+                            overrides.set(k, map.next_value()?);
+                        }
+                        None => return Err(A::Error::unknown_field(&name, &SIM_PLANT_KEYS)),
+                    }
+                }
+                Ok(SimPlant {
+                    kind: kind.ok_or_else(|| A::Error::missing_field("kind"))?,
+                    overrides,
+                })
+            }
+        }
+        d.deserialize_any(Either)
+    }
+}
+
+/// The keys of the `[sim.plant]` table: `kind`, then [`PlantKey::NAMES`].
+const SIM_PLANT_KEYS: [&str; 12] = [
+    "kind",
+    "m_p_kg",
+    "m_w_kg",
+    "l_m",
+    "r_m",
+    "i_p_kgm2",
+    "i_w_kgm2",
+    "g_mps2",
+    "motor_a_v_per_nm",
+    "motor_b_v_per_radps",
+    "motor_c_v",
+    "battery_v",
+];
 
 /// `\[estimator\]`: which estimator turns the raw measurement into x̂ (the same code for the
 /// simulated robot and the serial one, `poise_control::estimator`), the motor friction it
@@ -618,6 +706,9 @@ pub enum Problem {
     /// Not a finite positive number.
     #[error("must be a positive number")]
     NotPositive,
+    /// Not a finite number ≥ 0.
+    #[error("must be a number >= 0")]
+    Negative,
     /// `controller.gains` has the wrong length.
     #[error("{given} values given, K has 4")]
     GainCount {
@@ -827,6 +918,11 @@ impl Config {
             0.0,
             100.0,
         )?;
+        for (k, v) in self.sim.plant.overrides.iter() {
+            k.check(v).map_err(|problem| {
+                InvalidKey::new(format!("sim.plant.{k}"), Some(v.to_string()), problem)
+            })?;
+        }
         let e = &self.estimator;
         range(
             "estimator.friction_b_v_per_radps",
@@ -976,6 +1072,28 @@ impl Config {
         }
     }
 
+    /// The simulated robot's physical parameters: the nominal ones with `[sim.plant]`'s
+    /// overrides. Only the simulated robot is built from them; the model, the designs and
+    /// the estimator keep `BalboaParams::default()`.
+    pub fn plant_params(&self) -> poise_control::BalboaParams {
+        self.sim
+            .plant
+            .overrides
+            .apply(&poise_control::BalboaParams::default())
+    }
+
+    /// The parameters in which the simulated robot differs from the model, for the
+    /// start log: none on a serial driver, where `[sim]` means nothing.
+    pub fn plant_differences(&self) -> Vec<crate::plant::Difference> {
+        if self.driver.kind != DriverKind::Sim {
+            return Vec::new();
+        }
+        self.sim
+            .plant
+            .overrides
+            .differences(&poise_control::BalboaParams::default())
+    }
+
     /// The loop period \[ns\].
     pub fn period_ns(&self) -> u64 {
         (1e9 / self.loop_.rate_hz).round() as u64
@@ -1021,7 +1139,8 @@ mod tests {
         let c = Config::default();
         assert_eq!(c.instance, "default");
         assert_eq!(c.driver.kind, DriverKind::Sim);
-        assert_eq!(c.sim.plant, PlantKind::Nonlinear);
+        assert_eq!(c.sim.plant.kind, PlantKind::Nonlinear);
+        assert!(c.sim.plant.overrides.is_empty());
         assert_eq!(c.controller.plugin, "lqr");
         assert_eq!(
             c.controller.params.get("cost_factor"),
@@ -1153,6 +1272,99 @@ mod tests {
             Config::from_partial_toml("[estimator]\ngyro_sigma_dps = 0\n", "my.toml").unwrap_err();
         assert_eq!(e.invalid_key().unwrap().key, "estimator.gyro_sigma_dps");
         assert!(e.to_string().starts_with("my.toml: "), "{e}");
+    }
+
+    #[test]
+    fn sim_plant_overrides_only_the_parameters_it_names() {
+        let nominal = poise_control::BalboaParams::default();
+        // Nothing overridden: exactly the nominal robot.
+        assert_eq!(Config::default().plant_params(), nominal);
+        let c =
+            Config::from_partial_toml("[sim.plant]\nm_p_kg = 0.4\nmotor_c_v = 0\n", "t").unwrap();
+        assert_eq!(c.sim.plant.kind, PlantKind::Nonlinear);
+        let p = c.plant_params();
+        assert_eq!((p.m_p_kg, p.motor_c_v), (0.4, 0.0));
+        assert_eq!(
+            poise_control::BalboaParams {
+                m_p_kg: nominal.m_p_kg,
+                motor_c_v: nominal.motor_c_v,
+                ..p
+            },
+            nominal
+        );
+        // --print-config's form parses back to the same thing.
+        assert_eq!(Config::from_toml(&c.to_toml(), "round trip").unwrap(), c);
+        // The kind alone, in [sim] as before [sim.plant] was a table.
+        let c = Config::from_partial_toml("[sim]\nplant = \"linear\"\n", "t").unwrap();
+        assert_eq!(c.sim.plant.kind, PlantKind::Linear);
+        assert!(c.sim.plant.overrides.is_empty());
+        let c =
+            Config::from_partial_toml("[sim.plant]\nkind = \"linear\"\nl_m = 0.03\n", "t").unwrap();
+        assert_eq!(c.sim.plant.kind, PlantKind::Linear);
+        assert_eq!(c.plant_params().l_m, 0.03);
+        assert_eq!(c.plant_params().r_m, nominal.r_m);
+        // [model] stays nominal.
+        assert_eq!(
+            crate::model::Models::from_config(&c).c,
+            crate::model::Models::from_config(&Config::default()).c
+        );
+    }
+
+    #[test]
+    fn sim_plant_refuses_unknown_and_non_physical_parameters_by_name() {
+        for (text, key) in [
+            ("[sim.plant]\nm_q_kg = 0.4\n", "m_q_kg"),
+            ("[sim.plant]\nkind = \"stiff\"\n", "stiff"),
+            ("[sim]\nplant = \"stiff\"\n", "stiff"),
+            ("[sim.plant]\nm_p_kg = \"heavy\"\n", "m_p_kg"),
+        ] {
+            let e = Config::from_partial_toml(text, "t")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{text:?} gave {e}");
+        }
+        for (text, key, problem) in [
+            ("m_p_kg = 0", "sim.plant.m_p_kg", Problem::NotPositive),
+            ("m_w_kg = -0.1", "sim.plant.m_w_kg", Problem::NotPositive),
+            ("l_m = 0", "sim.plant.l_m", Problem::NotPositive),
+            ("r_m = -1", "sim.plant.r_m", Problem::NotPositive),
+            ("i_p_kgm2 = 0", "sim.plant.i_p_kgm2", Problem::NotPositive),
+            ("i_w_kgm2 = -1e-6", "sim.plant.i_w_kgm2", Problem::Negative),
+            ("g_mps2 = 0", "sim.plant.g_mps2", Problem::NotPositive),
+            (
+                "motor_a_v_per_nm = 0",
+                "sim.plant.motor_a_v_per_nm",
+                Problem::NotPositive,
+            ),
+            (
+                "motor_b_v_per_radps = -0.19",
+                "sim.plant.motor_b_v_per_radps",
+                Problem::Negative,
+            ),
+            ("motor_c_v = nan", "sim.plant.motor_c_v", Problem::Negative),
+            (
+                "battery_v = inf",
+                "sim.plant.battery_v",
+                Problem::NotPositive,
+            ),
+            ("m_p_kg = nan", "sim.plant.m_p_kg", Problem::NotPositive),
+        ] {
+            let e = Config::from_partial_toml(&format!("[sim.plant]\n{text}\n"), "my.toml")
+                .unwrap_err();
+            let k = e.invalid_key().unwrap_or_else(|| panic!("{text}: {e}"));
+            assert_eq!((k.key.as_str(), &k.problem), (key, &problem), "{text}");
+            assert!(
+                e.to_string().starts_with(&format!("my.toml: {key} = ")),
+                "{e}"
+            );
+        }
+        // 0 is physical for the wheels' inertia and the friction terms.
+        Config::from_partial_toml(
+            "[sim.plant]\ni_w_kgm2 = 0\nmotor_b_v_per_radps = 0\nmotor_c_v = 0\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(&SIM_PLANT_KEYS[1..], &PlantKey::NAMES);
     }
 
     #[test]

@@ -31,6 +31,7 @@ pub mod driver;
 pub mod engine;
 pub mod lockstep;
 pub mod model;
+pub mod plant;
 pub mod rt;
 pub mod run;
 pub mod stats;

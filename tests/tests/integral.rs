@@ -14,7 +14,7 @@ use poise_tests::bin_dir;
 /// sensors).
 fn tracking_config(plugin: &str, params: &[(&str, &str)]) -> Config {
     let mut cfg = Config::default();
-    cfg.sim.plant = PlantKind::Linear;
+    cfg.sim.plant.kind = PlantKind::Linear;
     cfg.sim.estimate = EstimateKind::Sensors;
     cfg.plugins.dir = bin_dir().display().to_string();
     cfg.loop_.status_line = false;

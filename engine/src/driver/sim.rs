@@ -7,6 +7,8 @@
 //! command over the next one, steps the plant and estimates, like a real robot between
 //! two ticks. With `sim.estimate = "ideal"` x̂ is the true state instead (pitch offset and
 //! measurement noise included), and the raw measurement is still recorded.
+//! The robot's plant, motor and sensors take `[sim.plant]`'s physical parameters
+//! ([`Config::plant_params`]); nothing else does.
 
 use super::estimator::loop_estimator;
 use super::{Driver, DriverError, Reading};
@@ -31,10 +33,13 @@ impl SimDriver {
     pub fn new(cfg: &Config) -> Result<SimDriver, DriverError> {
         let s = &cfg.sim;
         let sc = SimConfig {
-            plant: match s.plant {
+            plant: match s.plant.kind {
                 PlantKind::Nonlinear => sim::PlantKind::Nonlinear,
                 PlantKind::Linear => sim::PlantKind::Linear,
             },
+            // The robot's own parameters (`[sim.plant]`); the estimator below, like the
+            // designs, keeps the model's.
+            params: cfg.plant_params(),
             seed: s.seed,
             reaction_torque: s.reaction_torque,
             disturbance_sigma_nm: s.disturbance_nm,
@@ -115,5 +120,48 @@ impl Driver for SimDriver {
         }
         self.robot.step(u);
         self.estimate();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::PlantKey;
+
+    fn true_states(cfg: &Config, ticks: u64) -> Vec<[f64; 4]> {
+        let mut d = SimDriver::new(cfg).unwrap();
+        (0..ticks)
+            .map(|k| {
+                d.write(0.3, true);
+                d.read(k).x_true
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_robot_takes_sim_plant() {
+        let cfg = Config::default();
+        let nominal = true_states(&cfg, 30);
+        let mut heavy = cfg.clone();
+        heavy.sim.plant.overrides.set(PlantKey::MP, 0.4);
+        let h = true_states(&heavy, 30);
+        assert_ne!(nominal[0], h[0]);
+        assert!(
+            (nominal[29][1] - h[29][1]).abs() > 1e-4,
+            "{:?} vs {:?}",
+            nominal[29],
+            h[29]
+        );
+        // An override at the nominal value is the nominal robot, bit for bit.
+        let mut same = cfg.clone();
+        same.sim.plant.overrides.set(PlantKey::MP, 0.316);
+        assert_eq!(true_states(&same, 30), nominal);
+        // The linear plant takes it too.
+        let mut lin = cfg.clone();
+        lin.sim.plant.kind = PlantKind::Linear;
+        lin.sim.process_noise_deg = 0.0;
+        let mut lin_heavy = lin.clone();
+        lin_heavy.sim.plant.overrides.set(PlantKey::L, 0.03);
+        assert_ne!(true_states(&lin, 30), true_states(&lin_heavy, 30));
     }
 }
