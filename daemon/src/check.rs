@@ -72,8 +72,15 @@ pub fn check(cfg: &Config) -> Result<Vec<String>, CheckError> {
             poise_engine::driver::sim::SimDriver::new(cfg).map_err(CheckError::Driver)?;
             notes.push(format!(
                 "driver sim ({:?} plant, seed {})",
-                cfg.sim.plant, cfg.sim.seed
+                cfg.sim.plant.kind, cfg.sim.seed
             ));
+            let differs = cfg.plant_differences();
+            if !differs.is_empty() {
+                notes.push(format!(
+                    "simulated robot differs from the model: {}",
+                    poise_engine::plant::differences_text(&differs)
+                ));
+            }
         }
         DriverKind::Serial => {
             if !cfg.driver.path.is_empty() && !std::path::Path::new(&cfg.driver.path).exists() {

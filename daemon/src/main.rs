@@ -6,6 +6,7 @@
 use clap::Parser;
 use poise_daemon::{ConfigSource, RunOptions, Signals, run};
 use poise_engine::Config;
+use poise_engine::plant::{PlantArg, PlantFlags, PlantSetting};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,6 +39,18 @@ struct Args {
     /// Override the state estimator (`[estimator] kind`): raw, complementary or kalman.
     #[arg(long, value_name = "KIND")]
     estimator: Option<poise_control::EstimatorKind>,
+    /// Simulated robot only (`[sim.plant]`): KEY=VALUE gives one of its physical
+    /// parameters, named as in poise_control::BalboaParams (m_p_kg, m_w_kg, l_m, r_m,
+    /// i_p_kgm2, i_w_kgm2, g_mps2, motor_a_v_per_nm, motor_b_v_per_radps, motor_c_v,
+    /// battery_v; SI units), `linear` or `nonlinear` the plant's kind. Repeatable. The
+    /// model, the designs and the estimator keep the nominal values.
+    #[arg(long, value_name = "KEY=VALUE")]
+    plant: Vec<PlantArg>,
+    /// Simulated robot only: KEY=FACTOR multiplies the parameter's nominal value (the
+    /// model's, not the file's), e.g. m_p_kg=1.2. Repeatable; not with a --plant of the
+    /// same key.
+    #[arg(long, value_name = "KEY=FACTOR")]
+    plant_scale: Vec<PlantSetting>,
     /// Write every sample's raw bytes to this file.
     #[arg(long, value_name = "FILE")]
     samples_out: Option<PathBuf>,
@@ -59,12 +72,20 @@ fn main() -> ExitCode {
         print!("{}", poise_engine::config::DEFAULT_TOML);
         return ExitCode::SUCCESS;
     }
+    let plant = match PlantFlags::new(&args.plant, &args.plant_scale) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("poised: {e}");
+            return ExitCode::from(2);
+        }
+    };
     if let Some(path) = &args.check_config {
         let source = ConfigSource {
             path: Some(path.clone()),
             instance: args.instance.clone(),
             seed: args.seed,
             estimator: args.estimator,
+            plant,
         };
         let cfg = match source.load() {
             Ok(cfg) => cfg,
@@ -92,6 +113,7 @@ fn main() -> ExitCode {
         instance: args.instance.clone(),
         seed: args.seed,
         estimator: args.estimator,
+        plant,
     };
     let mut cfg: Config = match source.load() {
         Ok(c) => c,
@@ -154,6 +176,87 @@ fn main() -> ExitCode {
             tracing::error!("{e}");
             eprintln!("poised: {e}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The configuration `poised ARGV` runs on the embedded default, or why it refuses.
+    fn config_of(argv: &[&str]) -> Result<Config, String> {
+        let a = Args::try_parse_from(std::iter::once("poised").chain(argv.iter().copied()))
+            .map_err(|e| e.to_string())?;
+        let plant = PlantFlags::new(&a.plant, &a.plant_scale).map_err(|e| e.to_string())?;
+        ConfigSource {
+            plant,
+            ..ConfigSource::default()
+        }
+        .load()
+        .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn plant_flags_reach_the_simulated_robot_only() {
+        let cfg = config_of(&[
+            "--plant",
+            "m_p_kg=0.4",
+            "--plant-scale",
+            "l_m=1.5",
+            "--plant",
+            "linear",
+        ])
+        .unwrap();
+        let p = cfg.plant_params();
+        assert_eq!(p.m_p_kg, 0.4);
+        assert_eq!(p.l_m, 1.5 * 0.023);
+        assert_eq!(cfg.sim.plant.kind, poise_engine::config::PlantKind::Linear);
+        let keys: Vec<_> = cfg
+            .plant_differences()
+            .iter()
+            .map(|d| d.key.name())
+            .collect();
+        assert_eq!(keys, ["m_p_kg", "l_m"]);
+        assert_eq!(
+            poise_engine::model::Models::from_config(&cfg).c,
+            poise_engine::model::Models::from_config(&Config::default()).c
+        );
+        assert_eq!(config_of(&[]).unwrap(), Config::default());
+    }
+
+    #[test]
+    fn plant_flags_refuse_duplicates_conflicts_and_bad_values() {
+        for (argv, want) in [
+            (
+                &["--plant", "m_p_kg=0.4", "--plant", "m_p_kg=0.5"][..],
+                "--plant m_p_kg: given twice",
+            ),
+            (
+                &["--plant-scale", "r_m=1.1", "--plant-scale", "r_m=1.2"][..],
+                "--plant-scale r_m: given twice",
+            ),
+            (
+                &["--plant", "r_m=0.05", "--plant-scale", "r_m=1.2"][..],
+                "a value or a scale factor, not both",
+            ),
+            (
+                &["--plant-scale", "r_m=0"][..],
+                "--plant-scale r_m=0: a scale factor must be a positive number",
+            ),
+            (
+                &["--plant", "g_mps2=-9.81"][..],
+                "--plant g_mps2 = -9.81: must be a positive number",
+            ),
+            (
+                &["--plant", "m_q_kg=1"][..],
+                "unknown plant parameter `m_q_kg`",
+            ),
+            (&["--plant-scale", "linear"][..], "expected KEY=NUMBER"),
+            (&["--plant", "m_p_kg=x"][..], "m_p_kg=x: not a number"),
+        ] {
+            let e = config_of(argv).unwrap_err();
+            assert!(e.contains(want), "{argv:?} gave {e}");
         }
     }
 }

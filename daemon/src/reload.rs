@@ -8,6 +8,7 @@
 use crate::access::{Access, AccessError};
 use crate::service::{RequestError, Service, limits_of};
 use poise_engine::config::{Config, ConfigError};
+use poise_engine::plant::PlantFlags;
 use poise_engine::validate::{GainError, check_gains};
 use std::path::{Path, PathBuf};
 
@@ -23,6 +24,8 @@ pub struct ConfigSource {
     pub seed: Option<u64>,
     /// `--estimator`.
     pub estimator: Option<poise_control::EstimatorKind>,
+    /// `--plant` and `--plant-scale`.
+    pub plant: PlantFlags,
 }
 
 impl ConfigSource {
@@ -48,6 +51,7 @@ impl ConfigSource {
         if let Some(k) = self.estimator {
             cfg.estimator.kind = k;
         }
+        self.plant.apply(&mut cfg.sim.plant);
         cfg.validate().map_err(|error| ConfigError::Invalid {
             origin: self.describe(),
             error,

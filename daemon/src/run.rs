@@ -217,6 +217,13 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
         },
     )?;
     let controller_name = controller.name.clone();
+    let differs = cfg.plant_differences();
+    if !differs.is_empty() {
+        tracing::info!(
+            "the simulated robot differs from the model ([sim.plant], the designs and the estimator keep the model's values): {}",
+            poise_engine::plant::differences_text(&differs)
+        );
+    }
     if let Some(h) = &serial {
         wait_first_frame(h);
     }
