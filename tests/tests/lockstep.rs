@@ -83,6 +83,44 @@ fn simulate_gives_the_samples_poised_writes() {
     assert_eq!(sink, simulated);
 }
 
+/// A simulated robot that differs from the model: its run changes, the controller (designed
+/// by the plugin on the nominal model) does not, and an override at the nominal value
+/// changes nothing at all.
+#[test]
+fn a_robot_that_differs_from_the_model_changes_the_run_not_the_design() {
+    use poise_engine::plant::PlantKey;
+    let mut cfg = poise_engine::Config::default();
+    cfg.sim.seed = 7;
+    cfg.plugins.dir = bin_dir().display().to_string();
+    let run = |cfg: &poise_engine::Config| {
+        let mut s: Vec<StateSample> = Vec::new();
+        let f = poise_engine::lockstep::simulate_into(cfg, 5.0, &mut s).unwrap();
+        (s, f.controller.k)
+    };
+    let (nominal, k) = run(&cfg);
+    let mut heavy = cfg.clone();
+    heavy.sim.plant.overrides.set(PlantKey::MP, 0.4);
+    heavy.validate().unwrap();
+    let (h, k_heavy) = run(&heavy);
+    assert_eq!(k_heavy, k, "the design must see the nominal model");
+    assert_eq!(h.len(), nominal.len());
+    let theta = |s: &[StateSample]| s.iter().map(|s| s.x[1]).collect::<Vec<_>>();
+    let most = theta(&nominal)
+        .iter()
+        .zip(theta(&h))
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(most > 1e-4, "θ̂ differs by at most {most} rad");
+    let mut same = cfg.clone();
+    same.sim.plant.overrides.set(PlantKey::MP, 0.316);
+    let (s, _) = run(&same);
+    assert!(
+        s.iter()
+            .zip(&nominal)
+            .all(|(a, b)| bytemuck::bytes_of(a) == bytemuck::bytes_of(b))
+    );
+}
+
 /// Every path under `dir` (recursively), or nothing if it does not exist.
 fn listing(dir: &Path) -> BTreeSet<String> {
     let mut out = BTreeSet::new();

@@ -49,6 +49,9 @@ pub enum CliError {
     /// A configuration value (or the flag that set it) is out of range.
     #[error(transparent)]
     InvalidConfig(#[from] poise_engine::config::InvalidKey),
+    /// The `--plant` / `--plant-scale` flags were refused.
+    #[error(transparent)]
+    Plant(#[from] poise_engine::plant::PlantFlagError),
     /// A Zenoh bridge or remote reader refused or failed.
     #[cfg(feature = "zenoh")]
     #[error(transparent)]

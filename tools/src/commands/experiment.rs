@@ -19,6 +19,7 @@ use poise_control::Window;
 use poise_engine::build::BuildError;
 use poise_engine::config::{Config, EstimateKind, ParamValue, PlantKind};
 use poise_engine::lockstep::LockstepError;
+use poise_engine::plant::{PlantArg, PlantFlags, PlantSetting};
 use poise_ipc::{
     ControlRequest, GainSet, GainSource, ReferenceCommand, ReferenceMode, StateSample,
 };
@@ -41,9 +42,17 @@ pub struct ExperimentArgs {
     /// Length of the run [s] (default 40, the thesis-tracking scenario).
     #[arg(long, default_value_t = 40.0)]
     pub duration: f64,
-    /// Plant: `linear` (x⁺ = A_d x + B_d u + w) or `nonlinear`. Default: linear.
-    #[arg(long, value_enum)]
-    pub plant: Option<Plant>,
+    /// Plant: `linear` (x⁺ = A_d x + B_d u + w) or `nonlinear` (default: linear); or
+    /// KEY=VALUE, one physical parameter of the simulated robot, named as in
+    /// poise_control::BalboaParams (m_p_kg, m_w_kg, l_m, r_m, i_p_kgm2, i_w_kgm2, g_mps2,
+    /// motor_a_v_per_nm, motor_b_v_per_radps, motor_c_v, battery_v; SI units). Repeatable.
+    /// Only the robot changes: the controller is designed on the nominal model.
+    #[arg(long, value_name = "KIND|KEY=VALUE", value_parser = PlantArgParser)]
+    pub plant: Vec<PlantArg>,
+    /// KEY=FACTOR: the simulated robot's parameter KEY is FACTOR times its nominal value,
+    /// e.g. m_p_kg=1.2. Repeatable; not with a --plant of the same key.
+    #[arg(long, value_name = "KEY=FACTOR")]
+    pub plant_scale: Vec<PlantSetting>,
     /// The controller's state estimate: `sensors` (the `--estimator` on the simulated raw
     /// measurement, as on the robot) or `ideal` (the true state, as a model simulation
     /// with full state measurement). Default: sensors.
@@ -98,13 +107,56 @@ pub enum Scenario {
 /// The height of the `step` scenario's step in r \[rad\].
 pub const STEP_RAD: f64 = 1.0;
 
-/// The simulated plant of a lockstep experiment.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Plant {
-    /// x⁺ = A_d x + B_d u + w.
-    Linear,
-    /// The nonlinear rigid-body model.
-    Nonlinear,
+/// `--plant`'s parser: KEY=VALUE as [`PlantSetting`] parses it, anything else one of the
+/// kinds, refused as the other choice flags are (named with its choices and `--lockstep`).
+#[derive(Debug, Clone, Copy)]
+pub struct PlantArgParser;
+
+impl clap::builder::TypedValueParser for PlantArgParser {
+    type Value = PlantArg;
+
+    fn parse_ref(
+        &self,
+        cmd: &clap::Command,
+        arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<PlantArg, clap::Error> {
+        if value.to_string_lossy().contains('=') {
+            return clap::value_parser!(PlantSetting)
+                .parse_ref(cmd, arg, value)
+                .map(PlantArg::Set);
+        }
+        let kind = clap::builder::PossibleValuesParser::new(["linear", "nonlinear"])
+            .parse_ref(cmd, arg, value)?;
+        Ok(PlantArg::Kind(if kind == "linear" {
+            PlantKind::Linear
+        } else {
+            PlantKind::Nonlinear
+        }))
+    }
+
+    fn possible_values(
+        &self,
+    ) -> Option<Box<dyn Iterator<Item = clap::builder::PossibleValue> + '_>> {
+        Some(Box::new(
+            ["linear", "nonlinear"]
+                .into_iter()
+                .map(clap::builder::PossibleValue::new),
+        ))
+    }
+}
+
+impl ExperimentArgs {
+    /// The plant kind: the `--plant` kind, or linear.
+    pub fn plant_kind(&self) -> PlantKind {
+        self.plant
+            .iter()
+            .find_map(|p| match p {
+                PlantArg::Kind(k) => Some(*k),
+                PlantArg::Set(_) => None,
+            })
+            .unwrap_or(PlantKind::Linear)
+    }
 }
 
 /// What the controller of a lockstep experiment reads.
@@ -163,10 +215,9 @@ pub fn parse_params(params: &[String]) -> Result<Vec<(String, String)>, CliError
 pub fn lockstep_config(a: &ExperimentArgs) -> Result<Config, CliError> {
     let mut cfg = Config::default();
     cfg.loop_.status_line = false;
-    cfg.sim.plant = match a.plant.unwrap_or(Plant::Linear) {
-        Plant::Linear => PlantKind::Linear,
-        Plant::Nonlinear => PlantKind::Nonlinear,
-    };
+    let plant = PlantFlags::new(&a.plant, &a.plant_scale)?;
+    cfg.sim.plant.kind = PlantKind::Linear;
+    plant.apply(&mut cfg.sim.plant);
     cfg.sim.estimate = match a.estimate.unwrap_or(Estimate::Sensors) {
         Estimate::Sensors => EstimateKind::Sensors,
         Estimate::Ideal => EstimateKind::Ideal,
@@ -184,7 +235,7 @@ pub fn lockstep_config(a: &ExperimentArgs) -> Result<Config, CliError> {
         cfg.sim.input_delay_ms = d;
     }
     if let Some(s) = a.process_noise_deg {
-        if cfg.sim.plant != PlantKind::Linear {
+        if cfg.sim.plant.kind != PlantKind::Linear {
             return Err(
                 "--process-noise-deg is the linear plant's process noise: use it with --plant linear"
                     .into(),
@@ -333,7 +384,8 @@ fn run_live(t: &Target, a: &ExperimentArgs) -> Result<Outcome, CliError> {
         (a.noise_deg.is_some(), "--noise-deg"),
         (a.process_noise_deg.is_some(), "--process-noise-deg"),
         (a.estimate.is_some(), "--estimate"),
-        (a.plant.is_some(), "--plant"),
+        (!a.plant.is_empty(), "--plant"),
+        (!a.plant_scale.is_empty(), "--plant-scale"),
         (a.pitch_offset_deg.is_some(), "--pitch-offset-deg"),
         (a.input_delay_ms.is_some(), "--input-delay-ms"),
         (a.excite_v.is_some(), "--excite-v"),
@@ -443,9 +495,9 @@ pub fn run(t: &Target, json_out: bool, a: ExperimentArgs) -> Result<(), CliError
         a.controller,
         a.params.join(" "),
         if a.lockstep {
-            match a.plant.unwrap_or(Plant::Linear) {
-                Plant::Linear => "linear",
-                Plant::Nonlinear => "nonlinear",
+            match a.plant_kind() {
+                PlantKind::Linear => "linear",
+                PlantKind::Nonlinear => "nonlinear",
             }
         } else {
             "daemon's"
@@ -457,6 +509,15 @@ pub fn run(t: &Target, json_out: bool, a: ExperimentArgs) -> Result<(), CliError
             .collect::<Vec<_>>()
             .join(" ")
     );
+    if a.lockstep {
+        let differs = lockstep_config(&a)?.plant_differences();
+        if !differs.is_empty() {
+            println!(
+                "  simulated robot differs from the model: {}",
+                poise_engine::plant::differences_text(&differs)
+            );
+        }
+    }
     print_metrics(&o.metrics);
     println!("  fell: {}", if o.fell { "yes" } else { "no" });
     if let Some(out) = &a.out {
@@ -495,5 +556,62 @@ mod tests {
             "--excite-v = 11: must be a number in [0, 10]"
         );
         assert!(refusal(&["--pitch-offset-deg=60"]).starts_with("--pitch-offset-deg = 60:"));
+    }
+
+    #[test]
+    fn plant_flags_change_the_robot_and_refuse_conflicts() {
+        let cfg = lockstep_config(
+            &Cli::parse_from([
+                "poise",
+                "--controller",
+                "lqr",
+                "--plant",
+                "m_p_kg=0.4",
+                "--plant-scale",
+                "battery_v=0.5",
+            ])
+            .a,
+        )
+        .unwrap();
+        assert_eq!(cfg.sim.plant.kind, PlantKind::Linear);
+        let p = cfg.plant_params();
+        assert_eq!((p.m_p_kg, p.battery_v), (0.4, 3.6));
+        let kind = |argv: &[&str]| {
+            let mut v = vec!["poise", "--controller", "lqr"];
+            v.extend_from_slice(argv);
+            Cli::parse_from(v).a.plant_kind()
+        };
+        assert_eq!(kind(&[]), PlantKind::Linear);
+        assert_eq!(
+            kind(&["--plant", "l_m=0.03", "--plant", "nonlinear"]),
+            PlantKind::Nonlinear
+        );
+        assert_eq!(
+            refusal(&["--plant", "m_p_kg=0.4", "--plant", "m_p_kg=0.5"]),
+            "--plant m_p_kg: given twice"
+        );
+        assert!(
+            refusal(&["--plant", "r_m=0.05", "--plant-scale", "r_m=1.1"]).ends_with("not both")
+        );
+        assert_eq!(
+            refusal(&["--plant-scale", "r_m=-1"]),
+            "--plant-scale r_m=-1: a scale factor must be a positive number"
+        );
+        assert_eq!(
+            refusal(&["--plant", "i_w_kgm2=-1"]),
+            "--plant i_w_kgm2 = -1: must be a number >= 0"
+        );
+        // A bad kind is still refused as a choice, a bad KEY=VALUE by its key.
+        let parse = |v: &str| {
+            Cli::try_parse_from(["poise", "--controller", "lqr", "--plant", v])
+                .map(|_| ())
+                .unwrap_err()
+        };
+        assert_eq!(parse("1").kind(), clap::error::ErrorKind::InvalidValue);
+        assert!(
+            parse("m_q_kg=1")
+                .to_string()
+                .contains("unknown plant parameter `m_q_kg`")
+        );
     }
 }

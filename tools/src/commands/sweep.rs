@@ -1,12 +1,14 @@
 //! `poise sweep`: one lockstep experiment per value of a parameter (a plugin parameter such
 //! as the Bessel/ITAE settling time `ts` or the LQR `cost_factor`, or the noise level
-//! `noise_deg`, `process_noise_deg`), on all cores, with a progress bar on stderr; the results go to a CSV that
+//! `noise_deg`, `process_noise_deg`, or a parameter of the simulated robot, `plant.m_p_kg`
+//! or `plant-scale.m_p_kg`), on all cores, with a progress bar on stderr; the results go to a CSV that
 //! `poise report` reads back (table, metric curves).
 
 use crate::analysis::sweep_table::{Row, Table, print_table, table_json, write_csv};
 use crate::commands::experiment::{ExperimentArgs, run_lockstep};
 use crate::error::CliError;
 use clap::Args;
+use poise_engine::plant::{PlantArg, PlantKey, PlantSetting};
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::sync::Mutex;
@@ -15,7 +17,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 /// `poise sweep --vary NAME=FROM:TO:COUNT --csv FILE [experiment options]`.
 #[derive(Args, Debug)]
 pub struct SweepArgs {
-    /// NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10 (a plugin parameter, or noise_deg, process_noise_deg, excite_v).
+    /// NAME=FROM:TO:COUNT, e.g. ts=0.3:1.2:10 (a plugin parameter, or noise_deg,
+    /// process_noise_deg, excite_v); plant.KEY=FROM:TO:COUNT varies the simulated robot's
+    /// parameter KEY (as --plant KEY=VALUE), plant-scale.KEY=FROM:TO:COUNT its factor on
+    /// the nominal value (as --plant-scale KEY=FACTOR), e.g. plant-scale.m_p_kg=0.8:1.2:5.
+    /// The controller is designed on the nominal model throughout.
     #[arg(long)]
     pub vary: String,
     /// Runs per value, with seeds seed, seed+1, …
@@ -46,6 +52,33 @@ pub enum VaryError {
     /// More values than a sweep runs.
     #[error("--vary {0:?}: at most 10000 values")]
     TooMany(String),
+    /// `plant.KEY` or `plant-scale.KEY` with a KEY that is not a plant parameter.
+    #[error("--vary {name}: unknown plant parameter, expected one of {names}", names = PlantKey::NAMES.join(", "))]
+    PlantKey {
+        /// The NAME given.
+        name: String,
+    },
+}
+
+/// The simulated robot's parameter a `--vary` NAME sweeps, if it names one: `plant.KEY`
+/// (its value) or `plant-scale.KEY` (its factor on the nominal value, `true`).
+///
+/// # Errors
+/// [`VaryError::PlantKey`] for a KEY that is not a parameter of the plant.
+pub fn plant_vary(name: &str) -> Result<Option<(PlantKey, bool)>, VaryError> {
+    let (key, scale) = match (
+        name.strip_prefix("plant."),
+        name.strip_prefix("plant-scale."),
+    ) {
+        (Some(k), _) => (k, false),
+        (None, Some(k)) => (k, true),
+        (None, None) => return Ok(None),
+    };
+    PlantKey::from_name(key)
+        .map(|k| Some((k, scale)))
+        .ok_or_else(|| VaryError::PlantKey {
+            name: name.to_string(),
+        })
 }
 
 /// Parse NAME=FROM:TO:COUNT into the name and the COUNT evenly spaced values.
@@ -86,6 +119,19 @@ fn with_value(base: &ExperimentArgs, name: &str, value: f64, seed: u64) -> Exper
     a.lockstep = true;
     a.out = None;
     a.seed = Some(seed);
+    if let Ok(Some((key, scale))) = plant_vary(name) {
+        // The swept value replaces the base's own for that key, in either form.
+        a.plant
+            .retain(|p| !matches!(p, PlantArg::Set(s) if s.key == key));
+        a.plant_scale.retain(|s| s.key != key);
+        let s = PlantSetting { key, value };
+        if scale {
+            a.plant_scale.push(s);
+        } else {
+            a.plant.push(PlantArg::Set(s));
+        }
+        return a;
+    }
     match name {
         "noise_deg" => a.noise_deg = Some(value),
         "process_noise_deg" => a.process_noise_deg = Some(value),
@@ -106,6 +152,7 @@ fn with_value(base: &ExperimentArgs, name: &str, value: f64, seed: u64) -> Exper
 /// Bad arguments, a failed run (named by its value and seed), or an unwritable CSV.
 pub fn run(json_out: bool, a: SweepArgs) -> Result<(), CliError> {
     let (name, values) = parse_vary(&a.vary)?;
+    plant_vary(&name)?;
     if name == "estimator" {
         return Err(
             "--vary estimator: a sweep varies a number; the estimator is a kind, so run one sweep per --estimator raw|complementary|kalman"
@@ -216,5 +263,56 @@ mod tests {
         for bad in ["ts", "ts=1:2", "=1:2:3", "ts=a:2:3", "ts=1:2:0", "ts=1:2:1"] {
             assert!(parse_vary(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn vary_takes_plant_parameters_in_either_form() {
+        use crate::commands::experiment::lockstep_config;
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            a: SweepArgs,
+        }
+        let base = Cli::parse_from([
+            "poise",
+            "--vary",
+            "plant.m_p_kg=0.3:0.5:3",
+            "--csv",
+            "x.csv",
+            "--controller",
+            "lqr",
+            "--plant-scale",
+            "m_p_kg=2",
+            "--plant",
+            "l_m=0.03",
+            "--plant",
+            "nonlinear",
+        ])
+        .a;
+        let (name, values) = parse_vary(&base.vary).unwrap();
+        assert_eq!(plant_vary(&name).unwrap(), Some((PlantKey::MP, false)));
+        // The swept value replaces the base's scale of the same key; the rest stays.
+        let cfg = lockstep_config(&with_value(&base.exp, &name, values[2], 1)).unwrap();
+        let p = cfg.plant_params();
+        assert_eq!((p.m_p_kg, p.l_m), (0.5, 0.03));
+        assert_eq!(
+            cfg.sim.plant.kind,
+            poise_engine::config::PlantKind::Nonlinear
+        );
+        let cfg = lockstep_config(&with_value(&base.exp, "plant-scale.r_m", 1.5, 1)).unwrap();
+        assert_eq!(cfg.plant_params().r_m, 1.5 * 0.040);
+        assert_eq!(cfg.plant_params().m_p_kg, 2.0 * 0.316);
+        assert_eq!(plant_vary("ts").unwrap(), None);
+        let e = plant_vary("plant.m_q_kg").unwrap_err().to_string();
+        assert!(
+            e.starts_with("--vary plant.m_q_kg: unknown plant parameter"),
+            "{e}"
+        );
+        // A swept value that is not physical is named by its flag.
+        let e = lockstep_config(&with_value(&base.exp, "plant.m_w_kg", 0.0, 1))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, "--plant m_w_kg = 0: must be a positive number");
     }
 }

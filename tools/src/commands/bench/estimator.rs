@@ -13,10 +13,12 @@
 //! ẑ is read off a replay of the run's recorded raw measurements and commands through the
 //! same estimator (`LoopEstimator`), which reproduces the loop's estimate exactly.
 
-use crate::commands::experiment::{ExperimentArgs, Plant, Scenario, lockstep_config, run_lockstep};
+use crate::commands::experiment::{ExperimentArgs, Scenario, lockstep_config, run_lockstep};
 use crate::error::CliError;
 use poise_control::EstimatorKind;
 use poise_control::estimator::{Estimator, RawMeasurement};
+use poise_engine::config::PlantKind;
+use poise_engine::plant::PlantArg;
 use poise_ipc::StateSample;
 use serde_json::{Value, json};
 
@@ -96,7 +98,8 @@ pub fn run(
         params: vec!["ts=0.6".into()],
         scenario: Scenario::ThesisTracking,
         duration: seconds,
-        plant: Some(Plant::Linear),
+        plant: vec![PlantArg::Kind(PlantKind::Linear)],
+        plant_scale: Vec::new(),
         estimate: None,
         estimator: None,
         noise_deg: None,
@@ -109,10 +112,13 @@ pub fn run(
         out: None,
     };
     let mut accuracy = Vec::new();
-    for (plant, p) in [("linear", Plant::Linear), ("nonlinear", Plant::Nonlinear)] {
+    for (plant, p) in [
+        ("linear", PlantKind::Linear),
+        ("nonlinear", PlantKind::Nonlinear),
+    ] {
         for kind in EstimatorKind::ALL {
             let a = ExperimentArgs {
-                plant: Some(p),
+                plant: vec![PlantArg::Kind(p)],
                 estimator: Some(kind),
                 ..base.clone()
             };

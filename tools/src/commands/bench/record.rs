@@ -4,13 +4,15 @@
 //! process (`poise record`) against a real `poised`, as in use; its CPU time comes from
 //! `wait4`'s resource usage of that child.
 
-use crate::commands::experiment::{ExperimentArgs, Plant, Scenario, run_lockstep};
+use crate::commands::experiment::{ExperimentArgs, Scenario, run_lockstep};
 use crate::error::CliError;
 use nix::sys::resource::{UsageWho, getrusage};
 use nix::sys::signal::{Signal, kill};
 use nix::sys::time::TimeVal;
 use nix::sys::wait::{WaitStatus, waitpid};
 use nix::unistd::Pid;
+use poise_engine::config::PlantKind;
+use poise_engine::plant::PlantArg;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -29,7 +31,8 @@ pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), CliErro
         params: vec!["ts=0.6".into()],
         scenario: Scenario::ThesisTracking,
         duration: seconds,
-        plant: Some(Plant::Linear),
+        plant: vec![PlantArg::Kind(PlantKind::Linear)],
+        plant_scale: Vec::new(),
         estimate: None,
         noise_deg: Some(0.5),
         process_noise_deg: None,
