@@ -19,7 +19,7 @@ use poise_control::Window;
 use poise_engine::build::BuildError;
 use poise_engine::config::{Config, EstimateKind, ParamValue, PlantKind};
 use poise_engine::lockstep::LockstepError;
-use poise_engine::plant::{PlantArg, PlantFlags, PlantSetting};
+use poise_engine::plant::{PlantArg, PlantFlags, PlantSetting, PlantSettingError};
 use poise_ipc::{
     ControlRequest, GainSet, GainSource, ReferenceCommand, ReferenceMode, StateSample,
 };
@@ -121,10 +121,19 @@ impl clap::builder::TypedValueParser for PlantArgParser {
         arg: Option<&clap::Arg>,
         value: &std::ffi::OsStr,
     ) -> Result<PlantArg, clap::Error> {
-        if value.to_string_lossy().contains('=') {
-            return clap::value_parser!(PlantSetting)
-                .parse_ref(cmd, arg, value)
-                .map(PlantArg::Set);
+        let text = value.to_string_lossy();
+        if text.contains('=') {
+            return text
+                .parse()
+                .map(PlantArg::Set)
+                .map_err(|e: PlantSettingError| {
+                    let flag = arg.map_or("--plant".to_string(), ToString::to_string);
+                    clap::Error::raw(
+                        clap::error::ErrorKind::ValueValidation,
+                        format!("invalid value '{text}' for '{flag}': {e}\n"),
+                    )
+                    .with_cmd(cmd)
+                });
         }
         let kind = clap::builder::PossibleValuesParser::new(["linear", "nonlinear"])
             .parse_ref(cmd, arg, value)?;
