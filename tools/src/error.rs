@@ -52,6 +52,9 @@ pub enum CliError {
     /// A configuration value (or the flag that set it) is out of range.
     #[error(transparent)]
     InvalidConfig(#[from] poise_engine::config::InvalidKey),
+    /// The `--plant` / `--plant-scale` flags were refused.
+    #[error(transparent)]
+    Plant(#[from] poise_engine::plant::PlantFlagError),
     /// The daemon could not be reached.
     #[error(transparent)]
     Client(#[from] ClientError),
