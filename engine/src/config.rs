@@ -1,7 +1,7 @@
 //! The daemon's TOML configuration: the embedded default, partial files over it, and
 //! validation that names the offending key.
 
-use crate::plant::{PlantKey, PlantOverrides};
+use crate::plant::params::{PlantKey, PlantOverrides, ValueProblem};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -714,6 +714,15 @@ pub enum Problem {
     Rule(&'static str),
 }
 
+impl From<ValueProblem> for Problem {
+    fn from(p: ValueProblem) -> Self {
+        match p {
+            ValueProblem::Negative => Problem::Negative,
+            ValueProblem::NotPositive => Problem::NotPositive,
+        }
+    }
+}
+
 impl Default for Config {
     fn default() -> Self {
         Config::from_toml(DEFAULT_TOML, "embedded default").expect("the embedded default is valid")
@@ -911,7 +920,11 @@ impl Config {
         )?;
         for (k, v) in self.sim.plant.overrides.iter() {
             k.check(v).map_err(|problem| {
-                InvalidKey::new(format!("sim.plant.{k}"), Some(v.to_string()), problem)
+                InvalidKey::new(
+                    format!("sim.plant.{k}"),
+                    Some(v.to_string()),
+                    problem.into(),
+                )
             })?;
         }
         let e = &self.estimator;
@@ -1075,7 +1088,7 @@ impl Config {
 
     /// The parameters in which the simulated robot differs from the model, for the
     /// start log: none on a serial driver, where `[sim]` means nothing.
-    pub fn plant_differences(&self) -> Vec<crate::plant::Difference> {
+    pub fn plant_differences(&self) -> Vec<crate::plant::params::Difference> {
         if self.driver.kind != DriverKind::Sim {
             return Vec::new();
         }
