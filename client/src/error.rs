@@ -130,3 +130,15 @@ pub fn with_causes(e: &dyn std::error::Error) -> String {
     }
     message
 }
+
+/// Say a failure the way every poise binary does: `poise: MESSAGE` on stderr, and with
+/// `--json` also `{"accepted": false, "error": MESSAGE}` on stdout, for a script.
+pub fn report(message: &str, json: bool) {
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"accepted": false, "error": message})
+        );
+    }
+    eprintln!("poise: {message}");
+}

@@ -8,6 +8,18 @@ use poise_ipc::{GainSet, LoopStats, StateSample};
 use std::path::PathBuf;
 use std::time::Duration;
 
+/// `[--instance NAME] [--json]`: the options every poise command takes, before or after
+/// the command's name (`poise`, and the bridges' binaries alike).
+#[derive(Args, Debug, Clone)]
+pub struct Global {
+    /// Daemon instance (service names are poise/<instance>/<topic>).
+    #[arg(long, global = true, default_value = "default")]
+    pub instance: String,
+    /// Machine-readable JSON output.
+    #[arg(long, global = true)]
+    pub json: bool,
+}
+
 /// `--remote ENDPOINT [--robot NAME] [--zenoh-config FILE]`: read through a `poise zenoh`
 /// bridge instead of shared memory (`poise` hands such a call to `poise-zenoh`).
 #[derive(Args, Debug, Clone, Default)]

@@ -52,7 +52,7 @@ pub mod watch;
 pub use control::{Control, REQUEST_TIMEOUT, keep_connections, status_field};
 pub use cpu::keep_off_loop_cpu;
 pub use error::{ClientError, FeedError, NoReply, RequestError, SubscribeError};
-pub use feed::{Feed, RemoteArgs};
+pub use feed::{Feed, Global, RemoteArgs};
 pub use subscribe::{StateFeed, Subs, subscribe, subscribe_state};
 pub use target::Target;
 pub use timing::{monotonic_ns, stage};

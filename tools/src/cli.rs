@@ -28,16 +28,7 @@ pub struct Cli {
     pub cmd: Cmd,
 }
 
-/// The options every command takes, before or after the command's name.
-#[derive(clap::Args, Debug)]
-pub struct Global {
-    /// Daemon instance (service names are poise/<instance>/<topic>).
-    #[arg(long, global = true, default_value = "default")]
-    pub instance: String,
-    /// Machine-readable JSON output.
-    #[arg(long, global = true)]
-    pub json: bool,
-}
+pub use poise_client::Global;
 
 /// `poise` with only the commands that talk to a running daemon: what [`parse`] builds
 /// for them. A CLI call builds clap's whole command tree before it matches a word, and

@@ -5,7 +5,8 @@
 
 #![forbid(unsafe_code)]
 
-use poise_client::{error::with_causes, stage};
+use poise_client::error::{report, with_causes};
+use poise_client::stage;
 use poise_tools::cli;
 use poise_tools::external::Mode;
 use std::ffi::OsString;
@@ -37,15 +38,4 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
-}
-
-fn report(message: &str, json: bool) {
-    // A script reading --json output gets the failure there too.
-    if json {
-        println!(
-            "{}",
-            serde_json::json!({"accepted": false, "error": message})
-        );
-    }
-    eprintln!("poise: {message}");
 }

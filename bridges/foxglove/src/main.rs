@@ -16,12 +16,8 @@ use std::process::ExitCode;
     about = "Live view (and with --allow-control tuning) in Foxglove: a WebSocket server"
 )]
 struct Cli {
-    /// Daemon instance (service names are poise/<instance>/<topic>).
-    #[arg(long, global = true, default_value = "default")]
-    instance: String,
-    /// Machine-readable JSON output.
-    #[arg(long, global = true)]
-    json: bool,
+    #[command(flatten)]
+    global: poise_client::Global,
     #[command(flatten)]
     bridge: poise_foxglove::FoxgloveArgs,
     #[command(subcommand)]
@@ -59,14 +55,17 @@ enum Cmd {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let done: Result<(), Box<dyn std::error::Error>> = match cli.cmd {
-        None => poise_foxglove::run(&Target::new(&cli.instance), cli.bridge).map_err(Into::into),
+        None => {
+            poise_foxglove::run(&Target::new(&cli.global.instance), cli.bridge).map_err(Into::into)
+        }
         Some(Cmd::Bench {
             seconds,
             rates,
             clients,
-        }) => poise_foxglove::bench::run(cli.json, seconds, &rates, &clients).map_err(Into::into),
+        }) => poise_foxglove::bench::run(cli.global.json, seconds, &rates, &clients)
+            .map_err(Into::into),
         Some(Cmd::Attach { prefix, root }) => {
-            poise_foxglove::bench::attach_until_stopped(&cli.instance, &prefix, &root)
+            poise_foxglove::bench::attach_until_stopped(&cli.global.instance, &prefix, &root)
                 .map(|n| println!("{}", serde_json::json!({ "received": n })))
                 .map_err(Into::into)
         }
@@ -74,14 +73,10 @@ fn main() -> ExitCode {
     match done {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            let message = poise_client::error::with_causes(e.as_ref());
-            if cli.json {
-                println!(
-                    "{}",
-                    serde_json::json!({"accepted": false, "error": message})
-                );
-            }
-            eprintln!("poise: {message}");
+            poise_client::error::report(
+                &poise_client::error::with_causes(e.as_ref()),
+                cli.global.json,
+            );
             ExitCode::FAILURE
         }
     }

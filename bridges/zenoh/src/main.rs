@@ -19,12 +19,8 @@ use std::process::ExitCode;
     about = "Bridge one daemon instance to Zenoh: poise/<robot>/<instance>/state|gains|stats, the status queryable, and with --allow-control the control queryable"
 )]
 struct Cli {
-    /// Daemon instance (service names are poise/<instance>/<topic>).
-    #[arg(long, global = true, default_value = "default")]
-    instance: String,
-    /// Machine-readable JSON output.
-    #[arg(long, global = true)]
-    json: bool,
+    #[command(flatten)]
+    global: poise_client::Global,
     #[command(flatten)]
     bridge: poise_zenoh::bridge::ZenohArgs,
     #[command(subcommand)]
@@ -68,8 +64,8 @@ enum Cmd {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let t = Target::new(&cli.instance);
-    let json = cli.json;
+    let t = Target::new(&cli.global.instance);
+    let json = cli.global.json;
     let done: Result<(), Error> = match cli.cmd {
         None => poise_zenoh::bridge::run(&t, json, cli.bridge),
         Some(Cmd::Watch(a)) if a.remote.remote.is_some() => {
@@ -91,20 +87,13 @@ fn main() -> ExitCode {
             rate,
         }) => poise_zenoh::bench::run(json, seconds, rounds, rate),
         Some(Cmd::Attach { prefix, root }) => {
-            poise_zenoh::attach::attach_until_stopped(&cli.instance, &prefix, &root)
+            poise_zenoh::attach::attach_until_stopped(&cli.global.instance, &prefix, &root)
         }
     };
     match done {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            let message = poise_client::error::with_causes(&e);
-            if json {
-                println!(
-                    "{}",
-                    serde_json::json!({"accepted": false, "error": message})
-                );
-            }
-            eprintln!("poise: {message}");
+            poise_client::error::report(&poise_client::error::with_causes(&e), json);
             ExitCode::FAILURE
         }
     }

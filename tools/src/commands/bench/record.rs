@@ -11,10 +11,11 @@ use nix::sys::signal::{Signal, kill};
 use nix::sys::time::TimeVal;
 use nix::sys::wait::{WaitStatus, waitpid};
 use nix::unistd::Pid;
+use poise_bench::poised_path;
 use poise_engine::config::PlantKind;
 use poise_engine::plant::PlantArg;
 use serde_json::{Value, json};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -75,20 +76,6 @@ pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), CliErro
         );
     }
     Ok(())
-}
-
-/// The poised executable next to this one.
-pub(crate) fn poised_path() -> Result<PathBuf, CliError> {
-    let exe = std::env::current_exe()?;
-    let p = exe
-        .parent()
-        .map(|d| d.join("poised"))
-        .ok_or("no executable directory")?;
-    if p.exists() {
-        Ok(p)
-    } else {
-        Err(format!("{}: poised is not next to poise (build both)", p.display()).into())
-    }
 }
 
 /// One recorder run at `rate_hz` for `seconds`: (cpu fraction of one core, lost ticks,

@@ -7,8 +7,8 @@
 //! `--fifo` runs the daemon with `[realtime] sched_fifo = true` (its loop and serial
 //! reader threads SCHED_FIFO; needs the right, else the daemon warns and runs SCHED_OTHER).
 
-use super::record::poised_path;
 use crate::error::CliError;
+use poise_bench::poised_path;
 use poise_ipc::IpcConfig;
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader, Write};
