@@ -1,7 +1,7 @@
 //! Latency figures: percentiles of a run, and cyclictest's histogram read into the same
 //! figures, so a benchmark prints the loop and the kernel's floor side by side.
 
-/// Latency figures of one run [µs].
+/// Latency figures of one run \[µs\].
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct Figures {
     /// Latencies measured.
@@ -18,7 +18,7 @@ pub struct Figures {
     pub overruns: Option<u64>,
 }
 
-/// The percentiles of `v` [µs] by the nearest-rank rule of `poised --bench`.
+/// The percentiles of `v` \[µs\] by the nearest-rank rule of `poised --bench`.
 pub fn percentiles(mut v: Vec<f64>, overruns: Option<u64>) -> Figures {
     // The same nearest-rank rule as `poised --bench`.
     let p = poise_engine::stats::Percentiles::of(&mut v);

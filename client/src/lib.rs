@@ -35,8 +35,9 @@
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 // The doc comments of the argument structs are also clap's `--help` text, where a unit in
-// brackets ("[s]") is what a reader of `--help` expects; rustdoc would take it for a link.
-#![allow(rustdoc::broken_intra_doc_links)]
+// brackets ("[s]") and a placeholder ("poise/<instance>/<topic>") are what a reader of
+// `--help` expects; rustdoc would take them for a link and an HTML tag.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 
 pub mod control;
 pub mod cpu;

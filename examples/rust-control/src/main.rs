@@ -29,7 +29,7 @@ struct Args {
     #[arg(long, num_args = 4, allow_negative_numbers = true,
           default_values_t = [-0.25, -5.25, -0.0914, -0.462])]
     k: Vec<f64>,
-    /// Give up when a step takes longer than this [s].
+    /// Give up when a step takes longer than this many seconds.
     #[arg(long, default_value_t = 10.0)]
     timeout_s: f64,
     /// Private iceoryx2 prefix of a test daemon (needs --ipc-root too).
