@@ -2,7 +2,7 @@
 //! topics, sleeps on the state event (no polling), and writes every tick to CSV or MCAP.
 //! It reports gaps in the tick numbers and every gain change at its tick, shows a progress
 //! line, and on SIGINT/SIGTERM finishes the file so a stopped recording is complete.
-//! With `--out DIR/` it writes a series of files instead (`formats::rotation`): a new one
+//! With `--out DIR/` it writes a series of files instead ([`crate::rotation`]): a new one
 //! every `--split-every` seconds of loop time or `--split-size` MB, each complete on its
 //! own and opening with the gain set in use, the oldest deleted past `--keep-files` or
 //! `--keep-size`; the gap and gain-change reports run across them. A full disk (ENOSPC,

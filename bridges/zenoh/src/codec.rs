@@ -1,6 +1,6 @@
 //! The two encodings of the bridge's messages, and their decoding on the remote side.
 //!
-//! - `json` (default): the message of the MCAP channel (`formats::mcap`'s builders), as
+//! - `json` (default): the message of the MCAP channel (`poise_record::mcap`'s builders), as
 //!   Zenoh encoding `application/json` with the JSON Schema's title as its schema
 //!   (`poise.StateSample`, `poise.GainSet`, `poise.LoopStats`).
 //! - `raw`: the `#[repr(C)]` bytes of the shared-memory payload, as Zenoh encoding
