@@ -259,20 +259,15 @@ impl<'de> Deserialize<'de> for SimPlant {
 }
 
 /// The keys of the `[sim.plant]` table: `kind`, then [`PlantKey::NAMES`].
-const SIM_PLANT_KEYS: [&str; 12] = [
-    "kind",
-    "m_p_kg",
-    "m_w_kg",
-    "l_m",
-    "r_m",
-    "i_p_kgm2",
-    "i_w_kgm2",
-    "g_mps2",
-    "motor_a_v_per_nm",
-    "motor_b_v_per_radps",
-    "motor_c_v",
-    "battery_v",
-];
+const SIM_PLANT_KEYS: [&str; 12] = {
+    let mut keys = ["kind"; 12];
+    let mut i = 0;
+    while i < PlantKey::NAMES.len() {
+        keys[i + 1] = PlantKey::NAMES[i];
+        i += 1;
+    }
+    keys
+};
 
 /// `\[estimator\]`: which estimator turns the raw measurement into x̂ (the same code for the
 /// simulated robot and the serial one, `poise_control::estimator`), the motor friction it

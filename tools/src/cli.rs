@@ -249,13 +249,7 @@ pub fn run(cli: Cli, args: &[OsString], mode: Mode) -> Result<(), CliError> {
     let target = Target::new(&cli.global.instance);
     let json = cli.global.json;
     // The options every command takes, for an external command given only its own words.
-    let global = || {
-        let mut g: Vec<OsString> = vec!["--instance".into(), cli.global.instance.clone().into()];
-        if json {
-            g.push("--json".into());
-        }
-        g
-    };
+    let global = || external::global_args(&cli.global.instance, json);
     let all_but_program = || args.iter().skip(1).cloned().collect::<Vec<_>>();
     match cli.cmd {
         Cmd::Control(c) => match c {

@@ -5,7 +5,7 @@
 //! as fast as a control call needs.
 
 use crate::error::CliError;
-use std::ffi::{OsStr, OsString};
+use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -140,19 +140,14 @@ pub fn run(name: &str, args: &[OsString], mode: Mode) -> Result<(), CliError> {
     }
 }
 
-/// `args` (a whole `poise` command line, program name first) with its first word equal to
-/// `word` taken out: `poise --instance a foxglove --listen X` → `--instance a --listen X`.
-pub fn without_word(args: &[OsString], word: &str) -> Vec<OsString> {
-    let mut out = Vec::with_capacity(args.len());
-    let mut dropped = false;
-    for a in args.iter().skip(1) {
-        if !dropped && a.as_os_str() == OsStr::new(word) {
-            dropped = true;
-            continue;
-        }
-        out.push(a.clone());
+/// `--instance INSTANCE [--json]`: the options every command takes, for an external
+/// command handed only its own words.
+pub fn global_args(instance: &str, json: bool) -> Vec<OsString> {
+    let mut g: Vec<OsString> = vec!["--instance".into(), instance.into()];
+    if json {
+        g.push("--json".into());
     }
-    out
+    g
 }
 
 #[cfg(test)]
@@ -164,18 +159,9 @@ mod tests {
     }
 
     #[test]
-    fn the_subcommand_word_is_taken_out_once() {
-        assert_eq!(
-            without_word(
-                &os(&["poise", "--instance", "a", "foxglove", "--listen", "x"]),
-                "foxglove"
-            ),
-            os(&["--instance", "a", "--listen", "x"])
-        );
-        assert_eq!(
-            without_word(&os(&["poise", "zenoh", "--robot", "zenoh"]), "zenoh"),
-            os(&["--robot", "zenoh"])
-        );
+    fn the_global_options_are_handed_on() {
+        assert_eq!(global_args("a", false), os(&["--instance", "a"]));
+        assert_eq!(global_args("b", true), os(&["--instance", "b", "--json"]));
     }
 
     #[test]

@@ -182,10 +182,7 @@ pub enum BenchCmd {
 pub fn run(t: &Target, json_out: bool, cmd: BenchCmd, mode: Mode) -> Result<(), CliError> {
     // A bridge's benchmark is its own binary's `bench`.
     let bridge_bench = |name: &str, args: Vec<std::ffi::OsString>| {
-        let mut all: Vec<std::ffi::OsString> = vec!["--instance".into(), t.instance.clone().into()];
-        if json_out {
-            all.push("--json".into());
-        }
+        let mut all = external::global_args(&t.instance, json_out);
         all.push("bench".into());
         all.extend(args);
         external::run(name, &all, mode)
