@@ -81,7 +81,7 @@
 //! | 96 | u_raw_v | f64 |
 //! | 104 | gain_id | u64 |
 //! | 112 | controller_id | u32 |
-//! | 116 | flags | u32 ([`state_flags`]: bit 0 ARMED, 1 SATURATED, 2 FELL, 3 NONFINITE_OUTPUT, 4 PLUGIN_FAULT, 5 STALE_SENSOR, 6 TRIAL_ACTIVE, 7 TRIAL_REVERTED, 8 GAINS_CHANGED, 9 CONTROLLER_CHANGED, 10 OVERRUN) |
+//! | 116 | flags | u32 ([`state_flags`]: bit 0 ARMED, 1 SATURATED, 2 FELL, 3 NONFINITE_OUTPUT, 4 PLUGIN_FAULT, 5 STALE_SENSOR, 6 TRIAL_ACTIVE, 7 TRIAL_REVERTED, 8 GAINS_CHANGED, 9 CONTROLLER_CHANGED, 10 OVERRUN, 11 EXCITING) |
 //! | 120 | wake_latency_ns | i64 |
 //! | 128 | compute_ns | u32 |
 //! | 132 | _pad0 | u32 |

@@ -41,9 +41,12 @@ pub mod state_flags {
     pub const CONTROLLER_CHANGED: u32 = 1 << 9;
     /// The previous tick overran its deadline.
     pub const OVERRUN: u32 = 1 << 10;
+    /// An excitation is added to u at this tick (`StateSample::excitation_v`, which may
+    /// itself be 0 at a PRBS edge or a chirp's zero crossing).
+    pub const EXCITING: u32 = 1 << 11;
 
     /// Every flag with its name, in bit order (for printing and for the Python mirror).
-    pub const ALL: [(u32, &str); 11] = [
+    pub const ALL: [(u32, &str); 12] = [
         (ARMED, "ARMED"),
         (SATURATED, "SATURATED"),
         (FELL, "FELL"),
@@ -55,6 +58,7 @@ pub mod state_flags {
         (GAINS_CHANGED, "GAINS_CHANGED"),
         (CONTROLLER_CHANGED, "CONTROLLER_CHANGED"),
         (OVERRUN, "OVERRUN"),
+        (EXCITING, "EXCITING"),
     ];
 
     /// The names of the flags set in `flags`, `|`-separated in bit order (empty when none
