@@ -10,6 +10,7 @@ use crate::driver::Driver;
 use crate::driver::serial::{SerialDriver, SerialHandle};
 use crate::driver::sim::SimDriver;
 use crate::engine::{ControllerSlot, Engine, EngineParts, GainSlot, Mailbox};
+use crate::excite::{Excitation, Generator, Signal};
 use crate::model::Models;
 use crate::supervisor::Limits;
 use crate::validate::{GainLayout, check_gains};
@@ -130,7 +131,7 @@ pub fn build(cfg: &Config, opts: BuildOptions) -> Result<Built, BuildError> {
             limits: limits_of(cfg),
             arm_at_start: cfg.safety.arm_at_start && controller.loaded,
             dt_s: cfg.period_ns() as f64 * 1e-9,
-            excitation: Some((cfg.sim.excitation_v, cfg.sim.seed)),
+            excitation: config_excitation(cfg),
             virtual_clock: opts.virtual_clock,
             reference,
         },
@@ -141,6 +142,26 @@ pub fn build(cfg: &Config, opts: BuildOptions) -> Result<Built, BuildError> {
         serial,
         controller,
         models,
+    })
+}
+
+/// The lockstep `[sim] excitation_v`: Gaussian, from tick 0 to the end, paused while
+/// disarmed, through the same generator and cap as a request's.
+fn config_excitation(cfg: &Config) -> Option<Excitation> {
+    (cfg.sim.excitation_v > 0.0).then(|| Excitation {
+        generator: Generator::new(
+            Signal::Gauss {
+                sigma_v: cfg.sim.excitation_v,
+            },
+            cfg.sim.seed,
+            cfg.period_ns() as f64 * 1e-9,
+            0.0,
+        ),
+        cap_v: cfg.safety.excite_max_v,
+        end_tick: None,
+        ends_at_disarm: false,
+        leased: false,
+        holder_pid: 0,
     })
 }
 

@@ -420,6 +420,14 @@ pub struct SafetyConfig {
     pub min_decay_per_s: f64,
     /// Largest step in u at a controller switch counted as bumpless \[V\].
     pub bumpless_v: f64,
+    /// Largest excitation added to u \[V\]: a request above it is refused, and every value
+    /// of any excitation is clamped to ±this.
+    #[serde(default = "default_excite_max_v")]
+    pub excite_max_v: f64,
+}
+
+fn default_excite_max_v() -> f64 {
+    1.5
 }
 
 /// `\[trial\]`: a trial swap reverts when |θ| or |u| passes these.
@@ -975,6 +983,14 @@ impl Config {
             50.0,
         )?;
         positive("safety.bumpless_v", self.safety.bumpless_v)?;
+        positive("safety.excite_max_v", self.safety.excite_max_v)?;
+        if self.sim.excitation_v > self.safety.excite_max_v {
+            return Err(value(
+                "sim.excitation_v",
+                self.sim.excitation_v.to_string(),
+                "must not exceed safety.excite_max_v",
+            ));
+        }
         positive("trial.theta_max_deg", self.trial.theta_max_deg)?;
         positive("trial.u_max_v", self.trial.u_max_v)?;
         if self.realtime.sched_fifo && !(1..=99).contains(&self.realtime.priority) {

@@ -9,14 +9,12 @@
 //! and starts from there on the tick that arms.
 
 use crate::driver::Driver;
+use crate::excite::{EndCause, Excitation};
 use crate::supervisor::{ControllerOutput, Limits, Supervisor, Transition};
 use crossbeam_queue::ArrayQueue;
 use poise_control::Reference;
 use poise_ipc::{GainSource, StateSample, state_flags as flags};
 use poise_plugin::{PoiseGains, PoiseStepInput, StepFault};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
@@ -54,12 +52,25 @@ pub struct GainSlot {
 /// Trial-swap bounds: revert when |θ| or |u| passes them before `ticks` have elapsed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrialSpec {
-    /// Ticks the trial runs before the set is kept.
+    /// Ticks the trial runs before it concludes.
     pub ticks: u64,
     /// Revert when |θ| passes this \[rad\].
     pub theta_max_rad: f64,
     /// Revert when |u| passes this \[V\].
     pub u_max_v: f64,
+    /// Kept only when confirmed (`Command::KeepTrial`) within `ticks`; otherwise, and
+    /// when the lease lapses, reverted. A plain trial is kept when its ticks are up.
+    pub confirm: bool,
+}
+
+/// The tuning lease: one process at a time may excite and run confirm-trials, and what it
+/// started ends by itself when it stops renewing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Lease {
+    /// The holder's pid (0 when the sender could not be named).
+    pub holder_pid: u32,
+    /// The last tick the lease covers.
+    pub expires_tick: u64,
 }
 
 /// What the service thread sends to the tick.
@@ -106,6 +117,33 @@ pub enum Command {
         /// The new limits.
         limits: Limits,
     },
+    /// Start an excitation (ending the one running, if any), built off the real-time
+    /// thread.
+    Excite {
+        /// The service's request number, echoed in `Event::Applied`.
+        request: u64,
+        /// The excitation.
+        excitation: Box<Excitation>,
+    },
+    /// End the excitation running, if any.
+    StopExcite {
+        /// The service's request number, echoed in `Event::Applied`.
+        request: u64,
+    },
+    /// Take or renew the tuning lease for `ticks` from this tick on; 0 gives it up.
+    Lease {
+        /// The service's request number, echoed in `Event::Applied`.
+        request: u64,
+        /// Who holds it.
+        holder_pid: u32,
+        /// How long it lasts unless renewed.
+        ticks: u64,
+    },
+    /// Keep the gain set on trial (a confirm-trial ends only this way, or reverted).
+    KeepTrial {
+        /// The service's request number, echoed in `Event::Applied`.
+        request: u64,
+    },
 }
 
 /// Something retired by the tick, to be dropped off the real-time thread.
@@ -114,6 +152,8 @@ pub enum Retired {
     Gains(Box<GainSlot>),
     /// A controller no longer in use.
     Controller(Box<ControllerSlot>),
+    /// An excitation that ended.
+    Excitation(Box<Excitation>),
 }
 
 /// Why a trial ended.
@@ -131,6 +171,10 @@ pub enum TrialOutcome {
         /// u at the revert \[V\].
         u_v: f64,
     },
+    /// A confirm-trial's ticks ran out unconfirmed: reverted.
+    Unconfirmed,
+    /// The lease a confirm-trial ran under lapsed: reverted.
+    LeaseLapsed,
 }
 
 /// What the tick reports back.
@@ -171,6 +215,20 @@ pub enum Event {
     Retired(Retired),
     /// Loop statistics, about once a second.
     Stats(poise_ipc::LoopStats),
+    /// The excitation ended (not for a new one replacing it).
+    ExcitationEnded {
+        /// The last tick it ran.
+        tick: u64,
+        /// Why.
+        cause: EndCause,
+    },
+    /// The tuning lease lapsed unrenewed.
+    LeaseLapsed {
+        /// The tick it lapsed.
+        tick: u64,
+        /// Its holder.
+        holder_pid: u32,
+    },
     /// The controller faulted (first tick of a run of faults), with why.
     Fault {
         /// The first faulting tick.
@@ -317,7 +375,8 @@ pub struct Engine {
     reference_t0_tick: u64,
     dt_s: f64,
     tick: u64,
-    excitation: Option<(ChaCha8Rng, Normal<f64>)>,
+    excitation: Option<Box<Excitation>>,
+    lease: Option<Lease>,
     stats: crate::stats::LoopStatsAcc,
     /// A switch applied at this tick: its request and the old controller's u at this tick.
     pending_switch: Option<(u64, f64)>,
@@ -363,8 +422,8 @@ pub struct EngineParts {
     pub arm_at_start: bool,
     /// The period Δt \[s\].
     pub dt_s: f64,
-    /// σ of a Gaussian excitation added to u while armed \[V\], and its seed.
-    pub excitation: Option<(f64, u64)>,
+    /// An excitation running from tick 0 (the lockstep `[sim] excitation_v`).
+    pub excitation: Option<Excitation>,
     /// Lockstep: virtual time, no wall-clock figures in the samples.
     pub virtual_clock: bool,
     /// The reference r(t) in force from tick 0.
@@ -378,15 +437,7 @@ impl Engine {
         if parts.arm_at_start {
             supervisor.request_arm();
         }
-        let excitation = parts
-            .excitation
-            .filter(|(sigma, _)| *sigma > 0.0)
-            .map(|(sigma, seed)| {
-                (
-                    ChaCha8Rng::seed_from_u64(seed ^ 0x6578_6369_7465),
-                    Normal::new(0.0, sigma).expect("σ > 0"),
-                )
-            });
+        let excitation = parts.excitation.map(Box::new);
         Self {
             mailbox,
             driver: parts.driver,
@@ -399,6 +450,7 @@ impl Engine {
             dt_s: parts.dt_s,
             tick: 0,
             excitation,
+            lease: None,
             stats: crate::stats::LoopStatsAcc::new((parts.dt_s * 1e9).round() as u64),
             pending_switch: None,
             transfer_v: 0.0,
@@ -533,6 +585,7 @@ impl Engine {
                     }
                     self.emit(Event::Retired(Retired::Controller(old_c)));
                     self.retire_gains(old_g);
+                    self.end_excitation(EndCause::ControllerSwitch);
                     // Acknowledged after this tick's step, with the step in u it caused.
                     self.pending_switch = Some((request, u_old));
                 }
@@ -553,7 +606,90 @@ impl Engine {
                     self.supervisor.set_limits(limits);
                     self.applied_plain(request);
                 }
+                Command::Excite {
+                    request,
+                    excitation,
+                } => {
+                    if let Some(old) = self.excitation.replace(excitation) {
+                        self.emit(Event::Retired(Retired::Excitation(old)));
+                    }
+                    self.applied_plain(request);
+                }
+                Command::StopExcite { request } => {
+                    self.end_excitation(EndCause::Stopped);
+                    self.applied_plain(request);
+                }
+                Command::Lease {
+                    request,
+                    holder_pid,
+                    ticks,
+                } => {
+                    self.lease = (ticks > 0).then(|| Lease {
+                        holder_pid,
+                        expires_tick: self.tick + ticks,
+                    });
+                    self.applied_plain(request);
+                }
+                Command::KeepTrial { request } => {
+                    if self.trial.is_some() {
+                        self.end_trial(TrialOutcome::Kept, flags_out);
+                    }
+                    self.applied_plain(request);
+                }
             }
+        }
+    }
+
+    /// End the excitation running, if any, and say why.
+    fn end_excitation(&mut self, cause: EndCause) {
+        if let Some(old) = self.excitation.take() {
+            let tick = self.tick;
+            self.emit(Event::ExcitationEnded { tick, cause });
+            self.emit(Event::Retired(Retired::Excitation(old)));
+        }
+    }
+
+    /// A lease that covers no more ticks lapses: what it held ends.
+    fn check_lease(&mut self, flags_out: &mut u32) {
+        let Some(lease) = self.lease else { return };
+        if self.tick <= lease.expires_tick {
+            return;
+        }
+        self.lease = None;
+        let tick = self.tick;
+        self.emit(Event::LeaseLapsed {
+            tick,
+            holder_pid: lease.holder_pid,
+        });
+        if self.excitation.as_ref().is_some_and(|e| e.leased) {
+            self.end_excitation(EndCause::LeaseLapsed);
+        }
+        if self.trial.as_ref().is_some_and(|t| t.spec.confirm) {
+            self.end_trial(TrialOutcome::LeaseLapsed, flags_out);
+        }
+    }
+
+    /// This tick's excitation \[V\], 0 when none runs; ends one whose time is up, or a
+    /// request's at a disarm.
+    fn excitation_now(&mut self) -> f64 {
+        let armed = self.supervisor.armed();
+        let Some(x) = &self.excitation else {
+            return 0.0;
+        };
+        let end = if x.end_tick.is_some_and(|t| self.tick > t) {
+            Some(EndCause::Elapsed)
+        } else if !armed && x.ends_at_disarm {
+            Some(EndCause::Disarmed)
+        } else {
+            None
+        };
+        if let Some(cause) = end {
+            self.end_excitation(cause);
+            return 0.0;
+        }
+        match (&mut self.excitation, armed) {
+            (Some(x), true) => x.next_v(),
+            _ => 0.0,
         }
     }
 
@@ -579,36 +715,43 @@ impl Engine {
         } else if u_v.abs() > t.spec.u_max_v {
             Some(TrialOutcome::RevertedU { u_v })
         } else if self.tick >= t.started_tick + t.spec.ticks {
-            Some(TrialOutcome::Kept)
+            Some(if t.spec.confirm {
+                TrialOutcome::Unconfirmed
+            } else {
+                TrialOutcome::Kept
+            })
         } else {
             None
         };
         match outcome {
             None => *flags_out |= flags::TRIAL_ACTIVE,
-            Some(outcome) => {
-                let t = self.trial.take().expect("checked above");
-                let tried_id = self.gains.gains.id;
-                let restored_gain_id = if outcome == TrialOutcome::Kept {
-                    self.retire_gains(t.previous);
-                    tried_id
-                } else {
-                    // Revert now: the next tick runs on the previous set again.
-                    let tried = std::mem::replace(&mut self.gains, t.previous);
-                    self.gains.source = GainSource::TrialRevert;
-                    self.retire_gains(tried);
-                    *flags_out |= flags::TRIAL_REVERTED;
-                    self.next_flags |= flags::GAINS_CHANGED;
-                    self.gains.gains.id
-                };
-                let tick = self.tick;
-                self.emit(Event::TrialEnded {
-                    gain_id: tried_id,
-                    restored_gain_id,
-                    tick,
-                    outcome,
-                });
-            }
+            Some(outcome) => self.end_trial(outcome, flags_out),
         }
+    }
+
+    /// End the trial running: keep its set, or revert to the one before.
+    fn end_trial(&mut self, outcome: TrialOutcome, flags_out: &mut u32) {
+        let Some(t) = self.trial.take() else { return };
+        let tried_id = self.gains.gains.id;
+        let restored_gain_id = if outcome == TrialOutcome::Kept {
+            self.retire_gains(t.previous);
+            tried_id
+        } else {
+            // Revert now: the next tick runs on the previous set again.
+            let tried = std::mem::replace(&mut self.gains, t.previous);
+            self.gains.source = GainSource::TrialRevert;
+            self.retire_gains(tried);
+            *flags_out |= flags::TRIAL_REVERTED;
+            self.next_flags |= flags::GAINS_CHANGED;
+            self.gains.gains.id
+        };
+        let tick = self.tick;
+        self.emit(Event::TrialEnded {
+            gain_id: tried_id,
+            restored_gain_id,
+            tick,
+            outcome,
+        });
     }
 
     /// One period. `wake` says when and how late we woke.
@@ -617,6 +760,7 @@ impl Engine {
         let x = reading.x;
         let mut f = std::mem::take(&mut self.next_flags);
         self.apply_commands(&x, &mut f);
+        self.check_lease(&mut f);
         // After the commands: a reference applied at this tick shapes this tick's r.
         let r = self.reference_now();
 
@@ -653,10 +797,10 @@ impl Engine {
             ControllerOutput::Voltage(u) => u,
             ControllerOutput::Fault => f64::NAN,
         };
-        let e = match (&mut self.excitation, self.supervisor.armed()) {
-            (Some((rng, normal)), true) => normal.sample(rng),
-            _ => 0.0,
-        };
+        let e = self.excitation_now();
+        if self.excitation.is_some() && self.supervisor.armed() {
+            f |= flags::EXCITING;
+        }
         // Bumpless transfer: at a switch the new law starts from the old one's u and the
         // gap fades out, so the switch itself puts no step on the motors.
         let mut u_old_v = f64::NAN;
@@ -950,6 +1094,7 @@ mod tests {
                 ticks: 100,
                 theta_max_rad: 0.2,
                 u_max_v: 1.0,
+                confirm: false,
             }),
         });
         let s = r.tick();
@@ -1048,6 +1193,7 @@ mod tests {
                 ticks: 3,
                 theta_max_rad: 0.2,
                 u_max_v: 1.0,
+                confirm: false,
             }),
         });
         for k in 1..4 {
@@ -1280,6 +1426,195 @@ mod tests {
                 cause: DisarmCause::StaleSensor,
                 ..
             })
+        )));
+    }
+
+    fn request_excitation(signal: &str, end_tick: Option<u64>, leased: bool) -> Box<Excitation> {
+        Box::new(Excitation {
+            generator: crate::excite::Generator::new(signal.parse().unwrap(), 5, 0.01, 1.0),
+            cap_v: 1.0,
+            end_tick,
+            ends_at_disarm: true,
+            leased,
+            holder_pid: 42,
+        })
+    }
+
+    fn ended(ev: &[Event]) -> Vec<EndCause> {
+        ev.iter()
+            .filter_map(|e| match e {
+                Event::ExcitationEnded { cause, .. } => Some(*cause),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn an_excitation_adds_to_u_within_the_cap_and_ends_when_its_time_is_up() {
+        // K = 0: u is the excitation alone.
+        let mut r = rig(Box::new(Law), &[0.0; 4], 0);
+        r.tick();
+        r.send(Command::Excite {
+            request: 1,
+            excitation: request_excitation("prbs:2:50", Some(3), false),
+        });
+        for k in 1..=3 {
+            let s = r.tick();
+            assert!(s.has(flags::EXCITING), "tick {k}");
+            assert_eq!(s.excitation_v.abs(), 1.0, "clamped to the cap");
+            assert_eq!(s.u_v, s.excitation_v);
+            assert_eq!(s.u_raw_v, 0.0, "u_raw is the controller's alone");
+        }
+        let s = r.tick();
+        assert!(!s.has(flags::EXCITING));
+        assert_eq!((s.excitation_v, s.u_v), (0.0, 0.0));
+        assert_eq!(ended(&r.events()), vec![EndCause::Elapsed]);
+    }
+
+    #[test]
+    fn an_excitation_ends_at_a_disarm_a_switch_and_a_stop() {
+        let mut r = rig(Box::new(Law), &[0.0; 4], 0);
+        r.tick();
+        r.send(Command::Excite {
+            request: 1,
+            excitation: request_excitation("gauss:0.3", None, false),
+        });
+        assert!(r.tick().has(flags::EXCITING));
+        r.send(Command::Disarm { request: 2 });
+        r.tick();
+        let s = r.tick();
+        assert!(!s.has(flags::EXCITING) && s.excitation_v == 0.0);
+        assert_eq!(ended(&r.events()), vec![EndCause::Disarmed]);
+        r.send(Command::Arm { request: 3 });
+        r.tick();
+        assert!(!r.tick().has(flags::EXCITING), "it does not come back");
+
+        r.send(Command::Excite {
+            request: 4,
+            excitation: request_excitation("gauss:0.3", None, false),
+        });
+        assert!(r.tick().has(flags::EXCITING));
+        r.send(Command::SwitchController {
+            request: 5,
+            controller: slot(Box::new(Law), 2),
+            gains: Box::new(gains(3, &[0.0; 4])),
+        });
+        assert!(!r.tick().has(flags::EXCITING));
+        assert_eq!(ended(&r.events()), vec![EndCause::ControllerSwitch]);
+
+        r.send(Command::Excite {
+            request: 6,
+            excitation: request_excitation("gauss:0.3", None, false),
+        });
+        r.tick();
+        r.send(Command::StopExcite { request: 7 });
+        assert!(!r.tick().has(flags::EXCITING));
+        assert_eq!(ended(&r.events()), vec![EndCause::Stopped]);
+    }
+
+    #[test]
+    fn a_lapsed_lease_ends_its_excitation_and_reverts_its_confirm_trial() {
+        let mut r = rig(Box::new(Law), &[-1.0, 0.0, 0.0, 0.0], 0);
+        r.set_x([0.1, 0.0, 0.0, 0.0]);
+        r.tick();
+        r.send(Command::Lease {
+            request: 1,
+            holder_pid: 42,
+            ticks: 3,
+        });
+        r.send(Command::Excite {
+            request: 2,
+            excitation: request_excitation("gauss:0.1", None, true),
+        });
+        r.send(Command::SetGains {
+            request: 3,
+            gains: Box::new(gains(2, &[-2.0, 0.0, 0.0, 0.0])),
+            trial: Some(TrialSpec {
+                ticks: 1000,
+                theta_max_rad: 1.0,
+                u_max_v: 5.0,
+                confirm: true,
+            }),
+        });
+        // Ticks 1..=4 are covered (taken at tick 1, three more); a renewal at tick 3.
+        for _ in 1..=2 {
+            assert!(r.tick().has(flags::EXCITING | flags::TRIAL_ACTIVE));
+        }
+        r.send(Command::Lease {
+            request: 4,
+            holder_pid: 42,
+            ticks: 3,
+        });
+        for _ in 3..=6 {
+            assert!(r.tick().has(flags::EXCITING | flags::TRIAL_ACTIVE));
+        }
+        r.events();
+        let s = r.tick();
+        assert!(!s.has(flags::EXCITING));
+        assert!(s.has(flags::TRIAL_REVERTED));
+        let ev = r.events();
+        assert_eq!(ended(&ev), vec![EndCause::LeaseLapsed]);
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            Event::TrialEnded {
+                outcome: TrialOutcome::LeaseLapsed,
+                restored_gain_id: 1,
+                ..
+            }
+        )));
+        assert!(
+            ev.iter()
+                .any(|e| matches!(e, Event::LeaseLapsed { holder_pid: 42, .. }))
+        );
+        assert_eq!(r.tick().gain_id, 1);
+    }
+
+    #[test]
+    fn a_confirm_trial_reverts_unconfirmed_and_stays_when_kept() {
+        let spec = TrialSpec {
+            ticks: 3,
+            theta_max_rad: 1.0,
+            u_max_v: 5.0,
+            confirm: true,
+        };
+        let mut r = rig(Box::new(Law), &[-1.0, 0.0, 0.0, 0.0], 0);
+        r.tick();
+        r.send(Command::SetGains {
+            request: 1,
+            gains: Box::new(gains(2, &[-2.0, 0.0, 0.0, 0.0])),
+            trial: Some(spec),
+        });
+        for _ in 0..4 {
+            r.tick();
+        }
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            Event::TrialEnded {
+                outcome: TrialOutcome::Unconfirmed,
+                ..
+            }
+        )));
+        assert_eq!(r.tick().gain_id, 1);
+
+        r.send(Command::SetGains {
+            request: 2,
+            gains: Box::new(gains(3, &[-2.0, 0.0, 0.0, 0.0])),
+            trial: Some(spec),
+        });
+        r.tick();
+        r.send(Command::KeepTrial { request: 3 });
+        let s = r.tick();
+        assert!(!s.has(flags::TRIAL_ACTIVE));
+        for _ in 0..5 {
+            assert_eq!(r.tick().gain_id, 3);
+        }
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            Event::TrialEnded {
+                outcome: TrialOutcome::Kept,
+                gain_id: 3,
+                ..
+            }
         )));
     }
 }

@@ -29,6 +29,7 @@ pub mod config;
 pub mod controllers;
 pub mod driver;
 pub mod engine;
+pub mod excite;
 pub mod lockstep;
 pub mod model;
 pub mod plant;
