@@ -16,7 +16,7 @@ pub fn answer(
     req: &ControlRequest,
     pid: Option<u32>,
 ) -> ControlReply {
-    decide(access.check(req, pid), service, req)
+    decide(access.check(req, pid), service, req, pid)
 }
 
 /// As [`answer`], looking the sender up through `cache` by its node.
@@ -28,7 +28,7 @@ pub fn answer_cached(
     origin: RequestOrigin,
 ) -> ControlReply {
     let verdict = access.check_with(req, origin.pid, |pid| cache.sender(origin.node_id, pid));
-    decide(verdict, service, req)
+    decide(verdict, service, req, origin.pid)
 }
 
 /// As [`answer`], for a request of the control socket, whose sender the kernel names. Its
@@ -51,16 +51,17 @@ pub fn answer_peer(
             gids,
         })
     });
-    decide(verdict, service, req)
+    decide(verdict, service, req, Some(peer.pid))
 }
 
 fn decide(
     verdict: Result<(), crate::access::Refusal>,
     service: &mut Service,
     req: &ControlRequest,
+    pid: Option<u32>,
 ) -> ControlReply {
     match verdict {
-        Ok(()) => service.handle(req),
+        Ok(()) => service.handle_from(req, pid),
         Err(e) => {
             tracing::warn!("control request (kind {}) refused: {e}", req.kind);
             ControlReply::failure(req.kind, &e.to_string())

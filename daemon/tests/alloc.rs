@@ -120,7 +120,9 @@ fn thousands_of_ticks_with_swaps(kind: EstimatorKind) {
             limits: limits_of(&cfg),
             arm_at_start: true,
             dt_s: 0.01,
-            excitation: Some((0.1, 3)),
+            excitation: Some(poise_engine::excite::Excitation::gaussian(
+                0.1, 3, 0.01, 1.5,
+            )),
             virtual_clock: false,
             reference: poise_control::Reference::Hold { value_rad: 0.0 },
         },
@@ -164,7 +166,44 @@ fn thousands_of_ticks_with_swaps(kind: EstimatorKind) {
             ticks: 50,
             theta_max_rad: 0.5,
             u_max_v: 7.0,
+            confirm: true,
         });
+        // A lease, an excitation under it that lapses with it, then a stopped one.
+        if round == 4 {
+            let excitation = Box::new(poise_engine::excite::Excitation {
+                for_ticks: Some(40),
+                leased: true,
+                ends_at_disarm: true,
+                ..poise_engine::excite::Excitation::gaussian(0.2, 9, 0.01, 1.5)
+            });
+            for c in [
+                Command::Lease {
+                    request: 100,
+                    holder_pid: 1,
+                    ticks: 20,
+                },
+                Command::Excite {
+                    request: 101,
+                    excitation,
+                },
+            ] {
+                mailbox.commands.push(c).ok().unwrap();
+            }
+        }
+        if round == 7 {
+            let excitation = Box::new(poise_engine::excite::Excitation::gaussian(
+                0.2, 9, 0.01, 1.5,
+            ));
+            for c in [
+                Command::Excite {
+                    request: 102,
+                    excitation,
+                },
+                Command::StopExcite { request: 103 },
+            ] {
+                mailbox.commands.push(c).ok().unwrap();
+            }
+        }
         mailbox
             .commands
             .push(Command::SetGains {

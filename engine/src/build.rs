@@ -10,7 +10,7 @@ use crate::driver::Driver;
 use crate::driver::serial::{SerialDriver, SerialHandle};
 use crate::driver::sim::SimDriver;
 use crate::engine::{ControllerSlot, Engine, EngineParts, GainSlot, Mailbox};
-use crate::excite::{Excitation, Generator, Signal};
+use crate::excite::Excitation;
 use crate::model::Models;
 use crate::supervisor::Limits;
 use crate::validate::{GainLayout, check_gains};
@@ -148,20 +148,13 @@ pub fn build(cfg: &Config, opts: BuildOptions) -> Result<Built, BuildError> {
 /// The lockstep `[sim] excitation_v`: Gaussian, from tick 0 to the end, paused while
 /// disarmed, through the same generator and cap as a request's.
 fn config_excitation(cfg: &Config) -> Option<Excitation> {
-    (cfg.sim.excitation_v > 0.0).then(|| Excitation {
-        generator: Generator::new(
-            Signal::Gauss {
-                sigma_v: cfg.sim.excitation_v,
-            },
+    (cfg.sim.excitation_v > 0.0).then(|| {
+        Excitation::gaussian(
+            cfg.sim.excitation_v,
             cfg.sim.seed,
             cfg.period_ns() as f64 * 1e-9,
-            0.0,
-        ),
-        cap_v: cfg.safety.excite_max_v,
-        end_tick: None,
-        ends_at_disarm: false,
-        leased: false,
-        holder_pid: 0,
+            cfg.safety.excite_max_v,
+        )
     })
 }
 

@@ -222,7 +222,7 @@ pub enum Event {
         /// Why.
         cause: EndCause,
     },
-    /// The tuning lease lapsed unrenewed.
+    /// The tuning lease lapsed unrenewed, or was given up.
     LeaseLapsed {
         /// The tick it lapsed.
         tick: u64,
@@ -624,10 +624,16 @@ impl Engine {
                     holder_pid,
                     ticks,
                 } => {
-                    self.lease = (ticks > 0).then(|| Lease {
-                        holder_pid,
-                        expires_tick: self.tick + ticks,
-                    });
+                    if ticks == 0 {
+                        // Given up: what it held ends now, as if it had lapsed.
+                        self.lease = None;
+                        self.lease_ended(holder_pid, flags_out);
+                    } else {
+                        self.lease = Some(Lease {
+                            holder_pid,
+                            expires_tick: self.tick + ticks,
+                        });
+                    }
                     self.applied_plain(request);
                 }
                 Command::KeepTrial { request } => {
@@ -656,11 +662,13 @@ impl Engine {
             return;
         }
         self.lease = None;
+        self.lease_ended(lease.holder_pid, flags_out);
+    }
+
+    /// The lease of `holder_pid` lapsed or was given up: what it held ends.
+    fn lease_ended(&mut self, holder_pid: u32, flags_out: &mut u32) {
         let tick = self.tick;
-        self.emit(Event::LeaseLapsed {
-            tick,
-            holder_pid: lease.holder_pid,
-        });
+        self.emit(Event::LeaseLapsed { tick, holder_pid });
         if self.excitation.as_ref().is_some_and(|e| e.leased) {
             self.end_excitation(EndCause::LeaseLapsed);
         }
@@ -676,7 +684,7 @@ impl Engine {
         let Some(x) = &self.excitation else {
             return 0.0;
         };
-        let end = if x.end_tick.is_some_and(|t| self.tick > t) {
+        let end = if x.done() {
             Some(EndCause::Elapsed)
         } else if !armed && x.ends_at_disarm {
             Some(EndCause::Disarmed)
@@ -1429,11 +1437,12 @@ mod tests {
         )));
     }
 
-    fn request_excitation(signal: &str, end_tick: Option<u64>, leased: bool) -> Box<Excitation> {
+    fn request_excitation(signal: &str, for_ticks: Option<u64>, leased: bool) -> Box<Excitation> {
         Box::new(Excitation {
             generator: crate::excite::Generator::new(signal.parse().unwrap(), 5, 0.01, 1.0),
             cap_v: 1.0,
-            end_tick,
+            for_ticks,
+            ran_ticks: 0,
             ends_at_disarm: true,
             leased,
             holder_pid: 42,

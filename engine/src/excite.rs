@@ -255,7 +255,7 @@ pub enum EndCause {
     Disarmed,
     /// A controller switch.
     ControllerSwitch,
-    /// Its holder's lease lapsed (the client is gone or stuck).
+    /// Its holder's lease lapsed (the client is gone or stuck) or was given up.
     LeaseLapsed,
     /// Another excitation replaced it.
     Replaced,
@@ -269,7 +269,7 @@ impl EndCause {
             EndCause::Stopped => "stopped on request",
             EndCause::Disarmed => "the supervisor disarmed",
             EndCause::ControllerSwitch => "the controller was switched",
-            EndCause::LeaseLapsed => "its holder's lease lapsed",
+            EndCause::LeaseLapsed => "its holder's lease ended",
             EndCause::Replaced => "another excitation replaced it",
         }
     }
@@ -282,8 +282,10 @@ pub struct Excitation {
     pub generator: Generator,
     /// |e| is clamped to this \[V\].
     pub cap_v: f64,
-    /// The last tick it runs (`None`: until stopped).
-    pub end_tick: Option<u64>,
+    /// How many ticks it adds to u (`None`: until stopped).
+    pub for_ticks: Option<u64>,
+    /// Ticks it has added to u so far.
+    pub ran_ticks: u64,
     /// Ends at a disarm (a request's excitation); otherwise it pauses while disarmed and
     /// resumes (the lockstep `[sim] excitation_v`, which runs from before the first arm).
     pub ends_at_disarm: bool,
@@ -294,9 +296,29 @@ pub struct Excitation {
 }
 
 impl Excitation {
+    /// Gaussian noise of σ `sigma_v` from the first tick to the end, paused while
+    /// disarmed: the lockstep `[sim] excitation_v`.
+    pub fn gaussian(sigma_v: f64, seed: u64, dt_s: f64, cap_v: f64) -> Self {
+        Excitation {
+            generator: Generator::new(Signal::Gauss { sigma_v }, seed, dt_s, 0.0),
+            cap_v,
+            for_ticks: None,
+            ran_ticks: 0,
+            ends_at_disarm: false,
+            leased: false,
+            holder_pid: 0,
+        }
+    }
+
     /// The next value, clamped to the cap \[V\].
     pub fn next_v(&mut self) -> f64 {
+        self.ran_ticks += 1;
         self.generator.next_v().clamp(-self.cap_v, self.cap_v)
+    }
+
+    /// It has run all its ticks.
+    pub fn done(&self) -> bool {
+        self.for_ticks.is_some_and(|n| self.ran_ticks >= n)
     }
 }
 
@@ -370,7 +392,8 @@ mod tests {
         let mut e = Excitation {
             generator: Generator::new(Signal::Gauss { sigma_v: 2.0 }, 1, 0.01, 0.0),
             cap_v: 1.5,
-            end_tick: None,
+            for_ticks: None,
+            ran_ticks: 0,
             ends_at_disarm: true,
             leased: false,
             holder_pid: 0,

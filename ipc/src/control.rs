@@ -27,6 +27,11 @@ pub const MAX_POLES: usize = 16;
 pub mod request_flags {
     /// Apply even if the daemon's checks (e.g. an unstable closed loop) object.
     pub const FORCE: u32 = 1 << 0;
+    /// `SetGains` on trial: revert unless kept (`KeepTrial`) within the trial, and when
+    /// the sender's tuning lease lapses. The sender must hold the lease.
+    pub const CONFIRM: u32 = 1 << 1;
+    /// `SetGains`, `KeepTrial`: the set comes from `poise autotune` (its history names it).
+    pub const AUTOTUNE: u32 = 1 << 2;
 }
 
 /// What a request asks for.
@@ -52,6 +57,16 @@ pub enum ControlKind {
     SetReference = 8,
     /// The status block of the reply.
     Status = 9,
+    /// Take, renew (`trial_ms` = the lease \[ms\]) or with 0 give up the tuning lease:
+    /// while one process holds it no other may excite or run a confirm-trial.
+    Lease = 10,
+    /// Add the excitation signal `name` (`gauss:σ`, `prbs:A[:band]`, `chirp:A:f0:f1`) to
+    /// u for `excite_for_s`, ending early if the sender's lease lapses.
+    Excite = 11,
+    /// End the excitation running.
+    ExciteStop = 12,
+    /// Keep the gain set on a confirm-trial.
+    KeepTrial = 13,
 }
 
 impl TryFrom<u32> for ControlKind {
@@ -68,6 +83,10 @@ impl TryFrom<u32> for ControlKind {
             7 => Disarm,
             8 => SetReference,
             9 => Status,
+            10 => Lease,
+            11 => Excite,
+            12 => ExciteStop,
+            13 => KeepTrial,
             value => {
                 return Err(IpcError::UnknownDiscriminant {
                     what: "ControlKind",
@@ -242,6 +261,35 @@ impl ControlRequest {
         r.ref_period_s = cmd.period_s;
         r.set_name(scenario)?;
         Ok(r)
+    }
+
+    /// `Lease` for `lease_ms` (0 gives it up).
+    pub fn lease(lease_ms: u32) -> Self {
+        ControlRequest {
+            trial_ms: lease_ms,
+            ..Self::new(ControlKind::Lease)
+        }
+    }
+
+    /// `Excite` with `signal` (its text, ≤ 63 bytes) for `for_s` seconds.
+    ///
+    /// # Errors
+    /// As [`ControlRequest::set_name`] for the signal text.
+    pub fn excite(signal: &str, for_s: f64) -> Result<Self> {
+        let mut r = Self::new(ControlKind::Excite);
+        r.set_name(signal)?;
+        r.ref_period_s = for_s;
+        Ok(r)
+    }
+
+    /// How long an `Excite` request's excitation runs \[s\] (it rides in `ref_period_s`).
+    pub fn excite_for_s(&self) -> f64 {
+        self.ref_period_s
+    }
+
+    /// True when `flag` (of [`request_flags`]) is set.
+    pub fn has_flag(&self, flag: u32) -> bool {
+        self.flags & flag == flag
     }
 
     /// Sets `name` (≤ 63 bytes, no NUL).

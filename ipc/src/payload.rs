@@ -171,6 +171,49 @@ pub enum GainSource {
     TrialRevert = 4,
     /// Config reload (SIGHUP).
     Reload = 5,
+    /// `poise autotune`, on trial (reverted unless the round keeps it).
+    AutotuneTrial = 6,
+    /// `poise autotune`: the set a round tried, measured and kept.
+    Autotune = 7,
+}
+
+impl GainSource {
+    /// Every source, by discriminant.
+    pub const ALL: [GainSource; 8] = [
+        GainSource::Config,
+        GainSource::Cli,
+        GainSource::Tune,
+        GainSource::Revert,
+        GainSource::TrialRevert,
+        GainSource::Reload,
+        GainSource::AutotuneTrial,
+        GainSource::Autotune,
+    ];
+
+    /// As the messages, the recordings and the CLI say it.
+    ///
+    /// ```
+    /// use poise_ipc::GainSource;
+    /// assert_eq!(GainSource::Autotune.name(), "autotune");
+    /// assert_eq!(GainSource::from_name("trial_revert"), Some(GainSource::TrialRevert));
+    /// ```
+    pub fn name(self) -> &'static str {
+        match self {
+            GainSource::Config => "config",
+            GainSource::Cli => "cli",
+            GainSource::Tune => "tune",
+            GainSource::Revert => "revert",
+            GainSource::TrialRevert => "trial_revert",
+            GainSource::Reload => "reload",
+            GainSource::AutotuneTrial => "autotune_trial",
+            GainSource::Autotune => "autotune",
+        }
+    }
+
+    /// The source of a name ([`GainSource::name`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.name() == name)
+    }
 }
 
 impl TryFrom<u32> for GainSource {
@@ -183,6 +226,8 @@ impl TryFrom<u32> for GainSource {
             3 => GainSource::Revert,
             4 => GainSource::TrialRevert,
             5 => GainSource::Reload,
+            6 => GainSource::AutotuneTrial,
+            7 => GainSource::Autotune,
             value => {
                 return Err(IpcError::UnknownDiscriminant {
                     what: "GainSource",

@@ -252,15 +252,7 @@ pub fn state_json(s: &StateSample) -> Value {
 
 /// The name of a gain set's source (`GainSet::source`), as the messages and the CLI say it.
 pub fn source_name(source: u32) -> &'static str {
-    match source {
-        0 => "config",
-        1 => "cli",
-        2 => "tune",
-        3 => "revert",
-        4 => "trial_revert",
-        5 => "reload",
-        _ => "unknown",
-    }
+    poise_ipc::GainSource::try_from(source).map_or("unknown", poise_ipc::GainSource::name)
 }
 
 /// A `/poise/gains` message.

@@ -172,15 +172,9 @@ fn u64_field(v: &Value, key: &str) -> Result<u64, String> {
 
 /// A gain set from its `/poise/gains` message.
 fn gains_from_json(v: &Value) -> Result<GainSet, String> {
-    let source = match v.get("source").and_then(Value::as_str).unwrap_or("config") {
-        "config" => GainSource::Config,
-        "cli" => GainSource::Cli,
-        "tune" => GainSource::Tune,
-        "revert" => GainSource::Revert,
-        "trial_revert" => GainSource::TrialRevert,
-        "reload" => GainSource::Reload,
-        other => return Err(format!("unknown gain source {other:?}")),
-    };
+    let name = v.get("source").and_then(Value::as_str).unwrap_or("config");
+    let source =
+        GainSource::from_name(name).ok_or_else(|| format!("unknown gain source {name:?}"))?;
     let values: Vec<f64> = v
         .get("values")
         .and_then(Value::as_array)

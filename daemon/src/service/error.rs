@@ -72,4 +72,71 @@ pub enum RequestError {
     /// A scenario name the daemon does not know.
     #[error("unknown scenario `{0}` (known: thesis-tracking)")]
     UnknownScenario(String),
+    /// Another process holds the tuning lease.
+    #[error(
+        "the tuning lease is held by pid {holder_pid} (for {ends_in_s:.1} s more unless renewed)"
+    )]
+    LeaseHeld {
+        /// Its holder.
+        holder_pid: u32,
+        /// Until it lapses unrenewed \[s\].
+        ends_in_s: f64,
+    },
+    /// A lease longer than a holder may go without renewing.
+    #[error("lease of {ms} ms: at most {max_ms} ms (renew it instead)")]
+    LeaseTooLong {
+        /// Asked for.
+        ms: u32,
+        /// The bound.
+        max_ms: u32,
+    },
+    /// A confirm-trial without the lease.
+    #[error("a confirm-trial needs the tuning lease: take it first (Lease request)")]
+    LeaseNeeded,
+    /// A confirm-trial without a trial length.
+    #[error("a confirm-trial needs a trial length (trial_ms > 0)")]
+    ConfirmNeedsTrial,
+    /// An excitation signal that does not parse.
+    #[error("{0}")]
+    Signal(poise_engine::excite::SignalError),
+    /// An excitation whose duration is not a positive number up to the bound.
+    #[error("excitation of {for_s} s: the duration must be in (0, 3600] s")]
+    ExciteDuration {
+        /// Asked for \[s\].
+        for_s: f64,
+    },
+    /// An excitation above `[safety] excite_max_v`.
+    #[error(
+        "excitation {signal}: amplitude {amplitude_v} V is above safety.excite_max_v = {cap_v} V"
+    )]
+    ExciteAboveCap {
+        /// The signal.
+        signal: String,
+        /// Its amplitude (σ for Gaussian noise) \[V\].
+        amplitude_v: f64,
+        /// The cap \[V\].
+        cap_v: f64,
+    },
+    /// A request that needs the motors driven.
+    #[error("{0} refused: the loop is disarmed (poise arm first)")]
+    NotArmed(&'static str),
+    /// Another process's excitation runs.
+    #[error("an excitation of pid {holder_pid} runs (for {ends_in_s:.1} s more)")]
+    ExcitationHeld {
+        /// Its holder.
+        holder_pid: u32,
+        /// Until it ends \[s\].
+        ends_in_s: f64,
+    },
+    /// `KeepTrial` with no trial running.
+    #[error("no gain trial is running")]
+    NoTrial,
+    /// `KeepTrial` after the trial ended otherwise.
+    #[error("the trial of gain set {gain_id} already ended: gain set {running} runs")]
+    TrialOver {
+        /// The tried set.
+        gain_id: u64,
+        /// The set running now.
+        running: u64,
+    },
 }

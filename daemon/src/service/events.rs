@@ -44,6 +44,16 @@ impl Service {
                     tick,
                     outcome,
                 } => self.on_trial_ended(gain_id, restored_gain_id, tick, outcome),
+                Event::ExcitationEnded { tick, cause } => {
+                    tracing::info!("excitation ended at tick {tick}: {}", cause.as_str());
+                    self.excitation = None;
+                }
+                Event::LeaseLapsed { tick, holder_pid } => {
+                    if self.lease.is_some_and(|l| l.holder_pid == holder_pid) {
+                        self.lease = None;
+                    }
+                    tracing::info!("tuning lease of pid {holder_pid} ended at tick {tick}");
+                }
                 Event::Fault { tick, fault } => tracing::error!(
                     "controller {} faulted at tick {tick}: {fault}",
                     self.controller
@@ -100,19 +110,30 @@ impl Service {
         tick: u64,
         outcome: TrialOutcome,
     ) {
+        if self.trial.is_some_and(|t| t.gain_id == gain_id) {
+            self.trial = None;
+        }
         let why = match outcome {
             TrialOutcome::Kept => {
                 tracing::info!("trial of gain set {gain_id} passed at tick {tick}: kept");
                 return;
             }
+            TrialOutcome::Unconfirmed => "not kept within the trial".to_string(),
+            TrialOutcome::LeaseLapsed => "its tuning lease ended".to_string(),
             TrialOutcome::RevertedTheta { theta_deg } => {
                 format!("|theta| = {:.1} deg", theta_deg.abs())
             }
             TrialOutcome::RevertedU { u_v } => format!("|u| = {:.2} V", u_v.abs()),
         };
-        tracing::warn!(
-            "trial of gain set {gain_id} reverted at tick {tick} ({why} out of bounds): back to gain set {restored_gain_id}"
-        );
+        match outcome {
+            // A tuner's verdict, or its absence: the revert is the plan, not a fault.
+            TrialOutcome::Unconfirmed | TrialOutcome::LeaseLapsed => tracing::info!(
+                "trial of gain set {gain_id} reverted at tick {tick} ({why}): back to gain set {restored_gain_id}"
+            ),
+            _ => tracing::warn!(
+                "trial of gain set {gain_id} reverted at tick {tick} ({why} out of bounds): back to gain set {restored_gain_id}"
+            ),
+        }
         if let Some(prev) = self.history.find(restored_gain_id).cloned() {
             self.history.record(GainRecord {
                 applied_tick: tick + 1,

@@ -14,6 +14,7 @@ mod requests;
 mod switch;
 #[cfg(test)]
 mod tests;
+mod tuning;
 
 pub use error::RequestError;
 pub use history::{GainHistory, GainRecord};
@@ -78,6 +79,12 @@ pub struct Service {
     serial: Option<SerialHandle>,
     /// The CPU the loop thread has to itself (`realtime.isolate_loop`), if any.
     loop_cpu: Option<usize>,
+    /// The tuning lease, as last granted (the tick ends it when it lapses).
+    lease: Option<poise_engine::engine::Lease>,
+    /// The excitation running, if any.
+    excitation: Option<tuning::ExcitationView>,
+    /// The trial running, if any.
+    trial: Option<tuning::TrialView>,
 }
 
 impl Service {
@@ -124,6 +131,9 @@ impl Service {
             reloads: 0,
             serial: None,
             loop_cpu: None,
+            lease: None,
+            excitation: None,
+            trial: None,
         }
     }
 

@@ -9,8 +9,16 @@ use poise_ipc::{ControlKind, ControlReply, ControlRequest, GainSource, Reference
 use std::fmt::Write as _;
 
 impl Service {
-    /// Answer one control request.
+    /// Answer one control request from an unnamed sender.
+    #[cfg(test)]
     pub fn handle(&mut self, req: &ControlRequest) -> ControlReply {
+        self.handle_from(req, None)
+    }
+
+    /// Answer one control request from process `pid` (the kernel's or iceoryx2's word for
+    /// the sender; the tuning lease is held by pid, 0 when unnamed).
+    pub fn handle_from(&mut self, req: &ControlRequest, pid: Option<u32>) -> ControlReply {
+        let pid = pid.unwrap_or(0);
         let received_ns = poise_engine::rt::now_ns();
         self.queued_ns = 0;
         // A gain set goes to the mailbox before the tick's events are processed (their log
@@ -27,7 +35,7 @@ impl Service {
         let result = match parsed {
             Err(e) => Err(RequestError::Malformed(e)),
             Ok(ControlKind::Status) => Ok(self.status()),
-            Ok(ControlKind::SetGains) => self.set_gains(req),
+            Ok(ControlKind::SetGains) => self.set_gains(req, pid),
             Ok(ControlKind::RevertGains) => self.revert_gains(req.gain_id),
             Ok(ControlKind::GainHistory) => Ok(self.gain_history()),
             Ok(ControlKind::ListPlugins) => self.list_plugins(),
@@ -35,6 +43,10 @@ impl Service {
             Ok(ControlKind::Arm) => self.arm(),
             Ok(ControlKind::Disarm) => self.disarm(),
             Ok(ControlKind::SetReference) => self.set_reference_from(req),
+            Ok(ControlKind::Lease) => self.lease_request(req, pid),
+            Ok(ControlKind::Excite) => self.excite(req, pid),
+            Ok(ControlKind::ExciteStop) => self.excite_stop(),
+            Ok(ControlKind::KeepTrial) => self.keep_trial(req, pid),
         };
         let mut reply = result.unwrap_or_else(|e| {
             if set_gains {
@@ -77,12 +89,25 @@ impl Service {
         if let Some(link) = &self.serial {
             let _ = writeln!(text, "serial={}", link.stats_json());
         }
+        text.push_str(&self.tuning_status());
         r.set_text(&text);
         r
     }
 
-    fn set_gains(&mut self, req: &ControlRequest) -> Result<ControlReply, RequestError> {
+    fn set_gains(&mut self, req: &ControlRequest, pid: u32) -> Result<ControlReply, RequestError> {
+        use poise_ipc::control::request_flags::{AUTOTUNE, CONFIRM};
         let values = req.values()?.to_vec();
+        let confirm = req.has_flag(CONFIRM);
+        if confirm {
+            if req.trial_ms == 0 {
+                return Err(RequestError::ConfirmNeedsTrial);
+            }
+            match self.live_lease() {
+                Some(l) if l.holder_pid == pid => {}
+                Some(_) => self.check_lease_free(pid)?,
+                None => return Err(RequestError::LeaseNeeded),
+            }
+        }
         let check = check_gains(
             &values,
             self.layout,
@@ -95,8 +120,18 @@ impl Service {
             ticks: ((req.trial_ms as f64 / 1000.0) * self.cfg.loop_.rate_hz).ceil() as u64,
             theta_max_rad: self.cfg.trial.theta_max_deg.to_radians(),
             u_max_v: self.cfg.trial.u_max_v,
+            confirm,
         });
-        let a = self.apply_gains(values, GainSource::Cli, trial)?;
+        let source = if req.has_flag(AUTOTUNE) {
+            GainSource::AutotuneTrial
+        } else {
+            GainSource::Cli
+        };
+        let a = self.apply_gains(values, source, trial)?;
+        self.trial = trial.map(|t| super::tuning::TrialView {
+            gain_id: a.gain_id,
+            confirm: t.confirm,
+        });
         // In the mailbox now: the events may be processed (the reply's status block).
         self.drain_events();
         Ok(self.reply_gains(ControlKind::SetGains, &a, &check))

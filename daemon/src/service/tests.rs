@@ -72,7 +72,9 @@ fn rig(running: bool, tune: impl FnOnce(&mut Config)) -> Rig {
             // time, and a disarmed robot would be lying down by the time a test arms it.
             arm_at_start: true,
             dt_s: 0.01,
-            excitation: Some((0.1, 3)),
+            excitation: Some(poise_engine::excite::Excitation::gaussian(
+                0.1, 3, 0.01, 1.5,
+            )),
             virtual_clock: true,
             reference: poise_control::Reference::Hold { value_rad: 0.0 },
         },
@@ -467,4 +469,130 @@ fn without_a_running_loop_a_change_times_out_and_is_not_recorded() {
         "the loop did not apply the request within 2000 ms (is it running?)"
     );
     assert_eq!(rig.service.history().records().len(), 1);
+}
+
+fn excite(s: &mut Service, signal: &str, for_s: f64, pid: u32) -> ControlReply {
+    s.handle_from(&ControlRequest::excite(signal, for_s).unwrap(), Some(pid))
+}
+
+fn status_line(s: &mut Service, key: &str) -> serde_json::Value {
+    let r = s.handle(&ControlRequest::new(ControlKind::Status));
+    let text = r.text().unwrap().to_string();
+    let line = text
+        .lines()
+        .find_map(|l| l.strip_prefix(&format!("{key}=")))
+        .unwrap_or_else(|| panic!("no {key}= in {text}"));
+    serde_json::from_str(line).unwrap()
+}
+
+#[test]
+fn excitation_requests_are_checked_and_named() {
+    let mut rig = rig(true, |_| {});
+    let s = &mut rig.service;
+    assert_eq!(
+        error_of(&excite(s, "sine:1", 1.0, 10)),
+        "excitation signal `sine:1`: expected gauss:SIGMA_V, prbs:AMP_V[:BAND_HZ] or chirp:AMP_V:F0_HZ:F1_HZ"
+    );
+    assert_eq!(
+        error_of(&excite(s, "prbs:2", 1.0, 10)),
+        "excitation prbs:2:5: amplitude 2 V is above safety.excite_max_v = 1.5 V"
+    );
+    assert_eq!(
+        error_of(&excite(s, "gauss:0.3", 0.0, 10)),
+        "excitation of 0 s: the duration must be in (0, 3600] s"
+    );
+    assert!(
+        excite(s, "gauss:0.3", f64::NAN, 10)
+            .error()
+            .unwrap()
+            .contains("NaN s")
+    );
+    assert_eq!(status_line(s, "excitation"), serde_json::Value::Null);
+    assert!(s.handle(&ControlRequest::new(ControlKind::Disarm)).is_ok());
+    assert_eq!(
+        error_of(&excite(s, "gauss:0.3", 1.0, 10)),
+        "excitation refused: the loop is disarmed (poise arm first)"
+    );
+}
+
+#[test]
+fn the_lease_holder_alone_excites_and_runs_confirm_trials() {
+    let mut rig = rig(true, |_| {});
+    let s = &mut rig.service;
+    assert!(
+        s.handle_from(&ControlRequest::lease(5000), Some(10))
+            .is_ok()
+    );
+    let lease = status_line(s, "lease");
+    assert_eq!(lease["holder_pid"], 10);
+    // A second tuner is refused while the first holds the lease.
+    let e = error_of(&s.handle_from(&ControlRequest::lease(5000), Some(11)));
+    assert!(e.starts_with("the tuning lease is held by pid 10"), "{e}");
+    let e = error_of(&excite(s, "prbs:0.5", 5.0, 11));
+    assert!(e.starts_with("the tuning lease is held by pid 10"), "{e}");
+    let mut trial = ControlRequest::set_gains(&K_LQR8, 5000, false).unwrap();
+    trial.flags |= poise_ipc::control::request_flags::CONFIRM;
+    let e = error_of(&s.handle_from(&trial, Some(11)));
+    assert!(e.starts_with("the tuning lease is held by pid 10"), "{e}");
+
+    assert!(excite(s, "prbs:0.5:4", 60.0, 10).is_ok());
+    let x = status_line(s, "excitation");
+    assert_eq!(x["signal"], "prbs:0.5:4");
+    assert_eq!(x["amplitude_v"], 0.5);
+    assert_eq!(x["holder_pid"], 10);
+    let ends = x["ends_in_s"].as_f64().unwrap();
+    assert!(ends > 0.0 && ends <= 60.0, "{ends}");
+    assert!(
+        s.handle(&ControlRequest::new(ControlKind::ExciteStop))
+            .is_ok()
+    );
+    assert_eq!(status_line(s, "excitation"), serde_json::Value::Null);
+
+    // The holder's confirm-trial, kept as autotune's: the history names both.
+    trial.flags |= poise_ipc::control::request_flags::AUTOTUNE;
+    let r = s.handle_from(&trial, Some(10));
+    assert!(r.is_ok(), "{}", error_of(&r));
+    let mut keep = ControlRequest::new(ControlKind::KeepTrial);
+    keep.flags |= poise_ipc::control::request_flags::AUTOTUNE;
+    let r = s.handle_from(&keep, Some(10));
+    assert!(r.is_ok(), "{}", error_of(&r));
+    let sources: Vec<GainSource> = s.history().records().iter().map(|r| r.source).collect();
+    assert_eq!(
+        sources,
+        [
+            GainSource::Config,
+            GainSource::AutotuneTrial,
+            GainSource::Autotune
+        ]
+    );
+    assert_eq!(
+        error_of(&s.handle_from(&keep, Some(10))),
+        "no gain trial is running"
+    );
+    // Given up, the lease is free for another.
+    assert!(s.handle_from(&ControlRequest::lease(0), Some(10)).is_ok());
+    assert_eq!(status_line(s, "lease"), serde_json::Value::Null);
+    assert!(
+        s.handle_from(&ControlRequest::lease(1000), Some(11))
+            .is_ok()
+    );
+}
+
+#[test]
+fn an_unrenewed_lease_reverts_its_confirm_trial() {
+    let mut rig = rig(true, |_| {});
+    let s = &mut rig.service;
+    assert!(s.handle_from(&ControlRequest::lease(50), Some(10)).is_ok());
+    let mut trial = ControlRequest::set_gains(&K_LQR8, 60_000, false).unwrap();
+    trial.flags |= poise_ipc::control::request_flags::CONFIRM;
+    let r = s.handle_from(&trial, Some(10));
+    assert!(r.is_ok(), "{}", error_of(&r));
+    let tried = r.gain_id;
+    // 5 ticks of lease, at about a tick per 0.2 ms here.
+    std::thread::sleep(Duration::from_millis(100));
+    let st = s.handle(&ControlRequest::new(ControlKind::Status));
+    assert_eq!(st.status.gain_id, 1, "back on the set before the trial");
+    assert_eq!(s.history().active().source, GainSource::TrialRevert);
+    assert_ne!(tried, 1);
+    assert_eq!(status_line(s, "lease"), serde_json::Value::Null);
 }
