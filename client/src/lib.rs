@@ -29,6 +29,7 @@
 //! - [`control`]: the control connection and requests over it;
 //! - [`cpu`]: keeping a reader off the loop's CPU;
 //! - [`requests`] and [`reply`]: requests in the CLI's words, replies as it prints them;
+//! - [`lease`]: the tuning lease, renewed by a thread of its own;
 //! - [`feed`], [`subscribe`] and [`watch`]: streams of payloads, the shared-memory ones,
 //!   and the live view of one.
 
@@ -43,6 +44,7 @@ pub mod control;
 pub mod cpu;
 pub mod error;
 pub mod feed;
+pub mod lease;
 pub mod reply;
 pub mod requests;
 pub mod subscribe;

@@ -51,7 +51,9 @@ pub fn status_json(reply: &ControlReply) -> Value {
                 value.parse::<u64>().map_or(json!(value), |x| json!(x))
             }
             // The serial link's counters come as one JSON object.
-            "serial" => serde_json::from_str::<Value>(&value).unwrap_or(json!(value)),
+            "serial" | "excitation" | "lease" | "limits" => {
+                serde_json::from_str::<Value>(&value).unwrap_or(json!(value))
+            }
             _ => json!(value),
         };
         let key = if key == "config" {

@@ -529,19 +529,40 @@ impl Engine {
                 } => {
                     let old = std::mem::replace(&mut self.gains, gains);
                     *flags_out |= flags::GAINS_CHANGED;
-                    // A new set ends any trial in progress: the trial's fallback is retired.
+                    // A new set ends any trial in progress: the trial's fallback is retired;
+                    // but a confirm-trial after a confirm-trial (a tuner's next round)
+                    // keeps the first one's fallback, the set before the tuner began, and
+                    // retires the set tried in between.
+                    let mut old = Some(old);
+                    let mut fallback = None;
                     if let Some(t) = self.trial.take() {
-                        self.retire_gains(t.previous);
+                        if t.spec.confirm && trial.is_some_and(|s| s.confirm) {
+                            fallback = Some(t.previous);
+                        } else {
+                            self.retire_gains(t.previous);
+                        }
                     }
                     match trial {
                         Some(spec) => {
+                            let previous = match fallback {
+                                Some(f) => {
+                                    let tried = old.take().expect("set above");
+                                    self.retire_gains(tried);
+                                    f
+                                }
+                                None => old.take().expect("set above"),
+                            };
                             self.trial = Some(Trial {
                                 spec,
                                 started_tick: self.tick,
-                                previous: old,
+                                previous,
                             })
                         }
-                        None => self.retire_gains(old),
+                        None => {
+                            if let Some(o) = old.take() {
+                                self.retire_gains(o);
+                            }
+                        }
                     }
                     let (gain_id, controller_id) = (self.gains.gains.id, self.controller.id);
                     self.emit(Event::Applied {
@@ -1625,5 +1646,32 @@ mod tests {
                 ..
             }
         )));
+    }
+
+    #[test]
+    fn a_confirm_trial_after_another_keeps_the_first_fallback() {
+        let spec = TrialSpec {
+            ticks: 1000,
+            theta_max_rad: 1.0,
+            u_max_v: 5.0,
+            confirm: true,
+        };
+        let mut r = rig(Box::new(Law), &[-1.0, 0.0, 0.0, 0.0], 0);
+        r.tick();
+        for (request, id) in [(1, 2), (2, 3)] {
+            r.send(Command::SetGains {
+                request,
+                gains: Box::new(gains(id, &[-1.5, 0.0, 0.0, 0.0])),
+                trial: Some(spec),
+            });
+            assert_eq!(r.tick().gain_id, id);
+        }
+        r.send(Command::Lease {
+            request: 3,
+            holder_pid: 1,
+            ticks: 0,
+        });
+        r.tick();
+        assert_eq!(r.tick().gain_id, 1, "back on the set before the first trial");
     }
 }

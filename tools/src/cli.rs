@@ -3,7 +3,7 @@
 //! `--flag VALUE: expected a, b or c` with the ordinary failure status (1), like every other
 //! refusal, rather than clap's usage error (status 2).
 
-use crate::commands::{bench, control, fakebot, record, report, sweep, tune, watch};
+use crate::commands::{autotune, bench, control, excite, fakebot, record, report, sweep, tune, watch};
 use crate::error::CliError;
 use crate::experiment;
 use crate::external::{self, Mode};
@@ -55,6 +55,11 @@ pub enum Cmd {
     Control(ControlCmd),
     /// Live view of the state stream.
     Watch(poise_client::watch::WatchArgs),
+    /// Add an identification signal to u for a while (holding the tuning lease), or stop one.
+    Excite(excite::ExciteArgs),
+    /// Retune the running robot from its own data: excite, identify, design, gate, trial,
+    /// keep or roll back (--lockstep: the simulated robot in-process).
+    Autotune(autotune::AutotuneArgs),
     /// Design gains from the model and print K with its closed-loop poles.
     Tune {
         /// The design method.
@@ -267,6 +272,8 @@ pub fn run(cli: Cli, args: &[OsString], mode: Mode) -> Result<(), CliError> {
             external::run("zenoh", &all_but_program(), mode)
         }
         Cmd::Watch(a) => watch::run(&target, json, a),
+        Cmd::Excite(a) => excite::run(&target, json, a),
+        Cmd::Autotune(a) => autotune::run(&target, json, a),
         Cmd::Tune { cmd } => tune::run(&target, json, cmd),
         Cmd::Fakebot(a) => fakebot::run(a),
         Cmd::Record(a) if a.remote.remote.is_some() => {

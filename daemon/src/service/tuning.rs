@@ -222,6 +222,13 @@ impl Service {
             }),
             None => serde_json::Value::Null,
         };
-        format!("excitation={excitation}\nlease={lease}\n")
+        // What a tuner needs to stay within the daemon's bounds.
+        let limits = serde_json::json!({
+            "fall_deg": self.cfg.safety.fall_deg,
+            "u_max_v": self.cfg.safety.u_max_v,
+            "excite_max_v": self.cfg.safety.excite_max_v,
+            "trial_theta_max_deg": self.cfg.trial.theta_max_deg,
+        });
+        format!("excitation={excitation}\nlease={lease}\nlimits={limits}\n")
     }
 }

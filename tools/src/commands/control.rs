@@ -80,6 +80,19 @@ pub fn status(t: &Target, json_out: bool) -> Result<(), CliError> {
                 if l["stale"] == true { "STALE" } else { "fresh" }
             );
         }
+        let v = status_json(&reply);
+        if let Some(x) = v.get("excitation").filter(|x| x.is_object()) {
+            println!(
+                "excitation: {} ({} V) by pid {}, {:.1} s left",
+                x["signal"].as_str().unwrap_or("?"),
+                x["amplitude_v"],
+                x["holder_pid"],
+                x["ends_in_s"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+        if let Some(l) = v.get("lease").filter(|l| l.is_object()) {
+            println!("tuning lease: held by pid {}", l["holder_pid"]);
+        }
     }
     Ok(())
 }

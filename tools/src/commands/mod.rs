@@ -4,8 +4,10 @@
 //! (`poise-client`, `poise-record`) and the layers of this crate below them (the
 //! experiment runner, the analysis); no command takes from another.
 
+pub mod autotune;
 pub mod bench;
 pub mod control;
+pub mod excite;
 pub mod fakebot;
 pub mod record;
 pub mod report;

@@ -3,10 +3,12 @@
 //! ([`daemon`]), the latency of a gain swap ([`swap`]), the wall time of lockstep
 //! experiments and the recorder's cost ([`record`]), and the robot path's frame → command
 //! latency on the emulated robot ([`serial`]), the estimators' error against the
-//! simulated plant's truth ([`estimator`]), and whether anything grows over a long run with
+//! simulated plant's truth ([`estimator`]), autotune on robots that differ from the model
+//! ([`autotune`]), and whether anything grows over a long run with
 //! clients coming and going ([`soak`]); `bench foxglove` and `bench zenoh` are the
 //! bridges' own (`poise-foxglove bench`, `poise-zenoh bench`), run as external commands.
 
+pub mod autotune;
 pub mod daemon;
 pub mod estimator;
 pub mod latency;
@@ -151,6 +153,10 @@ pub enum BenchCmd {
         #[arg(long)]
         history_len: Option<usize>,
     },
+    /// Autotune on N simulated robots drawn around the model, in lockstep on every core:
+    /// J of the nominal design, of the oracle (the target on each robot's exact model) and
+    /// after autotune, on one fixed evaluation run each.
+    Autotune(autotune::BenchAutotuneArgs),
     /// CPU use of `poise record` against a real-time poised, and the loss-free rates.
     Record {
         /// Recording length per rate [s].
@@ -240,6 +246,7 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd, mode: Mode) -> Result<(), 
             pitch_offset_deg,
             noise_deg,
         } => estimator::run(json_out, seed, seconds, pitch_offset_deg, noise_deg)?,
+        BenchCmd::Autotune(a) => autotune::run(json_out, a)?,
         BenchCmd::Zenoh { args } => bridge_bench("zenoh", args)?,
         BenchCmd::Foxglove { args } => bridge_bench("foxglove", args)?,
         BenchCmd::Soak {

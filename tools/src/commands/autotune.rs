@@ -1,0 +1,201 @@
+//! `poise autotune`: the running robot (or, with `--lockstep`, the simulated robot
+//! in-process) retunes itself from its own data, round by round, and keeps a new gain set
+//! only when a trial measured it better; the machine is `poise_autotune`'s.
+
+use crate::error::CliError;
+use crate::experiment::{ExperimentArgs, PlantArgParser, Scenario, lockstep_config};
+use poise_engine::plant::PlantArg;
+use poise_autotune::live::LiveRig;
+use poise_autotune::lockstep::LockstepRig;
+use poise_autotune::machine::{Autotune, Options, Report, fmt_k};
+use poise_autotune::rig::Rig;
+use poise_autotune::target::Target as TuneTarget;
+use poise_client::Target;
+use poise_engine::config::Config;
+use poise_engine::plant::PlantSetting;
+use std::path::PathBuf;
+
+/// `poise autotune --target … [--integral] [--rounds N] [--max-step F] [--lockstep …]`
+#[derive(clap::Args, Debug, Clone)]
+pub struct AutotuneArgs {
+    /// What to design for: lqr:R[:Q_INT], bessel:TS or itae:TS.
+    #[arg(long, value_name = "TARGET")]
+    pub target: String,
+    /// Integral action (five gains; the controller must run integral=true).
+    #[arg(long)]
+    pub integral: bool,
+    /// Most rounds; it stops early when a round lowers J by less than 2 %.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: u32,
+    /// Largest ‖K − K0‖/‖K0‖ a round may try.
+    #[arg(long, default_value_t = 0.5)]
+    pub max_step: f64,
+    /// Plot J per round to FILE and the poles to FILE-poles (.svg or .png).
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
+    /// The simulated robot in-process, on a virtual clock, with the simulation flags below
+    /// (otherwise: the running daemon of --instance).
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Lockstep: `linear` or `nonlinear`, or KEY=VALUE, a physical parameter of the robot
+    /// (as `poise experiment --plant`). Repeatable.
+    #[arg(long, value_name = "KIND|KEY=VALUE", value_parser = PlantArgParser, requires = "lockstep")]
+    pub plant: Vec<PlantArg>,
+    /// Lockstep: KEY=FACTOR, the robot's parameter KEY is FACTOR times nominal. Repeatable.
+    #[arg(long, value_name = "KEY=FACTOR", requires = "lockstep")]
+    pub plant_scale: Vec<PlantSetting>,
+    /// Lockstep: σ of measurement noise on the state [deg, deg/s].
+    #[arg(long, requires = "lockstep")]
+    pub noise_deg: Option<f64>,
+    /// Lockstep: zero error of the measured pitch [deg].
+    #[arg(long, requires = "lockstep")]
+    pub pitch_offset_deg: Option<f64>,
+    /// Lockstep: the estimator (raw, complementary, kalman).
+    #[arg(long, value_name = "KIND", requires = "lockstep")]
+    pub estimator: Option<poise_control::EstimatorKind>,
+    /// Lockstep: seed of the simulation's draws.
+    #[arg(long, requires = "lockstep")]
+    pub seed: Option<u64>,
+    /// Lockstep: [safety] excite_max_v [V] of the simulated daemon.
+    #[arg(long, value_name = "V", requires = "lockstep")]
+    pub excite_max_v: Option<f64>,
+}
+
+/// The lockstep robot of these flags, on the nominal design for `target`.
+///
+/// # Errors
+/// A refused flag, or a target the nominal model cannot be designed for.
+pub fn lockstep_robot(a: &AutotuneArgs, target: &TuneTarget) -> Result<Config, CliError> {
+    let e = ExperimentArgs {
+        controller: "lqr".into(),
+        params: if target.integral {
+            vec!["integral=true".into()]
+        } else {
+            Vec::new()
+        },
+        scenario: Scenario::Hold,
+        duration: 40.0,
+        plant: a.plant.clone(),
+        plant_scale: a.plant_scale.clone(),
+        estimate: None,
+        estimator: a.estimator,
+        noise_deg: a.noise_deg,
+        pitch_offset_deg: a.pitch_offset_deg,
+        input_delay_ms: None,
+        process_noise_deg: None,
+        excite_v: None,
+        seed: a.seed,
+        lockstep: true,
+        out: None,
+    };
+    let mut cfg = lockstep_config(&e)?;
+    if let Some(v) = a.excite_max_v {
+        cfg.safety.excite_max_v = v;
+        cfg.validate()
+            .map_err(|e| CliError::Message(e.renamed("--excite-max-v").to_string()))?;
+    }
+    let nominal = poise_engine::model::Models::from_config(&cfg).d;
+    let k = target
+        .design(&nominal)
+        .map_err(|e| CliError::Message(format!("--target {}: {e}", target.text())))?;
+    cfg.controller.gains = Some(k);
+    Ok(cfg)
+}
+
+/// The options for `a`, on the nominal model of `cfg`.
+///
+/// # Errors
+/// A bad target or option, named.
+pub fn options(a: &AutotuneArgs, cfg: &Config) -> Result<Options, CliError> {
+    let target = TuneTarget::parse(&a.target, a.integral).map_err(|e| CliError::Message(e.to_string()))?;
+    let mut o = Options::new(target, poise_engine::model::Models::from_config(cfg).d);
+    o.rounds = a.rounds;
+    o.max_step = a.max_step;
+    poise_autotune::machine::check(&o).map_err(|e| CliError::Message(e.to_string()))?;
+    Ok(o)
+}
+
+/// Run `poise autotune`.
+///
+/// # Errors
+/// A bad flag; no daemon; a rig failure mid-run (after handing back K0).
+pub fn run(t: &Target, json_out: bool, a: AutotuneArgs) -> Result<(), CliError> {
+    let target = TuneTarget::parse(&a.target, a.integral).map_err(|e| CliError::Message(e.to_string()))?;
+    let quiet = json_out;
+    let mut progress = |line: &str| {
+        if !quiet {
+            eprintln!("autotune: {line}");
+        }
+    };
+    let report = if a.lockstep {
+        let cfg = lockstep_robot(&a, &target)?;
+        let o = options(&a, &cfg)?;
+        let mut rig = LockstepRig::new(&cfg).map_err(|e| CliError::Message(e.to_string()))?;
+        // Armed and settled first, as a robot put down and switched on.
+        rig.run((2.0 / o.nominal.dt_s) as u64, &mut |_| poise_autotune::rig::Watch::Continue)
+            .map_err(|e| CliError::Message(e.to_string()))?;
+        Autotune::new(&mut rig, o, &mut progress)
+            .run()
+            .map_err(|e| CliError::Message(e.to_string()))?
+    } else {
+        let o = options(&a, &Config::default())?;
+        poise_record::recorder::install_signal_handlers();
+        let mut rig = LiveRig::new(t, poise_record::recorder::stop_flag())
+            .map_err(|e| CliError::Message(e.to_string()))?;
+        let r = Autotune::new(&mut rig, o, &mut progress).run();
+        drop(rig);
+        r.map_err(|e| CliError::Message(e.to_string()))?
+    };
+    if let Some(p) = &a.plot {
+        crate::analysis::autotune_plot::plot(&report, p)?;
+    }
+    if json_out {
+        println!("{}", report.json());
+    } else {
+        print_report(&report);
+    }
+    if let Some(why) = &report.refused {
+        return Err(CliError::Message(format!("autotune refused: {why}")));
+    }
+    Ok(())
+}
+
+/// The report as tables.
+pub fn print_report(r: &Report) {
+    if let Some(why) = &r.refused {
+        println!("refused before the first round: {why}");
+        return;
+    }
+    println!(
+        "{:>5} {:>8} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6} {:>8} {:>9} {:>9} {:>9}  K / reason",
+        "round", "verdict", "base s", "ramp s", "rec s", "trial s", "A [V]", "fit", "cond", "J pred", "J0", "J1"
+    );
+    for (i, x) in r.rounds.iter().enumerate() {
+        println!(
+            "{:>5} {:>8} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>6.2} {:>6.3} {:>8.1} {:>9.4} {:>9.4} {:>9.4}  {}",
+            i + 1,
+            x.verdict.as_str(),
+            x.phase_s[0],
+            x.phase_s[1],
+            x.phase_s[2],
+            x.phase_s[3],
+            x.amplitude_v,
+            x.fit_residual,
+            x.condition,
+            x.j1_predicted,
+            x.j0,
+            x.j1,
+            if x.k.is_empty() { String::new() } else { fmt_k(&x.k) }
+        );
+        println!("{:>5} {}", "", x.reason);
+    }
+    println!(
+        "{}: K0 = {} → K = {}; J {:.4} → {:.4}; {} falls",
+        if r.kept { "kept" } else { "kept nothing (on K0)" },
+        fmt_k(&r.k0),
+        fmt_k(&r.final_k),
+        r.j_start,
+        r.j_end,
+        r.falls
+    );
+}
