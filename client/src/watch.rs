@@ -34,6 +34,8 @@ pub fn sample_json(s: &StateSample) -> serde_json::Value {
         "r": s.r_rad, "u": s.u_v, "u_raw": if s.u_raw_v.is_finite() { Some(s.u_raw_v) } else { None },
         "gain_id": s.gain_id, "controller_id": s.controller_id, "flags": s.flags,
         "wake_latency_ns": s.wake_latency_ns, "compute_ns": s.compute_ns, "excitation_v": s.excitation_v,
+        "u_fb_v": if s.u_fb_v.is_finite() { Some(s.u_fb_v) } else { None },
+        "x_int": if s.x_int.is_finite() { Some(s.x_int) } else { None },
     })
 }
 

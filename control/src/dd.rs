@@ -268,8 +268,42 @@ fn lstsq<T: ComplexField<RealField = f64>>(a: DMatrix<T>, b: &DMatrix<T>) -> (DM
 
 /// Rank, conditioning and running-controller diagnostic of a data set.
 pub fn excitation(data: &DataSet) -> Excitation {
-    let (n, m, t) = (data.n_states(), data.n_inputs(), data.samples());
-    let sv = data.stacked().singular_values();
+    diagnose(&data.x0, &data.u0)
+}
+
+/// The exact as-run diagnostic: the controller's own output `u_c` (m×T) regressed on what
+/// it acted on, `z` (n×T, sample for sample): z = [x̂ − x_ref; x₅], x₅ only with integral
+/// action, u_c its law's output before its compensation plus what was added after it
+/// (excitation, switch transfer, clipping). On data with nothing added, u_c = −K z holds
+/// to rounding, so the running gain comes back exactly and the fit residual is ~1e-15,
+/// where [`excitation`] on [X0; U0] (x̂ itself, the logged input less a compensation
+/// rebuilt from K) misses the reference's K₁·r and the controller's own x₅.
+///
+/// # Errors
+/// [`ControlError::Dimension`] when `z` and `u_c` differ in columns or are empty,
+/// [`ControlError::NonFinite`] for a NaN or infinite entry.
+pub fn excitation_as_run(z: &DMatrix<f64>, u_c: &DMatrix<f64>) -> Result<Excitation> {
+    if z.ncols() != u_c.ncols() || z.ncols() == 0 || z.nrows() == 0 || u_c.nrows() == 0 {
+        return Err(ControlError::Dimension(format!(
+            "as-run data: z is {}x{}, u_c {}x{} (need the same, non-zero number of samples)",
+            z.nrows(),
+            z.ncols(),
+            u_c.nrows(),
+            u_c.ncols()
+        )));
+    }
+    check_finite(z, "as-run z")?;
+    check_finite(u_c, "as-run u_c")?;
+    Ok(diagnose(z, u_c))
+}
+
+/// Rank and condition of [X; U], and the least-squares fit U ≈ −K_x X.
+fn diagnose(x0: &DMatrix<f64>, u0: &DMatrix<f64>) -> Excitation {
+    let (n, m, t) = (x0.nrows(), u0.nrows(), x0.ncols());
+    let mut stacked = DMatrix::zeros(n + m, t);
+    stacked.rows_mut(0, n).copy_from(x0);
+    stacked.rows_mut(n, m).copy_from(u0);
+    let sv = stacked.singular_values();
     let sv_max = sv.iter().copied().fold(0.0, f64::max);
     let tol = rank_tol(sv_max, n + m, t);
     let rank = sv.iter().filter(|&&s| s > tol).count();
@@ -279,11 +313,11 @@ pub fn excitation(data: &DataSet) -> Excitation {
         sv_max / sv.min()
     };
     // U0 ≈ −K X0 ⇔ X0ᵀ (−Kᵀ) ≈ U0ᵀ.
-    let (kt, _) = lstsq(data.x0.transpose(), &data.u0.transpose());
+    let (kt, _) = lstsq(x0.transpose(), &u0.transpose());
     let running_gain = -kt.transpose();
-    let u_norm = data.u0.norm();
+    let u_norm = u0.norm();
     let fit_residual = if u_norm > 0.0 {
-        (&data.u0 + &running_gain * &data.x0).norm() / u_norm
+        (u0 + &running_gain * x0).norm() / u_norm
     } else {
         0.0
     };
@@ -656,6 +690,99 @@ mod tests {
             assert!(rel_err(&res.k, &k0) < 1e-8, "{} vs {k0}", res.k);
             assert!(mre(&res.k, &k_ref) > 0.1, "K₀ is not the target gain");
         }
+    }
+
+    /// A tracking loop with the controller's own law u_fb = −K·(x − x_ref) − K₅·x₅ (x₅ by
+    /// forward Euler, as the plugins integrate), a friction compensation on top and an
+    /// unlogged disturbance keeping the robot moving. Returns z = [x − x_ref; x₅] (x₅ with
+    /// `k5`), u_c = u_fb + e, and [x; u] as a logged trajectory.
+    #[allow(clippy::type_complexity)]
+    fn tracking_loop(
+        k: &DMatrix<f64>,
+        k5: Option<f64>,
+        sigma_e_v: f64,
+        t: usize,
+        seed: u64,
+    ) -> (DMatrix<f64>, DMatrix<f64>, Vec<[f64; 4]>, Vec<f64>) {
+        let sys = plant();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let nz = if k5.is_some() { 5 } else { 4 };
+        let mut x = DMatrix::from_column_slice(4, 1, &[0.0, 0.02, 0.0, 0.0]);
+        let mut x5 = 0.0;
+        let (mut z, mut uc) = (DMatrix::zeros(nz, t), DMatrix::zeros(1, t));
+        let (mut xs, mut us) = (Vec::new(), Vec::new());
+        for i in 0..t {
+            let r = 0.5 * (i as f64 * DT_S).sin();
+            let e4 = [x[0] - r, x[1], x[2], x[3]];
+            let mut u_fb = -(0..4).map(|j| k[j] * e4[j]).sum::<f64>();
+            if let Some(k5) = k5 {
+                u_fb -= k5 * x5;
+                z[(4, i)] = x5;
+            }
+            for j in 0..4 {
+                z[(j, i)] = e4[j];
+            }
+            let e: f64 = sigma_e_v * rng.sample::<f64, _>(StandardNormal);
+            uc[(0, i)] = u_fb + e;
+            let u = u_fb + e + 0.19 * x[2] + 0.4 * u_fb.signum();
+            xs.push([x[0], x[1], x[2], x[3]]);
+            us.push(u);
+            let d: f64 = 0.3 * rng.sample::<f64, _>(StandardNormal);
+            x = &sys.a * &x + &sys.b * (u - 0.19 * x[2] - 0.4 * x[2].signum() + d);
+            x5 += DT_S * (x[0] - r);
+        }
+        xs.push([x[0], x[1], x[2], x[3]]);
+        (z, uc, xs, us)
+    }
+
+    #[test]
+    fn the_as_run_diagnostic_recovers_the_running_gain_exactly() {
+        let k0 = running_gain();
+        for k5 in [None, Some(-0.2)] {
+            let (z, uc, x, u) = tracking_loop(&k0, k5, 0.0, 400, 3);
+            let ex = excitation_as_run(&z, &uc).unwrap();
+            assert!(ex.running_controller_only, "{k5:?}: {ex:?}");
+            assert!(ex.fit_residual < 1e-12, "{k5:?}: {}", ex.fit_residual);
+            let mut want = DMatrix::zeros(1, z.nrows());
+            want.columns_mut(0, 4).copy_from(&k0);
+            if let Some(k5) = k5 {
+                want[(0, 4)] = k5;
+            }
+            assert!(
+                rel_err(&ex.running_gain, &want) < 1e-10,
+                "{}",
+                ex.running_gain
+            );
+            // The same run as [x̂; u] with the compensation taken out misses K₁·r (and the
+            // x₅ term): a fit that large is "excited", and its gain is not K.
+            let linear: Vec<f64> = (0..u.len()).map(|i| uc[(0, i)]).collect();
+            let old = excitation(&DataSet::from_trajectory(&x, &linear).unwrap());
+            assert!(old.fit_residual > 0.1, "{k5:?}: {}", old.fit_residual);
+            assert!(!old.running_controller_only, "{k5:?}");
+        }
+        // With an excitation the law explains little: not flagged.
+        let (z, uc, _, _) = tracking_loop(&k0, Some(-0.2), 0.5, 400, 4);
+        let ex = excitation_as_run(&z, &uc).unwrap();
+        assert!(
+            !ex.running_controller_only && ex.fit_residual > 0.3,
+            "{ex:?}"
+        );
+        assert_eq!(ex.rank, 6);
+    }
+
+    #[test]
+    fn the_as_run_diagnostic_refuses_bad_shapes_and_nan() {
+        let z = DMatrix::from_element(4, 10, 1.0);
+        assert!(matches!(
+            excitation_as_run(&z, &DMatrix::zeros(1, 9)),
+            Err(ControlError::Dimension(_))
+        ));
+        let mut u = DMatrix::zeros(1, 10);
+        u[(0, 3)] = f64::NAN;
+        assert!(matches!(
+            excitation_as_run(&z, &u),
+            Err(ControlError::NonFinite(_))
+        ));
     }
 
     #[test]

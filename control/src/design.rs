@@ -5,7 +5,7 @@
 //! model augmented with ∫(φ − r) dt, see [`crate::integral`]).
 
 use crate::c2d::c2d;
-use crate::dd::{DataSet, Excitation, Prefilter, dd_place, dd_sysid, excitation, mre};
+use crate::dd::{DataSet, DdResult, Excitation, Prefilter, dd_place, dd_sysid, excitation, mre};
 use crate::error::Result;
 use crate::integral::{
     augment_integral, c2d_integral, dlqi, lqi, place_integral, place_integral_discrete,
@@ -256,6 +256,47 @@ pub fn dd_design_as_run(
     } else {
         excitation(as_run)
     };
+    judge(r, seen, poles_d, model_d)
+}
+
+/// [`dd_design`] on `design` data with the excitation diagnostic `seen` already taken
+/// (by [`crate::dd::excitation_as_run`] on the controller's own output): flagged, the gain
+/// is its running gain, which must then have the design's n columns.
+///
+/// # Errors
+/// As [`dd_design`]; [`ControlError::Dimension`](crate::ControlError::Dimension) when the
+/// running gain of `seen` is not m×n of the design data.
+pub fn dd_design_seen(
+    design: &DataSet,
+    seen: Excitation,
+    method: DdMethod,
+    poles_d: &[Complex64],
+    model_d: &DiscreteStateSpace,
+) -> Result<DdReport> {
+    if seen.running_gain.shape() != (design.n_inputs(), design.n_states()) {
+        return Err(crate::error::ControlError::Dimension(format!(
+            "the as-run running gain is {}x{}, the design data have {} inputs and {} states",
+            seen.running_gain.nrows(),
+            seen.running_gain.ncols(),
+            design.n_inputs(),
+            design.n_states()
+        )));
+    }
+    let r = match method {
+        DdMethod::Place => dd_place(design, poles_d)?,
+        DdMethod::Sysid => dd_sysid(design, poles_d)?,
+    };
+    judge(r, seen, poles_d, model_d)
+}
+
+/// The gain and diagnostic to report from design result `r` and the as-run diagnostic
+/// `seen`, judged on the model.
+fn judge(
+    r: DdResult,
+    seen: Excitation,
+    poles_d: &[Complex64],
+    model_d: &DiscreteStateSpace,
+) -> Result<DdReport> {
     let (k, excitation) = if seen.running_controller_only {
         (seen.running_gain.clone(), seen)
     } else if r.excitation.running_controller_only {

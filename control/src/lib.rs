@@ -52,7 +52,10 @@ pub mod sim;
 pub mod smooth;
 
 pub use c2d::{c2d, expm};
-pub use dd::{DataSet, DdResult, Excitation, Prefilter, dd_place, dd_sysid, excitation, mre};
+pub use dd::{
+    DataSet, DdResult, Excitation, Prefilter, dd_place, dd_sysid, excitation, excitation_as_run,
+    mre,
+};
 pub use error::{ControlError, Result};
 pub use estimator::{
     Complementary, Estimator, EstimatorConfig, EstimatorError, EstimatorKind, Kalman, KalmanConfig,

@@ -6,7 +6,8 @@ use crate::engine::{ControllerSlot, Stepper};
 use crate::model::Models;
 use crate::validate::GainLayout;
 use poise_plugin::{
-    Instance, ParamError, Plugin, PoiseGains, PoiseStepInput, StepFault, resolve_plugin, split_pair,
+    Instance, ParamError, Plugin, PoiseGains, PoiseStepInput, PoiseStepReport, StepFault,
+    resolve_plugin, split_pair,
 };
 use std::path::Path;
 
@@ -16,6 +17,9 @@ impl Stepper for Instance {
     }
     fn step(&mut self, input: &PoiseStepInput, gains: &PoiseGains) -> Result<f64, StepFault> {
         Instance::step(self, input, gains)
+    }
+    fn report(&mut self) -> PoiseStepReport {
+        Instance::report(self)
     }
 }
 
@@ -202,6 +206,9 @@ impl<C: poise_plugin::Controller> Stepper for InProcess<C> {
         } else {
             Err(StepFault::NonFinite(u))
         }
+    }
+    fn report(&mut self) -> PoiseStepReport {
+        self.0.report()
     }
 }
 

@@ -13,7 +13,7 @@ use crate::supervisor::{ControllerOutput, Limits, Supervisor, Transition};
 use crossbeam_queue::ArrayQueue;
 use poise_control::Reference;
 use poise_ipc::{GainSource, StateSample, state_flags as flags};
-use poise_plugin::{PoiseGains, PoiseStepInput, StepFault};
+use poise_plugin::{PoiseGains, PoiseStepInput, PoiseStepReport, StepFault};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -30,6 +30,11 @@ pub trait Stepper: Send {
     fn reset(&mut self, x: &[f64; 4], r_rad: f64) -> Result<(), StepFault>;
     /// One tick: the command u \[V\] for `input` under `gains`.
     fn step(&mut self, input: &PoiseStepInput, gains: &PoiseGains) -> Result<f64, StepFault>;
+    /// What the last `step` computed (its output before its own compensation, the integral
+    /// state it used); unknown (NaN) unless the controller reports it.
+    fn report(&mut self) -> PoiseStepReport {
+        PoiseStepReport::UNKNOWN
+    }
 }
 
 /// A controller instance with the identity published in every sample.
@@ -726,6 +731,12 @@ impl Engine {
                 f |= bit;
             }
         }
+        // A faulted step reports nothing of this tick.
+        let report = if u_raw.is_finite() {
+            self.controller.stepper.report()
+        } else {
+            PoiseStepReport::UNKNOWN
+        };
         let sample = StateSample {
             tick: self.tick,
             time_ns: wake.now_ns,
@@ -745,6 +756,8 @@ impl Engine {
             gyro_radps: reading.raw.gyro_radps,
             accel_lsb: reading.raw.accel_lsb,
             board_time_us: reading.raw.time_us,
+            u_fb_v: report.u_fb_v,
+            x_int: report.x_int,
         };
         sink.publish(&sample);
 

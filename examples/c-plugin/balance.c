@@ -14,6 +14,7 @@
  * Build:  cc -shared -fPIC -O2 -Wall -Wextra -Werror -I plugins/api/include \
  *            examples/c-plugin/balance.c -o libpoise_plugin_balance.so
  */
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -23,6 +24,7 @@
 typedef struct {
     double friction_b;
     double friction_c;
+    double u_fb_v; /* the last step's -K (x - x_ref), for report */
 } Balance;
 
 static const char SCHEMA[] =
@@ -71,7 +73,7 @@ static int parse_params(const char *params, Balance *b, char *err, size_t err_le
 }
 
 static void *create(const char *params, char *err, size_t err_len) {
-    Balance cfg = {0.19, 0.4};
+    Balance cfg = {0.19, 0.4, NAN};
     if (parse_params(params, &cfg, err, err_len) != 0) return NULL;
     Balance *b = malloc(sizeof *b);
     if (!b) {
@@ -100,12 +102,22 @@ static int32_t step(void *inst, const PoiseStepInput *in, const PoiseGains *g,
         out->status = POISE_STATUS_BAD_GAINS;
         return POISE_OK;
     }
-    const Balance *b = inst;
+    Balance *b = inst;
     const double *k = g->values, *x = in->x;
     double e[4] = {x[0] - in->r_rad, x[1], x[2], x[3]};
-    double u0 = -(k[0] * e[0] + k[1] * e[1] + k[2] * e[2] + k[3] * e[3]) + b->friction_b * x[2];
+    b->u_fb_v = -(k[0] * e[0] + k[1] * e[1] + k[2] * e[2] + k[3] * e[3]);
+    double u0 = b->u_fb_v + b->friction_b * x[2];
     out->u_v = u0 + b->friction_c * sgn(u0);
     out->status = POISE_STATUS_OK;
+    return POISE_OK;
+}
+
+/* What the last step computed before its friction compensation (recorded by the daemon
+ * as u_fb_v, so `poise tune dd` can tell the law from an excitation); no integrator. */
+static int32_t report(void *inst, PoiseStepReport *out) {
+    if (!inst || !out) return POISE_E_NULL;
+    out->u_fb_v = ((const Balance *)inst)->u_fb_v;
+    out->x_int = NAN;
     return POISE_OK;
 }
 
@@ -122,6 +134,7 @@ static const PoiseControllerV1 VTABLE = {
     .step = step,
     .destroy = destroy,
     .design = NULL,
+    .report = report,
 };
 
 POISE_EXPORT const PoiseControllerV1 *poise_controller_v1(void) { return &VTABLE; }

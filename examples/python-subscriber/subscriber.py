@@ -25,7 +25,7 @@ STATE_FLAG_ARMED = 1 << 0
 
 
 class StateSample(ctypes.Structure):
-    """Mirror of poise_ipc::StateSample (ipc/src/payload.rs), 168 bytes, aligned to 8."""
+    """Mirror of poise_ipc::StateSample (ipc/src/payload.rs), 184 bytes, aligned to 8."""
 
     _fields_ = [
         ("tick", ctypes.c_uint64),
@@ -47,12 +47,15 @@ class StateSample(ctypes.Structure):
         ("gyro_radps", ctypes.c_double),  # gyro pitch rate, bias and noise included
         ("accel_lsb", ctypes.c_int16 * 2),  # accelerometer x, z [LSB, 0.061 mg]
         ("board_time_us", ctypes.c_uint32),  # board time of the measurement, wrapping
+        # What the controller reported of its step (NaN when it does not report).
+        ("u_fb_v", ctypes.c_double),  # output before compensation, excitation, limits [V]
+        ("x_int", ctypes.c_double),  # integral state x5 it used [rad s]; NaN without one
     ]
 
     @staticmethod
     def type_name() -> str:
         # iceoryx2 matches a service's payload by this name, size and alignment.
-        return "poise::StateSample::v2"
+        return "poise::StateSample::v3"
 
 
 def layout() -> dict:

@@ -68,7 +68,7 @@
 //! (ctypes: set the iceoryx2 Python binding's type name to the string below). Offsets
 //! are checked against `core::mem::offset_of!` in `tests/layout.rs`.
 //!
-//! `StateSample` — `poise::StateSample::v2`, 168 bytes:
+//! `StateSample` — `poise::StateSample::v3`, 184 bytes:
 //!
 //! | offset | field | type |
 //! |---:|---|---|
@@ -90,6 +90,8 @@
 //! | 152 | gyro_radps | f64 (raw gyro pitch rate, bias and noise included) |
 //! | 160 | accel_lsb | i16\[2\] (raw accelerometer x, z; 0.061 mg per LSB) |
 //! | 164 | board_time_us | u32 (board time of the raw measurement, wrapping) |
+//! | 168 | u_fb_v | f64 (controller output before its compensation, excitation, transfer and limits; NaN if the plugin does not report it) |
+//! | 176 | x_int | f64 (integral state x₅ the controller used \[rad·s\]; NaN without integral action) |
 //!
 //! `GainSet` — `poise::GainSet::v1`, 184 bytes:
 //!

@@ -81,7 +81,7 @@ pub mod state_flags {
 
 /// One tick of the loop, published on `poise/<instance>/state`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-#[type_name("poise::StateSample::v2")]
+#[type_name("poise::StateSample::v3")]
 #[repr(C)]
 pub struct StateSample {
     /// Tick number k since the loop started.
@@ -121,6 +121,13 @@ pub struct StateSample {
     pub accel_lsb: [i16; 2],
     /// Raw measurement: board time at sampling \[µs\], wrapping (0 before the first frame).
     pub board_time_us: u32,
+    /// The controller's output before its own compensation, the excitation, the switch
+    /// transfer and the limits: for state feedback −K·(x − x_ref) − K₅·x₅ \[V\]; NaN when
+    /// the plugin does not report it.
+    pub u_fb_v: f64,
+    /// The integral state x₅ = ∫(φ − r) dt the controller used at this tick \[rad·s\];
+    /// NaN without integral action.
+    pub x_int: f64,
 }
 
 impl Default for StateSample {
@@ -144,6 +151,8 @@ impl Default for StateSample {
             gyro_radps: 0.0,
             accel_lsb: [0; 2],
             board_time_us: 0,
+            u_fb_v: f64::NAN,
+            x_int: f64::NAN,
         }
     }
 }

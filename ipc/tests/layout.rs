@@ -32,12 +32,12 @@ macro_rules! layout {
 
 #[test]
 fn state_sample_layout() {
-    layout!(StateSample, "poise::StateSample::v2", 168;
+    layout!(StateSample, "poise::StateSample::v3", 184;
         (tick, 0, 8), (time_ns, 8, 8), (x, 16, 32), (x_true, 48, 32), (r_rad, 80, 8),
         (u_v, 88, 8), (u_raw_v, 96, 8), (gain_id, 104, 8), (controller_id, 112, 4),
         (flags, 116, 4), (wake_latency_ns, 120, 8), (compute_ns, 128, 4), (_pad0, 132, 4),
         (excitation_v, 136, 8), (enc_counts, 144, 8), (gyro_radps, 152, 8),
-        (accel_lsb, 160, 4), (board_time_us, 164, 4));
+        (accel_lsb, 160, 4), (board_time_us, 164, 4), (u_fb_v, 168, 8), (x_int, 176, 8));
 }
 
 #[test]

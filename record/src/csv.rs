@@ -4,7 +4,9 @@
 //! x̂ was made from last ([`RAW_COLUMNS`]: `enc_left_counts`, `enc_right_counts` [counts,
 //! wrapping i32, 161 per wheel radian], `gyro_radps` [rad/s, bias and noise included],
 //! `accel_x_lsb`, `accel_z_lsb` [LSB of 0.061 mg, body frame], `board_time_us` [µs,
-//! wrapping]; files written before them lack them and still read). Floats are written
+//! wrapping]; files written before them lack them and still read), then the controller's
+//! report ([`REPORT_COLUMNS`]: `u_fb_v` [V], `x_int` [rad·s]; NaN in files without them).
+//! Floats are written
 //! in Rust's shortest round-trip form, so reading a file back gives the published samples
 //! bit for bit (NaN, the hardware's "no plant truth", is written `NaN`).
 
@@ -134,10 +136,16 @@ pub const RAW_COLUMNS: [&str; 6] = [
     "board_time_us",
 ];
 
+/// What the controller reported of each step, after [`RAW_COLUMNS`]: its output before
+/// its compensation, excitation, transfer and limits \[V\], and the integral state x₅ it
+/// used \[rad·s\] (NaN when it does not report, or has no integral action). Files written
+/// before them read as NaN.
+pub const REPORT_COLUMNS: [&str; 2] = ["u_fb_v", "x_int"];
+
 /// The header line (without its newline).
 pub fn header() -> String {
     let mut h = COLUMNS.join(",");
-    for c in RAW_COLUMNS {
+    for c in RAW_COLUMNS.iter().chain(&REPORT_COLUMNS) {
         h.push(',');
         h.push_str(c);
     }
@@ -152,7 +160,7 @@ pub fn write_row(out: &mut impl Write, s: &StateSample, k: &[f64; 4]) -> std::io
     let millis = s.time_ns as f64 / 1e6;
     writeln!(
         out,
-        "{millis},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{millis},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         s.x[0],
         s.x[1],
         s.x[2],
@@ -183,6 +191,8 @@ pub fn write_row(out: &mut impl Write, s: &StateSample, k: &[f64; 4]) -> std::io
         s.accel_lsb[0],
         s.accel_lsb[1],
         s.board_time_us,
+        s.u_fb_v,
+        s.x_int,
     )
 }
 
@@ -194,6 +204,8 @@ pub struct CsvRecording {
     pub k: Vec<[f64; 4]>,
     /// The file has the raw measurement's columns.
     pub has_raw: bool,
+    /// The file has the controller's report ([`REPORT_COLUMNS`]).
+    pub has_report: bool,
     /// The 1-based number of a last line that was dropped because it does not end in a
     /// newline: the recorder was killed, or the power cut, while it was written.
     pub torn_line: Option<usize>,
@@ -248,6 +260,7 @@ pub fn parse(reader: impl BufRead, name: &str) -> Result<CsvRecording, CsvError>
         samples: Vec::new(),
         k: Vec::new(),
         has_raw: false,
+        has_report: false,
         torn_line: None,
     };
     if !head_ended && header().starts_with(head.trim_end_matches('\0')) {
@@ -261,14 +274,21 @@ pub fn parse(reader: impl BufRead, name: &str) -> Result<CsvRecording, CsvError>
     let n = COLUMNS.len();
     let has_raw =
         cols.len() >= n + RAW_COLUMNS.len() && cols[n..n + RAW_COLUMNS.len()] == RAW_COLUMNS;
+    let nr = n + RAW_COLUMNS.len();
+    let has_report = has_raw
+        && cols.len() >= nr + REPORT_COLUMNS.len()
+        && cols[nr..nr + REPORT_COLUMNS.len()] == REPORT_COLUMNS;
     let name_of = |j: usize| -> &'static str {
         if j < n {
             COLUMNS[j]
-        } else {
+        } else if j < nr {
             RAW_COLUMNS[j - n]
+        } else {
+            REPORT_COLUMNS[j - nr]
         }
     };
     rec.has_raw = has_raw;
+    rec.has_report = has_report;
     for (i, line) in lines.enumerate() {
         let lineno = i + 2;
         let (line, ended) = line.map_err(|source| CsvError::Read {
@@ -363,6 +383,8 @@ pub fn parse(reader: impl BufRead, name: &str) -> Result<CsvRecording, CsvError>
             compute_ns: ranged(16, 0, u32::MAX as i128)? as u32,
             x_true: [float(17)?, float(18)?, float(19)?, float(20)?],
             _pad0: 0,
+            u_fb_v: if has_report { float(nr)? } else { f64::NAN },
+            x_int: if has_report { float(nr + 1)? } else { f64::NAN },
         };
         rec.samples.push(s);
         rec.k.push([float(21)?, float(22)?, float(23)?, float(24)?]);
@@ -397,6 +419,8 @@ mod tests {
             gyro_radps: -0.1 / 3.0,
             accel_lsb: [-1234, 16_393],
             board_time_us: u32::MAX - tick as u32,
+            u_fb_v: -6.9 + tick as f64 / 7.0,
+            x_int: if tick == 0 { f64::NAN } else { 1e-3 / 3.0 },
         }
     }
 
@@ -440,11 +464,12 @@ mod tests {
                 v.extend(s.enc_counts.map(|c| c as u64));
                 v.extend(s.accel_lsb.map(|c| c as u64));
                 v.extend([s.gyro_radps.to_bits(), s.board_time_us as u64]);
+                v.extend([s.u_fb_v, s.x_int].map(f64::to_bits));
                 v
             };
             assert_eq!(bits(s), bits(&want));
         }
-        assert!(rec.has_raw);
+        assert!(rec.has_raw && rec.has_report);
         assert_eq!(rec.k[1][1], -5.3);
     }
 
@@ -459,9 +484,19 @@ mod tests {
         text.push_str(&old.join(","));
         text.push('\n');
         let rec = parse(text.as_bytes(), "old.csv").unwrap();
-        assert!(!rec.has_raw);
+        assert!(!rec.has_raw && !rec.has_report);
         assert_eq!(rec.samples[0].x, sample(1).x);
         assert_eq!(rec.samples[0].enc_counts, [0, 0]);
+        assert!(rec.samples[0].u_fb_v.is_nan() && rec.samples[0].x_int.is_nan());
+        // A recording of before the controller's report: raw columns, no u_fb_v, x_int.
+        let n = COLUMNS.len() + RAW_COLUMNS.len();
+        let head: Vec<&str> = COLUMNS.iter().chain(&RAW_COLUMNS).copied().collect();
+        let fields: Vec<&str> = row.trim_end().split(',').take(n).collect();
+        let text = format!("{}\n{}\n", head.join(","), fields.join(","));
+        let rec = parse(text.as_bytes(), "raw.csv").unwrap();
+        assert!(rec.has_raw && !rec.has_report);
+        assert_eq!(rec.samples[0].board_time_us, sample(1).board_time_us);
+        assert!(rec.samples[0].u_fb_v.is_nan() && rec.samples[0].x_int.is_nan());
         // A raw column out of its type is named.
         let mut text = format!("{}\n", header());
         text.push_str(&row.replace(",-1234,", ",40000,"));
@@ -489,6 +524,6 @@ mod tests {
             .err()
             .unwrap()
             .to_string();
-        assert!(e.contains("t.csv:2: 2 fields, the header has 31"), "{e}");
+        assert!(e.contains("t.csv:2: 2 fields, the header has 33"), "{e}");
     }
 }

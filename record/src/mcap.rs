@@ -173,6 +173,8 @@ pub fn state_schema() -> Value {
             "accel_x_lsb": int_schema("raw measurement: accelerometer x, body frame [LSB, 0.061 mg]"),
             "accel_z_lsb": int_schema("raw measurement: accelerometer z, body frame [LSB, 0.061 mg]"),
             "board_time_us": int_schema("raw measurement: board time at sampling, wrapping u32 [us]"),
+            "u_fb_v": opt_num_schema("controller output before its compensation, excitation, transfer and limits [V]; null if the controller does not report it"),
+            "x_int": opt_num_schema("integral state x5 = integral of (phi - r) dt the controller used [rad s]; null without integral action"),
         },
         "required": ["tick", "time_ns", "phi_rad", "theta_rad", "phi_dot_radps",
                      "theta_dot_radps", "r_rad", "u_v", "gain_id", "flags"],
@@ -247,6 +249,7 @@ pub fn state_json(s: &StateSample) -> Value {
         "enc_left_counts": s.enc_counts[0], "enc_right_counts": s.enc_counts[1],
         "gyro_radps": s.gyro_radps, "accel_x_lsb": s.accel_lsb[0], "accel_z_lsb": s.accel_lsb[1],
         "board_time_us": s.board_time_us,
+        "u_fb_v": opt(s.u_fb_v), "x_int": opt(s.x_int),
     })
 }
 
@@ -549,6 +552,18 @@ pub const RAW_FIELDS: [&str; 6] = [
     "board_time_us",
 ];
 
+/// The controller's report in a `/poise/state` message (absent in files written before
+/// it; null when the controller did not report): read as NaN either way.
+pub const REPORT_FIELDS: [&str; 2] = ["u_fb_v", "x_int"];
+
+/// A field that may be absent (an older file) or null: NaN.
+fn f64_or_nan(v: &Value, key: &str, what: &str) -> Result<f64, McapError> {
+    match v.get(key) {
+        None => Ok(f64::NAN),
+        Some(_) => f64_of(v, key, what),
+    }
+}
+
 /// True when a `/poise/state` message carries the raw measurement.
 pub fn has_raw_fields(v: &Value) -> bool {
     v.get(RAW_FIELDS[0]).is_some()
@@ -632,6 +647,8 @@ pub fn state_from_json(v: &Value, what: &str) -> Result<StateSample, McapError> 
         wake_latency_ns: i64_of(v, "wake_latency_ns", what)?,
         compute_ns: u32_of(v, "compute_ns", what)?,
         _pad0: 0,
+        u_fb_v: f64_or_nan(v, "u_fb_v", what)?,
+        x_int: f64_or_nan(v, "x_int", what)?,
     })
 }
 
@@ -793,6 +810,8 @@ mod tests {
                 gyro_radps: -1.0 / 7.0,
                 accel_lsb: [i16::MIN, 16_393],
                 board_time_us: u32::MAX - t as u32,
+                u_fb_v: -1.0 / 3.0 + t as f64,
+                x_int: if t == 2 { f64::NAN } else { 1e-3 * t as f64 },
                 ..StateSample::default()
             })
             .collect();
@@ -816,6 +835,11 @@ mod tests {
                 (b.enc_counts, b.accel_lsb, b.board_time_us)
             );
             assert_eq!(a.gyro_radps.to_bits(), b.gyro_radps.to_bits());
+            assert_eq!(a.u_fb_v.to_bits(), b.u_fb_v.to_bits());
+            assert_eq!(a.x_int.is_nan(), b.x_int.is_nan());
+            if b.x_int.is_finite() {
+                assert_eq!(a.x_int.to_bits(), b.x_int.to_bits());
+            }
         }
         assert!(rec.has_raw);
         assert_eq!(rec.gains.len(), 1);
@@ -851,6 +875,21 @@ mod tests {
         assert!(!has_raw_fields(&v));
         let s = state_from_json(&v, "m").unwrap();
         assert_eq!((s.tick, s.enc_counts, s.board_time_us), (3, [0, 0], 0));
+        // Nor the controller's report (a file of before it): NaN.
+        let mut v = state_json(&StateSample {
+            tick: 4,
+            u_fb_v: 1.5,
+            x_int: -0.25,
+            ..StateSample::default()
+        });
+        let s = state_from_json(&v, "m").unwrap();
+        assert_eq!((s.u_fb_v, s.x_int), (1.5, -0.25));
+        for f in REPORT_FIELDS {
+            v.as_object_mut().unwrap().remove(f);
+        }
+        let s = state_from_json(&v, "m").unwrap();
+        assert!(s.u_fb_v.is_nan() && s.x_int.is_nan(), "{s:?}");
+        assert_eq!(s.tick, 4);
         // Every raw field is in the schema, with its unit.
         let schema = state_schema();
         for f in RAW_FIELDS {

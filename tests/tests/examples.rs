@@ -224,6 +224,8 @@ fn python_ctypes_mirror_has_the_layout_of_state_sample() {
             "board_time_us",
             std::mem::offset_of!(StateSample, board_time_us),
         ),
+        ("u_fb_v", std::mem::offset_of!(StateSample, u_fb_v)),
+        ("x_int", std::mem::offset_of!(StateSample, x_int)),
     ];
     let py = v["offsets"].as_object().expect("offsets");
     let names: Vec<&str> = py.keys().map(String::as_str).collect();

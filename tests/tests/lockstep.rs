@@ -13,11 +13,19 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 /// sha256 of `poised --lockstep --seed 7 --duration 20 --samples-out FILE` on the embedded
-/// default (336000 bytes, 2000 samples of `StateSample::v2`). Re-pinned when the samples
+/// default (368000 bytes, 2000 samples of `StateSample::v3`). Re-pinned when the samples
 /// gained the raw measurement (144 → 168 bytes) and the default estimator became the
 /// Kalman filter on the simulated raw measurement (it was 16e71248…, v1 with the
-/// simulator's gyro-integrated estimate).
-const SEED7_20S_SHA256: &str = "2279dc8f8f05f995eec5e871f784f1fb65d5f00fe61aa66d99277b09aa61caea";
+/// simulator's gyro-integrated estimate), and again when they gained the controller's
+/// report `u_fb_v`, `x_int` (168 → 184 bytes, appended): the first 168 bytes of every
+/// sample still hash to the v2 pin ([`SEED7_20S_V2_PREFIX_SHA256`]), so no old field moved
+/// or changed value.
+const SEED7_20S_SHA256: &str = "ae313a2112b818a25ada73f5927cb3c73bdeb6ebc7d698b1ee89302616f3ad0e";
+
+/// The v2 pin (336000 bytes of 168-byte samples): what the first 168 bytes of every v3
+/// sample of the same run must hash to.
+const SEED7_20S_V2_PREFIX_SHA256: &str =
+    "2279dc8f8f05f995eec5e871f784f1fb65d5f00fe61aa66d99277b09aa61caea";
 
 /// The shared-memory test must not see the daemon of the other tests make its segments.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -50,7 +58,13 @@ fn poised_lockstep_samples_keep_their_bytes() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let w = World::new("hash");
     let bytes = seed7_samples_file(&w);
-    assert_eq!(bytes.len(), 336_000);
+    assert_eq!(bytes.len(), 368_000);
+    let v2: Vec<u8> = bytes
+        .chunks_exact(size_of::<StateSample>())
+        .flat_map(|s| &s[..168])
+        .copied()
+        .collect();
+    assert_eq!(hex(&Sha256::digest(&v2)), SEED7_20S_V2_PREFIX_SHA256);
     assert_eq!(hex(&Sha256::digest(&bytes)), SEED7_20S_SHA256);
 }
 
@@ -80,7 +94,9 @@ fn simulate_gives_the_samples_poised_writes() {
     let mut sink = Vec::new();
     let finished = poise_engine::lockstep::simulate_into(&cfg, 20.0, &mut sink).unwrap();
     assert_eq!(finished.ticks, 2000);
-    assert_eq!(sink, simulated);
+    // By bytes: x_int is NaN without integral action, and NaN != NaN.
+    let bytes = |v: &[StateSample]| bytemuck::cast_slice::<StateSample, u8>(v).to_vec();
+    assert_eq!(bytes(&sink), bytes(&simulated));
 }
 
 /// A simulated robot that differs from the model: its run changes, the controller (designed

@@ -92,6 +92,8 @@ fn read_csv(path: &std::path::Path) -> Vec<(StateSample, [f64; 4])> {
                     f[col["accel_z_lsb"]].parse().unwrap(),
                 ],
                 board_time_us: u("board_time_us") as u32,
+                u_fb_v: g("u_fb_v"),
+                x_int: g("x_int"),
             };
             assert_eq!(g("millis"), s.time_ns as f64 / 1e6);
             (s, [g("k1"), g("k2"), g("k3"), g("k4")])

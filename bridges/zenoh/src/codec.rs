@@ -5,7 +5,7 @@
 //!   (`poise.StateSample`, `poise.GainSet`, `poise.LoopStats`).
 //! - `raw`: the `#[repr(C)]` bytes of the shared-memory payload, as Zenoh encoding
 //!   `application/octet-stream` with the payload's type name as its schema
-//!   (`poise::StateSample::v1`, …): native byte order (little-endian on x86-64 and
+//!   (`poise::StateSample::v3`, …): native byte order (little-endian on x86-64 and
 //!   ARM), the layout of `poise-ipc`'s payload types.
 
 use crate::session::ZenohError;
@@ -15,7 +15,7 @@ use serde_json::Value;
 use zenoh::bytes::Encoding;
 
 /// The payload type name of a state sample (its iceoryx2 `type_name`).
-pub const STATE_TYPE: &str = "poise::StateSample::v1";
+pub const STATE_TYPE: &str = "poise::StateSample::v3";
 /// The payload type name of a gain set.
 pub const GAINS_TYPE: &str = "poise::GainSet::v1";
 /// The payload type name of the loop statistics.
@@ -258,6 +258,8 @@ mod tests {
             flags: 1,
             wake_latency_ns: -12,
             compute_ns: 800,
+            u_fb_v: -1.25,
+            x_int: 0.125,
             ..StateSample::default()
         }
     }
@@ -298,7 +300,7 @@ mod tests {
         let (_, enc) = Message::State(s).encode(Wire::Raw);
         assert_eq!(
             enc.to_string(),
-            "application/octet-stream;poise::StateSample::v1"
+            "application/octet-stream;poise::StateSample::v3"
         );
     }
 

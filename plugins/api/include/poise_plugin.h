@@ -68,6 +68,18 @@ typedef struct PoiseStepOutput {
     uint32_t _reserved;   /* zero; explicit padding */
 } PoiseStepOutput;
 
+/* What report writes about the last step. */
+typedef struct PoiseStepReport {
+    double u_fb_v;        /* output before the plugin's own compensation (friction, ...):
+                             the feedback part -K.(x - x_ref) - K5.x5 [V]; NAN if unknown */
+    double x_int;         /* integral state x5 = integral of (phi - r) dt the last step
+                             used [rad s]; NAN without integral action */
+} PoiseStepReport;
+
+/* struct_size of a version-1 vtable that ends after `design` (built before `report`
+ * existed): the host accepts it and sizeof(PoiseControllerV1). */
+#define POISE_CONTROLLER_V1_BASE_SIZE 72u
+
 typedef struct PoiseControllerV1 {
     uint32_t abi_version;        /* POISE_ABI_VERSION */
     uint32_t struct_size;        /* sizeof(PoiseControllerV1) */
@@ -89,6 +101,9 @@ typedef struct PoiseControllerV1 {
     /* Optional (may be NULL): offline design. request_json in, JSON reply (or an error
      * message, with POISE_E_FAILED) into out[0..out_len], NUL-terminated. */
     int32_t (*design)(const char *request_json, char *out, size_t out_len);
+    /* Optional (may be NULL; absent when struct_size is POISE_CONTROLLER_V1_BASE_SIZE):
+     * what the last step computed, for the host's recordings. Real time, like step. */
+    int32_t (*report)(void *inst, PoiseStepReport *out);
 } PoiseControllerV1;
 
 /* The one exported entry point of a plugin; mark its definition POISE_EXPORT so it stays

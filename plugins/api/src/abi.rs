@@ -72,6 +72,33 @@ pub struct PoiseStepOutput {
     pub _reserved: u32,
 }
 
+/// What `report` writes about the last `step`: the law's own output and the integral state
+/// it used, for a diagnostic that regresses what the controller did on what it saw.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoiseStepReport {
+    /// The controller's output before its own compensation (friction, …): the feedback
+    /// part, −K·(x − x_ref) − K₅·x₅ for state feedback \[V\]; NaN if unknown.
+    pub u_fb_v: f64,
+    /// The integral state x₅ = ∫(φ − r) dt the last step used \[rad·s\]; NaN without
+    /// integral action.
+    pub x_int: f64,
+}
+
+impl PoiseStepReport {
+    /// Nothing known: both NaN (a plugin without `report`, or before the first step).
+    pub const UNKNOWN: Self = Self {
+        u_fb_v: f64::NAN,
+        x_int: f64::NAN,
+    };
+}
+
+impl Default for PoiseStepReport {
+    fn default() -> Self {
+        Self::UNKNOWN
+    }
+}
+
 /// `create(params, err, err_len)`: a new instance from `key=value` lines, or null with a
 /// message in `err`.
 pub type CreateFn =
@@ -90,6 +117,8 @@ pub type DestroyFn = unsafe extern "C" fn(inst: *mut c_void);
 /// `design(request_json, out, out_len)`: offline design, JSON in, JSON out.
 pub type DesignFn =
     unsafe extern "C" fn(request_json: *const c_char, out: *mut c_char, out_len: usize) -> i32;
+/// `report(inst, out)`: what the last `step` computed (real time, like `step`).
+pub type ReportFn = unsafe extern "C" fn(inst: *mut c_void, out: *mut PoiseStepReport) -> i32;
 /// Signature of the exported `poise_controller_v1`.
 pub type EntryFn = unsafe extern "C" fn() -> *const PoiseControllerV1;
 
@@ -118,7 +147,18 @@ pub struct PoiseControllerV1 {
     pub destroy: Option<DestroyFn>,
     /// Optional: offline design.
     pub design: Option<DesignFn>,
+    /// Optional, and absent from a vtable of [`POISE_CONTROLLER_V1_BASE_SIZE`] bytes (a
+    /// plugin built before it existed): the report of the last step.
+    pub report: Option<ReportFn>,
 }
+
+/// `struct_size` of a version-1 vtable without the trailing `report` (the first v1
+/// layout); the host accepts it and this full `size_of::<PoiseControllerV1>()`.
+pub const POISE_CONTROLLER_V1_BASE_SIZE: u32 = 72;
+
+const _: () = assert!(
+    std::mem::offset_of!(PoiseControllerV1, report) == POISE_CONTROLLER_V1_BASE_SIZE as usize
+);
 
 // SAFETY: the vtable is immutable static data (pointers to static strings and functions),
 // so a plugin can keep it in a `static` and the host can share it between threads.
@@ -197,3 +237,5 @@ pub type StepInput = PoiseStepInput;
 pub type Gains = PoiseGains;
 /// Rust-side name of [`PoiseStepOutput`].
 pub type StepOutput = PoiseStepOutput;
+/// Rust-side name of [`PoiseStepReport`].
+pub type StepReport = PoiseStepReport;

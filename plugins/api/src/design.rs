@@ -230,6 +230,9 @@ macro_rules! state_feedback_plugin {
             fn accepts_gains(&self, gains: &$crate::Gains) -> bool {
                 <$crate::StateFeedback as $crate::Controller>::accepts_gains(&self.0, gains)
             }
+            fn report(&self) -> $crate::StepReport {
+                <$crate::StateFeedback as $crate::Controller>::report(&self.0)
+            }
         }
 
         $crate::export_controller!(

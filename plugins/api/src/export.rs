@@ -38,6 +38,13 @@ pub trait Controller: Sized + Send + 'static {
         true
     }
 
+    /// What the last `step` computed (its output before its own compensation, the
+    /// integral state it used), for the host's recordings. Unknown (NaN) unless the
+    /// controller says.
+    fn report(&self) -> StepReport {
+        StepReport::UNKNOWN
+    }
+
     /// Set to `true` when `design` is implemented, so the vtable's `design` is non-null.
     const HAS_DESIGN: bool = false;
 
@@ -191,6 +198,36 @@ pub unsafe extern "C" fn step<T: Controller>(
         Ok((u_v, status)) => {
             out.u_v = u_v;
             out.status = status;
+            POISE_OK
+        }
+        Err(_) => {
+            slot.dead = true;
+            POISE_E_PANIC
+        }
+    }
+}
+
+/// `report` for `T`.
+///
+/// # Safety
+/// `inst` came from `create::<T>` and is not destroyed; `out` is valid for a write.
+pub unsafe extern "C" fn report<T: Controller>(
+    inst: *mut c_void,
+    out: *mut PoiseStepReport,
+) -> i32 {
+    if inst.is_null() || out.is_null() {
+        return POISE_E_NULL;
+    }
+    // SAFETY: per the contract.
+    let (slot, out) = unsafe { (&mut *inst.cast::<Slot<T>>(), &mut *out) };
+    *out = PoiseStepReport::UNKNOWN;
+    if slot.dead {
+        return POISE_E_PANIC;
+    }
+    let ctrl = &slot.ctrl;
+    match catch_unwind(AssertUnwindSafe(|| ctrl.report())) {
+        Ok(r) => {
+            *out = r;
             POISE_OK
         }
         Err(_) => {
@@ -377,6 +414,7 @@ macro_rules! export_controller {
                 step: Some($crate::__export::step::<$ty> as $crate::abi::StepFn),
                 destroy: Some($crate::__export::destroy::<$ty> as $crate::abi::DestroyFn),
                 design: $design,
+                report: Some($crate::__export::report::<$ty> as $crate::abi::ReportFn),
             };
             &__POISE_VTABLE
         }

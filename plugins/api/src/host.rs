@@ -59,8 +59,10 @@ pub enum PluginError {
         /// The host's version.
         expected: u32,
     },
-    /// The vtable's size is not the one of this ABI version.
-    #[error("plugin {path}: vtable is {found} bytes but host expects {expected} for ABI version 1")]
+    /// The vtable's size is none of this ABI version's.
+    #[error(
+        "plugin {path}: vtable is {found} bytes but host expects {POISE_CONTROLLER_V1_BASE_SIZE} (without `report`) or {expected} for ABI version 1"
+    )]
     StructSize {
         /// The shared library.
         path: PathBuf,
@@ -271,15 +273,26 @@ impl Plugin {
             });
         }
         let expected_size = size_of::<PoiseControllerV1>() as u32;
-        if struct_size != expected_size {
+        if struct_size != expected_size && struct_size != POISE_CONTROLLER_V1_BASE_SIZE {
             return Err(PluginError::StructSize {
                 path,
                 found: struct_size,
                 expected: expected_size,
             });
         }
-        // SAFETY: version and size match our definition.
-        let vtable = unsafe { raw.read() };
+        // A vtable of the base size ends before `report`: copy only what the plugin has,
+        // the rest stays zero (a null `report`).
+        let mut vtable = std::mem::MaybeUninit::<PoiseControllerV1>::zeroed();
+        // SAFETY: the plugin's vtable is `struct_size` bytes (checked to be one of the two
+        // v1 layouts, a prefix of ours); zero is a valid `None` for every entry after it.
+        let vtable = unsafe {
+            std::ptr::copy_nonoverlapping(
+                raw.cast::<u8>(),
+                vtable.as_mut_ptr().cast::<u8>(),
+                struct_size as usize,
+            );
+            vtable.assume_init()
+        };
         let null = |field: &'static str| PluginError::NullField {
             path: path.clone(),
             field,
@@ -365,6 +378,11 @@ impl Plugin {
         self.loaded.vtable.design.is_some()
     }
 
+    /// Whether the plugin reports what its steps computed (`report` in the vtable).
+    pub fn has_report(&self) -> bool {
+        self.loaded.vtable.report.is_some()
+    }
+
     /// Create an instance from "key=value" lines (off the real-time thread).
     ///
     /// # Errors
@@ -385,6 +403,7 @@ impl Plugin {
                 inst,
                 reset: l.vtable.reset.expect("checked at load"),
                 step: l.vtable.step.expect("checked at load"),
+                report: l.vtable.report,
                 destroy: l.vtable.destroy.expect("checked at load"),
                 plugin: self.clone(),
             }),
@@ -467,6 +486,7 @@ pub struct Instance {
     inst: NonNull<c_void>,
     reset: ResetFn,
     step: StepFn,
+    report: Option<ReportFn>,
     destroy: DestroyFn,
     plugin: Plugin,
 }
@@ -528,6 +548,20 @@ impl Instance {
             return Err(StepFault::NonFinite(out.u_v));
         }
         Ok(out.u_v)
+    }
+
+    /// What the last `step` computed; [`PoiseStepReport::UNKNOWN`] when the plugin has no
+    /// `report` or it fails. Real-time safe, like `step`.
+    pub fn report(&mut self) -> PoiseStepReport {
+        let Some(report) = self.report else {
+            return PoiseStepReport::UNKNOWN;
+        };
+        let mut out = PoiseStepReport::UNKNOWN;
+        // SAFETY: live instance; `out` comes from a reference.
+        match unsafe { report(self.inst.as_ptr(), &mut out) } {
+            POISE_OK => out,
+            _ => PoiseStepReport::UNKNOWN,
+        }
     }
 }
 

@@ -73,7 +73,8 @@ pub mod state_feedback;
 pub mod testing;
 
 pub use abi::{
-    GainSetError, Gains, PoiseGains, PoiseStepInput, PoiseStepOutput, StepInput, StepOutput,
+    GainSetError, Gains, PoiseGains, PoiseStepInput, PoiseStepOutput, PoiseStepReport, StepInput,
+    StepOutput, StepReport,
 };
 pub use design::{DesignRequest, DesignRequestError, design_reply};
 pub use export::{BoxError, Controller};
@@ -88,6 +89,6 @@ pub use state_feedback::{FrictionSign, Integrator, STATE_FEEDBACK_SCHEMA, StateF
 pub mod __export {
     pub use crate::export::{
         DesignFunction, create, design, design_by, design_with, destroy, nul_terminated,
-        panic_message, reset, step, write_c_str,
+        panic_message, report, reset, step, write_c_str,
     };
 }

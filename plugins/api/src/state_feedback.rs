@@ -24,7 +24,7 @@
 //! - on a new gain set (another gain id) x₅ is rescaled by K₅,old/K₅,new so the integral
 //!   term K₅·x₅ is continuous: a gain change puts no step on u from the integrator.
 
-use crate::abi::{Gains, StepInput};
+use crate::abi::{Gains, StepInput, StepReport};
 use crate::export::{BoxError, Controller};
 use crate::params::{ParamError, Params};
 
@@ -154,6 +154,26 @@ pub struct StateFeedback {
     pub sign: FrictionSign,
     /// Integral action (`integral = true`): five gains and the instance's x₅.
     pub integral: Option<Integrator>,
+    /// What the last `step` computed, for [`Controller::report`].
+    pub last: LastStep,
+}
+
+/// The report of the last step. Equal when bit-for-bit equal, so two laws that have not
+/// stepped (NaN report) compare equal.
+#[derive(Debug, Clone, Copy)]
+pub struct LastStep(pub StepReport);
+
+impl Default for LastStep {
+    fn default() -> Self {
+        Self(StepReport::UNKNOWN)
+    }
+}
+
+impl PartialEq for LastStep {
+    fn eq(&self, other: &Self) -> bool {
+        self.0.u_fb_v.to_bits() == other.0.u_fb_v.to_bits()
+            && self.0.x_int.to_bits() == other.0.x_int.to_bits()
+    }
 }
 
 impl Default for StateFeedback {
@@ -167,6 +187,7 @@ impl Default for StateFeedback {
             // command leads instead, and is what the reference firmware's logs show.
             sign: FrictionSign::Command,
             integral: None,
+            last: LastStep::default(),
         }
     }
 }
@@ -216,6 +237,7 @@ impl StateFeedback {
             deadband_rad_s,
             sign,
             integral,
+            last: LastStep::default(),
         })
     }
 
@@ -239,8 +261,12 @@ impl StateFeedback {
     /// before the friction compensation, so the Coulomb sign follows the whole command.
     #[inline]
     fn control_with(&self, k: &[f64; 4], x: &[f64; 4], r_rad: f64, u_int_v: f64) -> f64 {
-        let e = [x[0] - r_rad, x[1], x[2], x[3]];
-        let feedback = -(k[0] * e[0] + k[1] * e[1] + k[2] * e[2] + k[3] * e[3]) + u_int_v;
+        self.compensate(feedback(k, x, r_rad, u_int_v), x)
+    }
+
+    /// The feedback part `u_fb` plus the friction compensation b·φ̇ + c·sgn.
+    #[inline]
+    fn compensate(&self, feedback: f64, x: &[f64; 4]) -> f64 {
         let u0 = feedback + self.friction_b * x[2];
         let s = match self.sign {
             FrictionSign::WheelRate => sgn_deadband(x[2], self.deadband_rad_s),
@@ -248,6 +274,13 @@ impl StateFeedback {
         };
         u0 + self.friction_c * s
     }
+}
+
+/// The feedback part of the law, −K·(x − x_ref) + `u_int_v`, before any compensation.
+#[inline]
+fn feedback(k: &[f64; 4], x: &[f64; 4], r_rad: f64, u_int_v: f64) -> f64 {
+    let e = [x[0] - r_rad, x[1], x[2], x[3]];
+    -(k[0] * e[0] + k[1] * e[1] + k[2] * e[2] + k[3] * e[3]) + u_int_v
 }
 
 /// sgn(v), 0 within `[−band, band]` (so exactly 0 maps to 0 even with no band).
@@ -300,14 +333,30 @@ impl Controller for StateFeedback {
             gains.values[3],
         ];
         let Some(mut integ) = self.integral else {
-            return self.control(&k, &input.x, input.r_rad);
+            let u_fb = feedback(&k, &input.x, input.r_rad, 0.0);
+            self.last = LastStep(StepReport {
+                u_fb_v: u_fb,
+                x_int: f64::NAN,
+            });
+            return self.compensate(u_fb, &input.x);
         };
         let k5 = gains.values[4];
         integ.follow_gains(gains.id, k5);
-        let u = self.control_with(&k, &input.x, input.r_rad, -k5 * integ.x_int_rad_s);
+        let x_int = integ.x_int_rad_s;
+        let u_fb = feedback(&k, &input.x, input.r_rad, -k5 * x_int);
+        let u = self.compensate(u_fb, &input.x);
         integ.integrate(input.x[0] - input.r_rad, input.dt_s, u, k5);
         self.integral = Some(integ);
+        self.last = LastStep(StepReport {
+            u_fb_v: u_fb,
+            x_int,
+        });
         u
+    }
+
+    /// The feedback part −K·(x − x_ref) − K₅·x₅ of the last step and the x₅ it used.
+    fn report(&self) -> StepReport {
+        self.last.0
     }
 }
 
@@ -397,6 +446,36 @@ mod tests {
         let mut bad = g;
         bad.values[2] = f64::NAN;
         assert!(!sf.accepts_gains(&bad));
+    }
+
+    #[test]
+    fn the_report_is_the_feedback_before_compensation_and_the_x5_used() {
+        // With friction on, u ≠ u_fb: the report takes b·φ̇ + c·sgn back out.
+        let mut sf = StateFeedback::default();
+        assert!(sf.report().u_fb_v.is_nan(), "no step yet");
+        let g = Gains::new(1, &K).unwrap();
+        let x = [0.3, 0.02, 1.5, -0.4];
+        let u = sf.step(&input(x, 0.5), &g);
+        let e = [x[0] - 0.5, x[1], x[2], x[3]];
+        let u_fb: f64 = -(0..4).map(|i| K[i] * e[i]).sum::<f64>();
+        let rep = sf.report();
+        assert_eq!(rep.u_fb_v, u_fb);
+        assert!(rep.x_int.is_nan(), "no integral action");
+        let comp = FRICTION_B_DEFAULT * x[2] + FRICTION_C_DEFAULT * (u_fb + 0.19 * x[2]).signum();
+        assert!((u - (u_fb + comp)).abs() < 1e-12, "u = {u}, u_fb = {u_fb}");
+
+        // Integral action: the x₅ this tick used (before its integration), −K₅·x₅ in u_fb.
+        let mut sf = StateFeedback::from_params(&Params::parse("integral=true").unwrap()).unwrap();
+        let g = Gains::new(1, &K5).unwrap();
+        sf.step(&input(x, 0.5), &g);
+        assert_eq!(sf.report().x_int, 0.0);
+        let x5 = sf.integral_state().unwrap();
+        assert!((x5 - 0.01 * (x[0] - 0.5)).abs() < 1e-15, "x5 = {x5}");
+        sf.step(&input(x, 0.5), &g);
+        let rep = sf.report();
+        assert_eq!(rep.x_int, x5);
+        let want = -(0..4).map(|i| K5[i] * e[i]).sum::<f64>() - K5[4] * x5;
+        assert!((rep.u_fb_v - want).abs() < 1e-12, "{rep:?}, want {want}");
     }
 
     const K5: [f64; 5] = [-0.5, -30.0, -1.2, -2.5, -0.4];

@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 use crate::host::plugin_file_name;
 
 /// The C test plugins under `tests/c/`: a good fixed-gain one, then one fault each.
-pub const C_TEST_PLUGINS: [&str; 7] = [
+pub const C_TEST_PLUGINS: [&str; 8] = [
     "fixed_gain",
     "missing_symbol",
     "wrong_abi",
@@ -17,6 +17,7 @@ pub const C_TEST_PLUGINS: [&str; 7] = [
     "error_status",
     "short_vtable",
     "null_step",
+    "v1_base",
 ];
 
 /// The fixed gain the `fixed_gain` C plugin applies: `u = −K·(x − [r,0,0,0])`.

@@ -56,9 +56,29 @@ fn good_plugin_runs_end_to_end() {
     let e = [x[0] - r, x[1], x[2], x[3]];
     let want: f64 = -(0..4).map(|i| FIXED_GAIN_K[i] * e[i]).sum::<f64>();
     // The C plugin ignores the gains it gets: proves it computed with its own K.
+    assert!(p.has_report());
+    assert!(inst.report().u_fb_v.is_nan(), "no step yet");
     let u = inst.step(&input(0, x, r), &gains()).unwrap();
     assert!((u - want).abs() < 1e-12, "u = {u}, want {want}");
     assert!((want - 0.5).abs() < 1e-12, "hand value: {want}");
+    let rep = inst.report();
+    assert_eq!(rep.u_fb_v, u);
+    assert!(rep.x_int.is_nan(), "no integral action: {rep:?}");
+}
+
+#[test]
+fn a_plugin_of_the_first_v1_layout_loads_and_reports_nothing() {
+    // Its vtable's `report` slot, past the 72 bytes it announces, is filled: a host that
+    // read beyond `struct_size` would call it and see numbers.
+    let p = load("v1_base").unwrap();
+    assert!(!p.has_report());
+    let mut inst = p.create("").unwrap();
+    let u = inst
+        .step(&input(0, [0.0, 0.1, 0.0, 0.0], 0.0), &gains())
+        .unwrap();
+    assert!((u - 2.0).abs() < 1e-12, "u = {u}");
+    let rep = inst.report();
+    assert!(rep.u_fb_v.is_nan() && rep.x_int.is_nan(), "{rep:?}");
 }
 
 #[test]
@@ -140,7 +160,7 @@ fn wrong_struct_size_and_null_step_are_refused() {
             e,
             PluginError::StructSize {
                 found: 64,
-                expected: 72,
+                expected: 80,
                 ..
             }
         ),

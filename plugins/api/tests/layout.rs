@@ -78,6 +78,9 @@ fn header_matches_rust_layout_and_constants() {
     off!(PoiseStepOutput, u_v);
     off!(PoiseStepOutput, status);
     off!(PoiseStepOutput, _reserved);
+    size!(PoiseStepReport);
+    off!(PoiseStepReport, u_fb_v);
+    off!(PoiseStepReport, x_int);
     size!(PoiseControllerV1);
     off!(PoiseControllerV1, abi_version);
     off!(PoiseControllerV1, struct_size);
@@ -89,6 +92,7 @@ fn header_matches_rust_layout_and_constants() {
     off!(PoiseControllerV1, step);
     off!(PoiseControllerV1, destroy);
     off!(PoiseControllerV1, design);
+    off!(PoiseControllerV1, report);
     konst!(POISE_ABI_VERSION);
     konst!(POISE_STATE_DIM);
     konst!(POISE_MAX_GAINS);
@@ -100,6 +104,7 @@ fn header_matches_rust_layout_and_constants() {
     konst!(POISE_STATUS_OK);
     konst!(POISE_STATUS_FAULT);
     konst!(POISE_STATUS_BAD_GAINS);
+    konst!(POISE_CONTROLLER_V1_BASE_SIZE);
     put("entry".to_owned(), POISE_ENTRY_SYMBOL.to_owned());
 
     for (k, v) in &expected {
@@ -111,5 +116,7 @@ fn header_matches_rust_layout_and_constants() {
     assert_eq!(size_of::<PoiseStepInput>(), 56);
     assert_eq!(size_of::<PoiseGains>(), 144);
     assert_eq!(size_of::<PoiseStepOutput>(), 16);
-    assert_eq!(size_of::<PoiseControllerV1>(), 72);
+    assert_eq!(size_of::<PoiseStepReport>(), 16);
+    // 72 bytes up to `design` (the first v1 layout, still accepted), 8 for `report`.
+    assert_eq!(size_of::<PoiseControllerV1>(), 80);
 }

@@ -30,6 +30,7 @@ typedef struct {
     int32_t code;    /* what step returns (error_status with code=...) */
     uint32_t status; /* what step reports */
     long resets;
+    double u_fb_v;   /* the last step's output (no compensation to take out) */
 } Inst;
 
 /* Value of `key` in "key=value" lines, or NULL. */
@@ -62,6 +63,7 @@ static void *create(const char *params, char *err, size_t err_len) {
         snprintf(err, err_len, "out of memory");
         return NULL;
     }
+    p->u_fb_v = NAN;
 #ifdef TEST_ERROR_STATUS
     p->status = POISE_STATUS_FAULT;
     if (params && param(params, "code", buf, sizeof buf)) {
@@ -83,10 +85,11 @@ static int32_t step(void *inst, const PoiseStepInput *in, const PoiseGains *gain
                     PoiseStepOutput *out) {
     (void)gains;
     if (!inst || !in || !out) return POISE_E_NULL;
-    const Inst *p = inst;
+    Inst *p = inst;
     double e[4] = {in->x[0] - in->r_rad, in->x[1], in->x[2], in->x[3]};
     double u = 0.0;
     for (int i = 0; i < 4; i++) u -= K[i] * e[i];
+    p->u_fb_v = u;
     out->u_v = u;
     out->status = p->status;
     return p->code;
@@ -97,6 +100,14 @@ static int32_t nan_step(void *inst, const PoiseStepInput *in, const PoiseGains *
     int32_t rc = step(inst, in, gains, out);
     out->u_v = NAN;
     return rc;
+}
+
+/* The last output, and no integral state. */
+static int32_t report(void *inst, PoiseStepReport *out) {
+    if (!inst || !out) return POISE_E_NULL;
+    out->u_fb_v = ((const Inst *)inst)->u_fb_v;
+    out->x_int = NAN;
+    return POISE_OK;
 }
 
 static void destroy(void *inst) { free(inst); }
@@ -127,6 +138,8 @@ static const PoiseControllerV1 VTABLE = {
     .step = TEST_STEP_FN,
     .destroy = destroy,
     .design = design,
+    /* Read only when struct_size covers it (not by v1_base). */
+    .report = report,
 };
 
 /* Referenced so the variants that do not use it build warning-free. */

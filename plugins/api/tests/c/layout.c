@@ -27,6 +27,10 @@ int main(void) {
     OFF(PoiseStepOutput, status);
     OFF(PoiseStepOutput, _reserved);
 
+    SIZE(PoiseStepReport);
+    OFF(PoiseStepReport, u_fb_v);
+    OFF(PoiseStepReport, x_int);
+
     SIZE(PoiseControllerV1);
     OFF(PoiseControllerV1, abi_version);
     OFF(PoiseControllerV1, struct_size);
@@ -38,6 +42,7 @@ int main(void) {
     OFF(PoiseControllerV1, step);
     OFF(PoiseControllerV1, destroy);
     OFF(PoiseControllerV1, design);
+    OFF(PoiseControllerV1, report);
 
     CONST(POISE_ABI_VERSION);
     CONST(POISE_STATE_DIM);
@@ -50,6 +55,7 @@ int main(void) {
     CONST(POISE_STATUS_OK);
     CONST(POISE_STATUS_FAULT);
     CONST(POISE_STATUS_BAD_GAINS);
+    CONST(POISE_CONTROLLER_V1_BASE_SIZE);
     printf("entry %s\n", POISE_ENTRY_SYMBOL);
     return 0;
 }

@@ -1,4 +1,5 @@
-/* Announces a vtable 8 bytes shorter than ABI v1's (as if built without `design`). */
+/* Announces a vtable 8 bytes shorter than the first ABI v1 layout (as if built without
+ * `design`): neither v1 size. */
 #define TEST_NAME "short_vtable"
-#define TEST_STRUCT_SIZE (sizeof(PoiseControllerV1) - sizeof(void *))
+#define TEST_STRUCT_SIZE (POISE_CONTROLLER_V1_BASE_SIZE - sizeof(void *))
 #include "fixed_gain.c"

@@ -14,7 +14,7 @@ use nalgebra::DMatrix;
 use num_complex::Complex64;
 use poise_client::{Control, Target};
 use poise_control::dd::{DataSet, Prefilter};
-use poise_control::design::{DdMethod, DdReport, dd_design, dd_design_as_run};
+use poise_control::design::{DdMethod, DdReport, dd_design, dd_design_as_run, dd_design_seen};
 use poise_control::smooth::SavitzkyGolay;
 use poise_control::{
     BalboaParams, EstimatorConfig, EstimatorKind, PoleSpec, Window, c2d, c2d_integral, to_discrete,
@@ -250,6 +250,9 @@ pub struct DdOutcome {
     /// With `--kalman-model-error`: the MRE of K against the gain the same poles give on
     /// the filter's wrong model (near 0 would mean the filter's model supplied K).
     pub mre_filter_model: Option<f64>,
+    /// The excitation diagnostic regressed the controller's recorded own output on what
+    /// it acted on (`u_fb_v`, `x_int`), rather than an input rebuilt from K.
+    pub exact_diagnostic: bool,
 }
 
 const COMPENSATED: &str =
@@ -276,6 +279,11 @@ fn compensated_input(rec: &Recording, range: std::ops::Range<usize>) -> Result<V
                     rec.name, s.gain_id, s.tick
                 ))
             })?;
+            // The controller said what its law computed: u − u_raw + u_fb is exact,
+            // integral term included.
+            if s.u_fb_v.is_finite() && s.u_raw_v.is_finite() {
+                return Ok(s.u_v - s.u_raw_v + s.u_fb_v);
+            }
             if g.values.len() > 4 {
                 // u_raw holds −K₅·x_I of the controller's own integrator, which the
                 // recording does not carry: the linear part cannot be rebuilt.
@@ -298,6 +306,39 @@ fn compensated_input(rec: &Recording, range: std::ops::Range<usize>) -> Result<V
             Ok(s.u_v - s.u_raw_v + linear)
         })
         .collect()
+}
+
+/// The exact as-run data of `range` (its first `range.len() − 1` samples, the design's
+/// X0 columns): z = [x̂ − x_ref; x₅] (x₅ with integral action) and the design input as
+/// run u_c = u_fb + (u − u_raw), the controller's law plus what was added after it
+/// (excitation, switch transfer, clipping), its friction compensation exactly out.
+/// `None` when the recording does not carry the controller's report for every sample
+/// (recordings of before it, firmware logs, a plugin that does not report), or when the
+/// loop's integral action (x₅ recorded) differs from the design's (`integral`): then the
+/// law cannot be written in the design's states and the rebuilt diagnostic is used.
+fn as_run_exact(
+    rec: &Recording,
+    range: std::ops::Range<usize>,
+    integral: bool,
+) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    let s = &rec.samples.as_ref()?[range.start..range.end.checked_sub(1)?];
+    let reported = |s: &poise_ipc::StateSample| {
+        s.u_fb_v.is_finite()
+            && s.u_v.is_finite()
+            && s.u_raw_v.is_finite()
+            && s.x_int.is_finite() == integral
+    };
+    if s.is_empty() || !s.iter().all(reported) {
+        return None;
+    }
+    let nz = if integral { 5 } else { 4 };
+    let z = DMatrix::from_fn(nz, s.len(), |i, k| match i {
+        0 => s[k].x[0] - s[k].r_rad,
+        4 => s[k].x_int,
+        _ => s[k].x[i],
+    });
+    let u_c = DMatrix::from_fn(1, s.len(), |_, k| s[k].u_fb_v + (s[k].u_v - s[k].u_raw_v));
+    Some((z, u_c))
 }
 
 /// `--reestimate`'s value: an estimator kind as config and CLI name it.
@@ -567,6 +608,7 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
     };
     let r_span = a.integral.then(|| &rec.r_rad[span.clone()]);
     let named = |e: poise_control::ControlError| CliError::Message(format!("{}: {e}", rec.name));
+    let mut exact = false;
     // Our recordings always go the as-run way: the diagnostic on the controller's own law.
     let plain = smooth.is_none() && a.reestimate.is_none() && !a.integral && rec.samples.is_none();
     let (report, prefilter_label, transitions) = if plain {
@@ -646,15 +688,27 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
         // its output less its own compensation (−K·(x̂ − x_ref) + excitation), whatever the
         // design's states and prefilter. The motor prefilter's sgn φ̂̇ where the controller
         // compensated with sgn u would otherwise make unexcited data look excited.
-        let x_acted: Vec<[f64; 4]> = rec.x[span.clone()].to_vec();
-        let u_acted = match compensated_input(&rec, span.clone()) {
-            Ok(u) if rec.samples.is_some() => u,
-            _ => u_model.clone(),
-        };
-        let as_run =
-            data_set(&cut(&x_acted), &u_acted[inner.clone()], r_in, a.dt).map_err(named)?;
-        let report = dd_design_as_run(&design, &as_run, method, &poles_d, &model_d)
-            .map_err(|e| format!("design failed: {e}"))?;
+        // When the controller reported its own output, exactly: its law's output
+        // regressed on [x̂ − x_ref; x₅]. Else rebuilt from x̂ and K, which leaves the
+        // reference's K₁·r (and an x₅ the recording lacks) in the residual.
+        let report = match as_run_exact(&rec, range.clone(), a.integral) {
+            Some((z, u_c)) => {
+                exact = true;
+                let seen = poise_control::excitation_as_run(&z, &u_c).map_err(named)?;
+                dd_design_seen(&design, seen, method, &poles_d, &model_d)
+            }
+            None => {
+                let x_acted: Vec<[f64; 4]> = rec.x[span.clone()].to_vec();
+                let u_acted = match compensated_input(&rec, span.clone()) {
+                    Ok(u) if rec.samples.is_some() => u,
+                    _ => u_model.clone(),
+                };
+                let as_run =
+                    data_set(&cut(&x_acted), &u_acted[inner.clone()], r_in, a.dt).map_err(named)?;
+                dd_design_as_run(&design, &as_run, method, &poles_d, &model_d)
+            }
+        }
+        .map_err(|e| format!("design failed: {e}"))?;
         (report, label, design.samples())
     };
     let mre_filter_model = match a.kalman_model_error {
@@ -668,6 +722,7 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
     };
     Ok(DdOutcome {
         mre_filter_model,
+        exact_diagnostic: exact,
         prefilter: prefilter_label,
         transitions,
         report,
@@ -699,6 +754,7 @@ pub fn outcome_json(o: &DdOutcome, a: &DdArgs) -> Value {
             "running_controller_only": ex.running_controller_only,
             "fit_residual": ex.fit_residual,
             "running_gain": ex.running_gain.iter().collect::<Vec<_>>(),
+            "exact": o.exact_diagnostic,
         },
         "poles_desired": pole_pairs(&o.poles_desired),
         "k_model": r.k_model.iter().collect::<Vec<_>>(),
@@ -849,7 +905,7 @@ pub fn run(t: &Target, json_out: bool, a: DdArgs) -> Result<(), CliError> {
             }
         );
         println!(
-            "excitation  : rank {} of {}, condition {:.4e}, running-controller fit residual {:.4} ({}, on the states the controller acted on)",
+            "excitation  : rank {} of {}, condition {:.4e}, running-controller fit residual {:.4} ({}, {})",
             ex.rank,
             r.k.len() + 1,
             ex.condition,
@@ -858,6 +914,11 @@ pub fn run(t: &Target, json_out: bool, a: DdArgs) -> Result<(), CliError> {
                 "only the running controller"
             } else {
                 "excited"
+            },
+            if o.exact_diagnostic {
+                "the controller's own output on [x − x_ref; x₅] it acted on"
+            } else {
+                "on the states the controller acted on, its law rebuilt from K"
             }
         );
         println!("running K_x = [{}]", fmt_k(ex.running_gain.iter().copied()));
