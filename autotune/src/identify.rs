@@ -67,9 +67,8 @@ fn lstsq(a: &DMatrix<f64>, b: &DMatrix<f64>) -> (DMatrix<f64>, f64, usize) {
 
 /// The usable pairs (k, k+1) of `s`: consecutive ticks, armed, no fall, no stale sensor.
 fn pairs(s: &[StateSample]) -> Vec<usize> {
-    let ok = |x: &StateSample| {
-        x.has(flags::ARMED) && !x.has(flags::FELL) && !x.has(flags::STALE_SENSOR)
-    };
+    let ok =
+        |x: &StateSample| x.has(flags::ARMED) && !x.has(flags::FELL) && !x.has(flags::STALE_SENSOR);
     (0..s.len().saturating_sub(1))
         .filter(|&k| s[k + 1].tick == s[k].tick + 1 && ok(&s[k]) && ok(&s[k + 1]))
         .collect()

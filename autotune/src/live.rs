@@ -69,7 +69,11 @@ impl LiveRig {
         })
     }
 
-    fn request(&mut self, what: &'static str, req: &ControlRequest) -> Result<ControlReply, RigError> {
+    fn request(
+        &mut self,
+        what: &'static str,
+        req: &ControlRequest,
+    ) -> Result<ControlReply, RigError> {
         let r = self
             .control
             .request(req)
@@ -100,7 +104,10 @@ impl Rig for LiveRig {
             fall_rad: num(&l["fall_deg"], 45.0).to_radians(),
             u_max_v: num(&l["u_max_v"], 7.2),
             excite_max_v: num(&l["excite_max_v"], 1.5),
-            friction_b: num(&l["friction_b"], poise_plugin::state_feedback::FRICTION_B_DEFAULT),
+            friction_b: num(
+                &l["friction_b"],
+                poise_plugin::state_feedback::FRICTION_B_DEFAULT,
+            ),
         })
     }
 
@@ -157,12 +164,11 @@ impl Rig for LiveRig {
     }
 
     fn excite(&mut self, signal: Signal, for_s: f64) -> Result<(), RigError> {
-        let req = ControlRequest::excite(&signal.to_string(), for_s).map_err(|e| {
-            RigError::Refused {
+        let req =
+            ControlRequest::excite(&signal.to_string(), for_s).map_err(|e| RigError::Refused {
                 what: "excitation",
                 why: e.to_string(),
-            }
-        })?;
+            })?;
         self.request("excitation", &req).map(|_| ())
     }
 
@@ -172,12 +178,11 @@ impl Rig for LiveRig {
     }
 
     fn trial(&mut self, k: &[f64]) -> Result<u64, RigError> {
-        let mut req = ControlRequest::set_gains(k, TRIAL_MS, false).map_err(|e| {
-            RigError::Refused {
+        let mut req =
+            ControlRequest::set_gains(k, TRIAL_MS, false).map_err(|e| RigError::Refused {
                 what: "trial",
                 why: e.to_string(),
-            }
-        })?;
+            })?;
         req.flags |= CONFIRM | AUTOTUNE;
         self.request("trial", &req).map(|r| r.gain_id)
     }

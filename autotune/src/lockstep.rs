@@ -93,7 +93,12 @@ impl LockstepRig {
         }
     }
 
-    fn set(&mut self, k: &[f64], trial: Option<TrialSpec>, source: GainSource) -> Result<u64, RigError> {
+    fn set(
+        &mut self,
+        k: &[f64],
+        trial: Option<TrialSpec>,
+        source: GainSource,
+    ) -> Result<u64, RigError> {
         check_gains(k, self.layout, &self.models, &self.cfg.safety, false).map_err(|e| {
             RigError::Refused {
                 what: "gain set",
@@ -148,7 +153,10 @@ impl Rig for LockstepRig {
         let p = &self.cfg.controller.params;
         let friction_on = p.get("friction").is_none_or(|v| v.to_string() != "false");
         let friction_b = match p.get("friction_b") {
-            Some(v) => v.to_string().parse().unwrap_or(poise_plugin::state_feedback::FRICTION_B_DEFAULT),
+            Some(v) => v
+                .to_string()
+                .parse()
+                .unwrap_or(poise_plugin::state_feedback::FRICTION_B_DEFAULT),
             None => poise_plugin::state_feedback::FRICTION_B_DEFAULT,
         };
         Ok(RigStatus {

@@ -294,9 +294,7 @@ impl<'a> Autotune<'a> {
                 period_s: self.o.test_period_s,
             }
         } else {
-            Reference::Hold {
-                value_rad: self.r0,
-            }
+            Reference::Hold { value_rad: self.r0 }
         }
     }
 
@@ -767,7 +765,11 @@ pub fn predicted_j(o: &Options, m: &DiscreteStateSpace, k: &[f64], dt_s: f64) ->
     j / n as f64
 }
 
-fn closed_loop(t: &Target, m: &DiscreteStateSpace, k: &[f64]) -> poise_control::Result<Vec<[f64; 2]>> {
+fn closed_loop(
+    t: &Target,
+    m: &DiscreteStateSpace,
+    k: &[f64],
+) -> poise_control::Result<Vec<[f64; 2]>> {
     let model = if t.integral {
         poise_control::integral::augment_integral_discrete(m)?
     } else {

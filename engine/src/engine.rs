@@ -1685,6 +1685,10 @@ mod tests {
             ticks: 0,
         });
         r.tick();
-        assert_eq!(r.tick().gain_id, 1, "back on the set before the first trial");
+        assert_eq!(
+            r.tick().gain_id,
+            1,
+            "back on the set before the first trial"
+        );
     }
 }

@@ -44,12 +44,18 @@ fn an_excitation_runs_bounded_reports_itself_and_ends_with_its_time() {
     let mut d = w.spawn_daemon("[safety]\nexcite_max_v = 0.8\n", &[]);
     w.wait_ready(&mut d);
     let (ok, st) = w.poise_json(&["status"]);
-    assert!(ok && st["excitation"].is_null() && st["lease"].is_null(), "{st}");
+    assert!(
+        ok && st["excitation"].is_null() && st["lease"].is_null(),
+        "{st}"
+    );
 
     // Refused by name, the loop untouched.
     for (signal, want) in [
         ("sine:1", "excitation signal `sine:1`: expected"),
-        ("prbs:1.2", "amplitude 1.2 V is above safety.excite_max_v = 0.8 V"),
+        (
+            "prbs:1.2",
+            "amplitude 1.2 V is above safety.excite_max_v = 0.8 V",
+        ),
         ("chirp:0.5:1", "excitation signal `chirp:0.5:1`"),
     ] {
         let (ok, v) = w.poise_json(&["excite", "--signal", signal, "--for", "1"]);
@@ -97,7 +103,11 @@ fn an_excitation_runs_bounded_reports_itself_and_ends_with_its_time() {
             assert!((x.u_v - (x.u_raw_v + x.excitation_v)).abs() < 1e-9);
         }
     }
-    assert!(s.iter().filter(|x| !x.has(flags::EXCITING)).all(|x| x.excitation_v == 0.0));
+    assert!(
+        s.iter()
+            .filter(|x| !x.has(flags::EXCITING))
+            .all(|x| x.excitation_v == 0.0)
+    );
     assert!(s.iter().all(|x| x.has(flags::ARMED)), "it kept balancing");
     assert!(d.is_running(), "{}", d.log_text());
 }
@@ -138,5 +148,8 @@ fn a_killed_clients_excitation_ends_when_its_lease_lapses() {
         log.contains("excitation ended at tick") && log.contains("lease ended"),
         "{log}"
     );
-    assert!(!log.contains("WARN"), "a lapse is no misbehaviour of the loop: {log}");
+    assert!(
+        !log.contains("WARN"),
+        "a lapse is no misbehaviour of the loop: {log}"
+    );
 }

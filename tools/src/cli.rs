@@ -3,7 +3,9 @@
 //! `--flag VALUE: expected a, b or c` with the ordinary failure status (1), like every other
 //! refusal, rather than clap's usage error (status 2).
 
-use crate::commands::{autotune, bench, control, excite, fakebot, record, report, sweep, tune, watch};
+use crate::commands::{
+    autotune, bench, control, excite, fakebot, record, report, sweep, tune, watch,
+};
 use crate::error::CliError;
 use crate::experiment;
 use crate::external::{self, Mode};

@@ -4,7 +4,6 @@
 
 use crate::error::CliError;
 use crate::experiment::{ExperimentArgs, PlantArgParser, Scenario, lockstep_config};
-use poise_engine::plant::PlantArg;
 use poise_autotune::live::LiveRig;
 use poise_autotune::lockstep::LockstepRig;
 use poise_autotune::machine::{Autotune, Options, Report, fmt_k};
@@ -12,6 +11,7 @@ use poise_autotune::rig::Rig;
 use poise_autotune::target::Target as TuneTarget;
 use poise_client::Target;
 use poise_engine::config::Config;
+use poise_engine::plant::PlantArg;
 use poise_engine::plant::PlantSetting;
 use std::path::PathBuf;
 
@@ -56,6 +56,9 @@ pub struct AutotuneArgs {
     /// Lockstep: seed of the simulation's draws.
     #[arg(long, requires = "lockstep")]
     pub seed: Option<u64>,
+    /// Lockstep: record every sample of the run to this CSV file.
+    #[arg(long, value_name = "FILE", requires = "lockstep")]
+    pub out: Option<PathBuf>,
     /// Lockstep: [safety] excite_max_v [V] of the simulated daemon.
     #[arg(long, value_name = "V", requires = "lockstep")]
     pub excite_max_v: Option<f64>,
@@ -107,7 +110,8 @@ pub fn lockstep_robot(a: &AutotuneArgs, target: &TuneTarget) -> Result<Config, C
 /// # Errors
 /// A bad target or option, named.
 pub fn options(a: &AutotuneArgs, cfg: &Config) -> Result<Options, CliError> {
-    let target = TuneTarget::parse(&a.target, a.integral).map_err(|e| CliError::Message(e.to_string()))?;
+    let target =
+        TuneTarget::parse(&a.target, a.integral).map_err(|e| CliError::Message(e.to_string()))?;
     let mut o = Options::new(target, poise_engine::model::Models::from_config(cfg).d);
     o.rounds = a.rounds;
     o.max_step = a.max_step;
@@ -120,7 +124,8 @@ pub fn options(a: &AutotuneArgs, cfg: &Config) -> Result<Options, CliError> {
 /// # Errors
 /// A bad flag; no daemon; a rig failure mid-run (after handing back K0).
 pub fn run(t: &Target, json_out: bool, a: AutotuneArgs) -> Result<(), CliError> {
-    let target = TuneTarget::parse(&a.target, a.integral).map_err(|e| CliError::Message(e.to_string()))?;
+    let target =
+        TuneTarget::parse(&a.target, a.integral).map_err(|e| CliError::Message(e.to_string()))?;
     let quiet = json_out;
     let mut progress = |line: &str| {
         if !quiet {
@@ -131,12 +136,21 @@ pub fn run(t: &Target, json_out: bool, a: AutotuneArgs) -> Result<(), CliError> 
         let cfg = lockstep_robot(&a, &target)?;
         let o = options(&a, &cfg)?;
         let mut rig = LockstepRig::new(&cfg).map_err(|e| CliError::Message(e.to_string()))?;
+        if a.out.is_some() {
+            rig.log = Some(Vec::new());
+        }
         // Armed and settled first, as a robot put down and switched on.
-        rig.run((2.0 / o.nominal.dt_s) as u64, &mut |_| poise_autotune::rig::Watch::Continue)
-            .map_err(|e| CliError::Message(e.to_string()))?;
-        Autotune::new(&mut rig, o, &mut progress)
+        rig.run((2.0 / o.nominal.dt_s) as u64, &mut |_| {
+            poise_autotune::rig::Watch::Continue
+        })
+        .map_err(|e| CliError::Message(e.to_string()))?;
+        let report = Autotune::new(&mut rig, o, &mut progress)
             .run()
-            .map_err(|e| CliError::Message(e.to_string()))?
+            .map_err(|e| CliError::Message(e.to_string()))?;
+        if let (Some(path), Some(log)) = (&a.out, &rig.log) {
+            write_csv(path, log, &report.k0)?;
+        }
+        report
     } else {
         let o = options(&a, &Config::default())?;
         poise_record::recorder::install_signal_handlers();
@@ -160,6 +174,22 @@ pub fn run(t: &Target, json_out: bool, a: AutotuneArgs) -> Result<(), CliError> 
     Ok(())
 }
 
+fn write_csv(
+    path: &std::path::Path,
+    s: &[poise_ipc::StateSample],
+    k0: &[f64],
+) -> Result<(), CliError> {
+    use std::io::Write;
+    let io = |e: std::io::Error| CliError::Message(format!("{}: {e}", path.display()));
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+    writeln!(w, "{}", poise_record::csv::header()).map_err(io)?;
+    let k4 = [k0[0], k0[1], k0[2], k0[3]];
+    for x in s {
+        poise_record::csv::write_row(&mut w, x, &k4).map_err(io)?;
+    }
+    w.flush().map_err(io)
+}
+
 /// The report as tables.
 pub fn print_report(r: &Report) {
     if let Some(why) = &r.refused {
@@ -168,7 +198,18 @@ pub fn print_report(r: &Report) {
     }
     println!(
         "{:>5} {:>8} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6} {:>8} {:>9} {:>9} {:>9}  K / reason",
-        "round", "verdict", "base s", "ramp s", "rec s", "trial s", "A [V]", "fit", "cond", "J pred", "J0", "J1"
+        "round",
+        "verdict",
+        "base s",
+        "ramp s",
+        "rec s",
+        "trial s",
+        "A [V]",
+        "fit",
+        "cond",
+        "J pred",
+        "J0",
+        "J1"
     );
     for (i, x) in r.rounds.iter().enumerate() {
         println!(
@@ -185,13 +226,21 @@ pub fn print_report(r: &Report) {
             x.j1_predicted,
             x.j0,
             x.j1,
-            if x.k.is_empty() { String::new() } else { fmt_k(&x.k) }
+            if x.k.is_empty() {
+                String::new()
+            } else {
+                fmt_k(&x.k)
+            }
         );
         println!("{:>5} {}", "", x.reason);
     }
     println!(
         "{}: K0 = {} → K = {}; J {:.4} → {:.4}; {} falls",
-        if r.kept { "kept" } else { "kept nothing (on K0)" },
+        if r.kept {
+            "kept"
+        } else {
+            "kept nothing (on K0)"
+        },
         fmt_k(&r.k0),
         fmt_k(&r.final_k),
         r.j_start,

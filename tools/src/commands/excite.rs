@@ -12,17 +12,17 @@ use std::time::{Duration, Instant};
 
 /// `poise excite --signal SIGNAL --for SECONDS` | `poise excite stop`
 #[derive(clap::Args, Debug)]
-#[command(args_conflicts_with_subcommands = true)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct ExciteArgs {
     /// `stop`: end the excitation running.
     #[command(subcommand)]
     pub action: Option<ExciteAction>,
     /// gauss:SIGMA_V, prbs:AMP_V[:BAND_HZ] or chirp:AMP_V:F0_HZ:F1_HZ (at most
     /// [safety] excite_max_v).
-    #[arg(long, value_name = "SIGNAL", required_unless_present = "action")]
+    #[arg(long, value_name = "SIGNAL", required = true)]
     pub signal: Option<String>,
     /// How long [s].
-    #[arg(long = "for", value_name = "SECONDS", required_unless_present = "action")]
+    #[arg(long = "for", value_name = "SECONDS", required = true)]
     pub for_s: Option<f64>,
 }
 
@@ -45,7 +45,10 @@ pub fn run(t: &Target, json_out: bool, a: ExciteArgs) -> Result<(), CliError> {
             return Err(CliError::Message(error_of(&r)));
         }
         if json_out {
-            println!("{}", json!({"accepted": true, "applied_tick": r.applied_tick}));
+            println!(
+                "{}",
+                json!({"accepted": true, "applied_tick": r.applied_tick})
+            );
         } else {
             println!("excitation stopped at tick {}", r.applied_tick);
         }

@@ -121,7 +121,12 @@ fn exact_model(r: &Robot, dt_s: f64, b_law: f64) -> Result<DiscreteStateSpace, C
 }
 
 /// J of gains `k` on the fixed evaluation run of robot `r` (∞ if it falls).
-fn evaluate(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget, k: &[f64]) -> Result<f64, CliError> {
+fn evaluate(
+    r: &Robot,
+    a: &BenchAutotuneArgs,
+    target: &TuneTarget,
+    k: &[f64],
+) -> Result<f64, CliError> {
     let e = ExperimentArgs {
         controller: "lqr".into(),
         params: if target.integral {
@@ -171,6 +176,7 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
         estimator: None,
         seed: Some(r.seed),
         excite_max_v: a.excite_max_v,
+        out: None,
     };
     let cfg = lockstep_robot(&at, target)?;
     let o = options(&at, &cfg)?;
@@ -183,7 +189,9 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
     let j_mb = evaluate(r, a, target, &k_mb)?;
     let j_star = evaluate(r, a, target, &k_star)?;
     let unstable = !j_mb.is_finite()
-        || target.spectral_radius(&exact, &k_mb).map_or(true, |rho| rho >= 1.0);
+        || target
+            .spectral_radius(&exact, &k_mb)
+            .map_or(true, |rho| rho >= 1.0);
     if unstable {
         return Ok(Outcome {
             j_mb,
@@ -252,7 +260,8 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
     if !(a.spread.is_finite() && (0.0..0.9).contains(&a.spread)) {
         return Err(format!("--spread {}: must be in [0, 0.9)", a.spread).into());
     }
-    let target = TuneTarget::parse(&a.target, a.integral).map_err(|e| CliError::Message(e.to_string()))?;
+    let target =
+        TuneTarget::parse(&a.target, a.integral).map_err(|e| CliError::Message(e.to_string()))?;
     let jobs = a
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
@@ -278,7 +287,11 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
                                 o.j_at / o.j_star,
                                 o.rounds,
                                 if o.kept { "kept" } else { "K0" },
-                                if o.nominal_unstable { " (nominal unstable)" } else { "" }
+                                if o.nominal_unstable {
+                                    " (nominal unstable)"
+                                } else {
+                                    ""
+                                }
                             ),
                             Err(e) => eprintln!("robot {i:>3}: failed: {e}"),
                         }
