@@ -27,6 +27,8 @@ pub const SETTLED_RATE_MEAN_S: f64 = 0.5;
 pub const TRIAL_GRACE_S: f64 = 0.5;
 /// A round must lower J by this share to keep its set, and to go on.
 pub const MIN_IMPROVEMENT: f64 = 0.02;
+/// The share of the input the running law does not explain that ends the ramp.
+pub const RAMP_MIN_FIT_RESIDUAL: f64 = 0.5;
 /// The designed loop's largest |z| on the identified model.
 pub const MAX_POLE_RADIUS: f64 = 0.99;
 
@@ -47,6 +49,8 @@ pub struct Options {
     pub ramp_step_s: f64,
     /// First amplitude of the ramp \[V\].
     pub amplitude_start_v: f64,
+    /// A fixed amplitude instead of the ramp \[V\].
+    pub amplitude_v: Option<f64>,
     /// Ramp factor per step.
     pub amplitude_factor: f64,
     /// The regressor's condition below which the data identify the model.
@@ -75,6 +79,7 @@ impl Options {
             record_s: 10.0,
             ramp_step_s: 1.0,
             amplitude_start_v: 0.1,
+            amplitude_v: None,
             amplitude_factor: 1.6,
             condition_max: 60.0,
             signal: Signal::Prbs {
@@ -349,6 +354,23 @@ impl<'a> Autotune<'a> {
         Ok(Err(last_why))
     }
 
+    /// Run until the robot is back near its balance (|θ − θ̄| within the settled bound
+    /// over half a second), at most 3 s; the robot time it took \[s\].
+    fn settle(&mut self) -> Result<f64, RigError> {
+        let half = ticks(0.5, self.dt_s);
+        let mut t = 0.0;
+        for _ in 0..6 {
+            let s = self.rig.run(half, &mut |_| Watch::Continue)?;
+            t += s.len() as f64 * self.dt_s;
+            let mean = s.iter().map(|x| x.x[1]).sum::<f64>() / s.len().max(1) as f64;
+            let dev = s.iter().map(|x| (x.x[1] - mean).abs()).fold(0.0, f64::max);
+            if dev.to_degrees() <= SETTLED_THETA_DEG {
+                break;
+            }
+        }
+        Ok(t)
+    }
+
     /// A measurement window on the test reference under the gains running.
     fn window(
         &mut self,
@@ -436,7 +458,18 @@ impl<'a> Autotune<'a> {
         let mut best: Option<(Vec<f64>, f64)> = None;
         let mut running = k0.to_vec();
         for n in 1..=self.o.rounds {
-            let round = self.round(n, k0, &running, st)?;
+            let round = match self.round(n, k0, &running, st) {
+                Ok(r) => r,
+                // The daemon said no to a step (a disarm, its own checks): a refusal with
+                // its reason, and the end of the run.
+                Err(RigError::Refused { what, why }) => {
+                    let mut r = Round::new(f64::NAN);
+                    r.reason = format!("{what} refused: {why}");
+                    rounds.push(r);
+                    break;
+                }
+                Err(e) => return Err(e),
+            };
             let go_on = round.verdict == Verdict::Kept;
             if go_on {
                 best = Some((round.k.clone(), round.j1));
@@ -485,6 +518,10 @@ impl<'a> Autotune<'a> {
         let chosen;
         let mut ramp_window: Vec<StateSample> = Vec::new();
         loop {
+            if let Some(fixed) = self.o.amplitude_v {
+                chosen = fixed.min(cap);
+                break;
+            }
             self.say(format!("round {n}: amplitude ramp, {a:.2} V"));
             self.rig
                 .excite(self.o.signal.with_amplitude(a), self.o.ramp_step_s)?;
@@ -500,6 +537,7 @@ impl<'a> Autotune<'a> {
             ramp_s += s.len() as f64 * dt;
             if theta_hit.get() {
                 self.rig.stop_excite()?;
+                ramp_s += self.settle()?;
                 chosen = previous.unwrap_or(a);
                 self.say(format!(
                     "round {n}: |θ| reached half the fall limit at {a:.2} V: backing off"
@@ -512,8 +550,12 @@ impl<'a> Autotune<'a> {
                 .saturating_sub(ticks(self.o.ramp_step_s, dt) as usize);
             ramp_window.drain(..keep_from);
             ramp_window.extend_from_slice(&s);
-            let identifies = identify::identify(&ramp_window, dt, st.friction_b)
-                .is_ok_and(|m| m.condition <= self.o.condition_max);
+            // Identifiable: well conditioned, and the input mostly the excitation rather
+            // than the running law (the balance jitter alone makes a well-conditioned
+            // regressor, from data that say little: friction dominates them).
+            let identifies = identify::identify(&ramp_window, dt, st.friction_b).is_ok_and(|m| {
+                m.condition <= self.o.condition_max && m.fit_residual >= RAMP_MIN_FIT_RESIDUAL
+            });
             if identifies {
                 chosen = previous.map_or(a, |p| p.max(self.o.amplitude_start_v));
                 break;
@@ -537,7 +579,7 @@ impl<'a> Autotune<'a> {
         self.rig
             .excite(self.o.signal.with_amplitude(amp), self.o.record_s)?;
         let record = self.rig.run(ticks(self.o.record_s, dt), &mut |x| {
-            if x.x[1].abs() >= st.fall_rad * 0.6 {
+            if x.x[1].abs() >= half_fall {
                 Watch::Stop
             } else {
                 Watch::Continue
@@ -585,7 +627,16 @@ impl<'a> Autotune<'a> {
 
         // Trial.
         self.say(format!("round {n}: trial of K = {}", fmt_k(&k)));
-        self.rig.trial(&k)?;
+        match self.rig.trial(&k) {
+            Ok(_) => {}
+            // The daemon's own checks (on `[model]`) have the last word.
+            Err(RigError::Refused { why, .. }) => {
+                round.reason = format!("the daemon refused the trial: {why}");
+                self.say(format!("round {n}: refused: {}", round.reason));
+                return Ok(round);
+            }
+            Err(e) => return Err(e),
+        }
         let grace = ticks(TRIAL_GRACE_S, dt) as usize;
         let (th_bound, u_bound) = (2.0 * b.theta_max_rad, 2.0 * b.u_rms_v);
         let why = std::cell::RefCell::new(None::<String>);

@@ -189,3 +189,45 @@ pub struct Weights {
     /// On u².
     pub r: f64,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use poise_control::{BalboaParams, c2d};
+
+    #[test]
+    fn targets_parse_print_and_name_their_faults() {
+        let t = Target::parse("bessel:0.6", false).unwrap();
+        assert_eq!(t.text(), "bessel:0.6");
+        assert_eq!(Target::parse("lqr:4:2", true).unwrap().text(), "lqr:4:2");
+        assert_eq!(
+            Target::parse("bessel:0", false).unwrap_err().to_string(),
+            "--target \"bessel:0\": TS must be a positive number, got \"0\""
+        );
+        assert!(Target::parse("itae", false).is_err());
+        assert!(Target::parse("lqr:NaN", false).is_err());
+        // A pole target is judged with the lqr plugin's weights.
+        assert_eq!(t.weights().r, 16.0);
+    }
+
+    #[test]
+    fn designs_stabilize_the_model_they_are_made_on() {
+        let d = c2d(&BalboaParams::default().model(), 0.01).unwrap();
+        for (text, integral) in [
+            ("lqr:4", false),
+            ("bessel:0.6", false),
+            ("itae:0.8", false),
+            ("lqr:4", true),
+            ("bessel:1", true),
+        ] {
+            let t = Target::parse(text, integral).unwrap();
+            let k = t.design(&d).unwrap();
+            assert_eq!(k.len(), t.gain_count());
+            let rho = t.spectral_radius(&d, &k).unwrap();
+            assert!(rho < 1.0, "{text}: |z| = {rho}");
+        }
+        // The dlqr gain of the reference convention: all negative on this robot.
+        let k = Target::parse("lqr:4", false).unwrap().design(&d).unwrap();
+        assert!(k.iter().all(|v| *v < 0.0), "{k:?}");
+    }
+}

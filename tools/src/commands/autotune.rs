@@ -28,8 +28,11 @@ pub struct AutotuneArgs {
     #[arg(long, default_value_t = 3)]
     pub rounds: u32,
     /// Largest ‖K − K0‖/‖K0‖ a round may try.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
     pub max_step: f64,
+    /// Excite at this amplitude [V] instead of ramping up to it.
+    #[arg(long, value_name = "V")]
+    pub amplitude: Option<f64>,
     /// Plot J per round to FILE and the poles to FILE-poles (.svg or .png).
     #[arg(long, value_name = "FILE")]
     pub plot: Option<PathBuf>,
@@ -59,6 +62,10 @@ pub struct AutotuneArgs {
     /// Lockstep: record every sample of the run to this CSV file.
     #[arg(long, value_name = "FILE", requires = "lockstep")]
     pub out: Option<PathBuf>,
+    /// Lockstep: the design the robot starts on (default: the target's, on the nominal
+    /// model), e.g. a sane lqr:4 when the target is one the robot cannot follow.
+    #[arg(long, value_name = "TARGET", requires = "lockstep")]
+    pub start: Option<String>,
     /// Lockstep: [safety] excite_max_v [V] of the simulated daemon.
     #[arg(long, value_name = "V", requires = "lockstep")]
     pub excite_max_v: Option<f64>,
@@ -98,9 +105,14 @@ pub fn lockstep_robot(a: &AutotuneArgs, target: &TuneTarget) -> Result<Config, C
             .map_err(|e| CliError::Message(e.renamed("--excite-max-v").to_string()))?;
     }
     let nominal = poise_engine::model::Models::from_config(&cfg).d;
-    let k = target
+    let start = match &a.start {
+        Some(t) => TuneTarget::parse(t, target.integral)
+            .map_err(|e| CliError::Message(e.to_string().replacen("--target", "--start", 1)))?,
+        None => *target,
+    };
+    let k = start
         .design(&nominal)
-        .map_err(|e| CliError::Message(format!("--target {}: {e}", target.text())))?;
+        .map_err(|e| CliError::Message(format!("--target {}: {e}", start.text())))?;
     cfg.controller.gains = Some(k);
     Ok(cfg)
 }
@@ -115,6 +127,7 @@ pub fn options(a: &AutotuneArgs, cfg: &Config) -> Result<Options, CliError> {
     let mut o = Options::new(target, poise_engine::model::Models::from_config(cfg).d);
     o.rounds = a.rounds;
     o.max_step = a.max_step;
+    o.amplitude_v = a.amplitude;
     poise_autotune::machine::check(&o).map_err(|e| CliError::Message(e.to_string()))?;
     Ok(o)
 }
@@ -160,6 +173,9 @@ pub fn run(t: &Target, json_out: bool, a: AutotuneArgs) -> Result<(), CliError> 
         drop(rig);
         r.map_err(|e| CliError::Message(e.to_string()))?
     };
+    if let Some(why) = &report.refused {
+        return Err(CliError::Message(format!("autotune refused: {why}")));
+    }
     if let Some(p) = &a.plot {
         crate::analysis::autotune_plot::plot(&report, p)?;
     }
@@ -167,9 +183,6 @@ pub fn run(t: &Target, json_out: bool, a: AutotuneArgs) -> Result<(), CliError> 
         println!("{}", report.json());
     } else {
         print_report(&report);
-    }
-    if let Some(why) = &report.refused {
-        return Err(CliError::Message(format!("autotune refused: {why}")));
     }
     Ok(())
 }

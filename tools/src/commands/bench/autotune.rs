@@ -112,12 +112,14 @@ fn exact_model(r: &Robot, dt_s: f64, b_law: f64) -> Result<DiscreteStateSpace, C
         o.set(s.key, s.key.of(&nominal) * s.value);
     }
     let p = o.apply(&nominal);
-    let mut sys = p.model();
-    // Model voltage = u − b·φ̇ − c·sgn: the law adds b_law·φ̇, the plant takes b·φ̇ out.
+    let mut d =
+        c2d(&p.model(), dt_s).map_err(|e| CliError::Message(format!("exact model: {e}")))?;
+    // The bench's robot is the linear plant, which takes the model voltage
+    // u − b·φ̇ − c·sgn(φ̇) held over each tick: the law adds b_law·φ̇ of the same tick.
     for i in 0..4 {
-        sys.a[(i, 2)] += sys.b[(i, 0)] * (b_law - p.motor_b_v_per_radps);
+        d.a[(i, 2)] += d.b[(i, 0)] * (b_law - p.motor_b_v_per_radps);
     }
-    c2d(&sys, dt_s).map_err(|e| CliError::Message(format!("exact model: {e}")))
+    Ok(d)
 }
 
 /// J of gains `k` on the fixed evaluation run of robot `r` (∞ if it falls).
@@ -167,6 +169,7 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
         integral: a.integral,
         rounds: a.rounds,
         max_step: 0.5,
+        amplitude: None,
         plot: None,
         lockstep: true,
         plant: Vec::new(),
@@ -176,6 +179,7 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
         estimator: None,
         seed: Some(r.seed),
         excite_max_v: a.excite_max_v,
+        start: None,
         out: None,
     };
     let cfg = lockstep_robot(&at, target)?;
