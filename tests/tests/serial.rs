@@ -388,3 +388,43 @@ fn bench_serial_prints_paced_and_free_running_latencies_as_json() {
         assert!(m["p99_us"].as_f64() <= m["max_us"].as_f64(), "{v}");
     }
 }
+
+#[test]
+fn autotune_runs_end_to_end_on_the_emulated_robot_over_the_pty() {
+    let w = World::new("serat");
+    let _bot = Fakebot::spawn(&w, 11);
+    let mut d = w.spawn_daemon(
+        &serial_config(&w, true, 25, "[controller]\nplugin = \"lqr\"\n"),
+        &[],
+    );
+    w.wait_ready(&mut d);
+    let k0 = status(&w)["k"].clone();
+    let out = w
+        .poise()
+        .args(["--json", "autotune", "--target", "lqr:4", "--rounds", "1"])
+        .output()
+        .expect("run poise autotune");
+    let v = poise_tests::parse_json(&out);
+    assert!(out.status.success(), "{v}\n{}", d.log_text());
+    eprintln!("autotune over the pty: {v}");
+    assert_eq!(v["falls"], 0, "{v}");
+    assert_eq!(v["k0"], k0, "{v}");
+    let rounds = v["rounds"].as_array().expect("rounds");
+    assert_eq!(rounds.len(), 1, "{v}");
+    let r = &rounds[0];
+    assert!(
+        ["kept", "reverted", "refused"].contains(&r["verdict"].as_str().unwrap()),
+        "{r}"
+    );
+    assert!(!r["reason"].as_str().unwrap().is_empty(), "{r}");
+    // The baseline ran through the serial link, in real time.
+    assert!(r["phase_s"]["baseline"].as_f64().unwrap() >= 5.9, "{r}");
+    let st = status(&w);
+    assert_eq!(st["armed"], true, "still balancing: {st}");
+    assert!(st["excitation"].is_null() && st["lease"].is_null(), "{st}");
+    assert_eq!(
+        st["k"], v["final_k"],
+        "the daemon runs what autotune reports: {st}"
+    );
+    assert_eq!(st["serial"]["crc_errors"], 0, "{st}");
+}
