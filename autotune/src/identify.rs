@@ -6,7 +6,7 @@
 //! model a design sees is Â + B̂·b_law·e₃ᵀ (input: the law's feedback output).
 
 use nalgebra::DMatrix;
-use poise_control::DiscreteStateSpace;
+use poise_control::{DiscreteStateSpace, sgn};
 use poise_ipc::{StateSample, state_flags as flags};
 
 /// Regressors per sample: x (4), u, sgn(φ̇), 1.
@@ -72,16 +72,6 @@ fn pairs(s: &[StateSample]) -> Vec<usize> {
     (0..s.len().saturating_sub(1))
         .filter(|&k| s[k + 1].tick == s[k].tick + 1 && ok(&s[k]) && ok(&s[k + 1]))
         .collect()
-}
-
-fn sgn(v: f64) -> f64 {
-    if v > 0.0 {
-        1.0
-    } else if v < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
 }
 
 /// Identify from the pairs `use_k` of `s`.

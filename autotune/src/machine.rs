@@ -431,7 +431,10 @@ impl<'a> Autotune<'a> {
                 }
             },
             None => {
-                self.rig.revert(k0_id)?;
+                // Back to K0 if a trial left anything else running.
+                if self.rig.status()?.gain_id != k0_id {
+                    self.rig.revert(k0_id)?;
+                }
                 (false, k0.clone(), j_start)
             }
         };

@@ -82,7 +82,7 @@ pub const DT_S: f64 = 0.01;
 
 /// sgn with sgn(0) = 0 (`f64::signum` returns 1 for +0): no friction offset at
 /// standstill, and a logged φ̇ is exactly 0 for long stretches (quantised to 1.25 rad/s).
-pub(crate) fn sgn(v: f64) -> f64 {
+pub fn sgn(v: f64) -> f64 {
     if v > 0.0 {
         1.0
     } else if v < 0.0 {

@@ -71,33 +71,58 @@ pub struct AutotuneArgs {
     pub excite_max_v: Option<f64>,
 }
 
-/// The lockstep robot of these flags, on the nominal design for `target`.
-///
-/// # Errors
-/// A refused flag, or a target the nominal model cannot be designed for.
-pub fn lockstep_robot(a: &AutotuneArgs, target: &TuneTarget) -> Result<Config, CliError> {
-    let e = ExperimentArgs {
+/// The experiment flags of a lockstep robot run by the `lqr` law (integral action as
+/// `target` says) on `scenario`, with the simulation flags autotune takes.
+#[allow(clippy::too_many_arguments)]
+pub fn robot_args(
+    target: &TuneTarget,
+    scenario: Scenario,
+    plant: Vec<PlantArg>,
+    plant_scale: Vec<PlantSetting>,
+    estimator: Option<poise_control::EstimatorKind>,
+    noise_deg: Option<f64>,
+    pitch_offset_deg: Option<f64>,
+    seed: Option<u64>,
+) -> ExperimentArgs {
+    ExperimentArgs {
         controller: "lqr".into(),
         params: if target.integral {
             vec!["integral=true".into()]
         } else {
             Vec::new()
         },
-        scenario: Scenario::Hold,
+        scenario,
         duration: 40.0,
-        plant: a.plant.clone(),
-        plant_scale: a.plant_scale.clone(),
+        plant,
+        plant_scale,
         estimate: None,
-        estimator: a.estimator,
-        noise_deg: a.noise_deg,
-        pitch_offset_deg: a.pitch_offset_deg,
+        estimator,
+        noise_deg,
+        pitch_offset_deg,
         input_delay_ms: None,
         process_noise_deg: None,
         excite_v: None,
-        seed: a.seed,
+        seed,
         lockstep: true,
         out: None,
-    };
+    }
+}
+
+/// The lockstep robot of these flags, on the nominal design for `target`.
+///
+/// # Errors
+/// A refused flag, or a target the nominal model cannot be designed for.
+pub fn lockstep_robot(a: &AutotuneArgs, target: &TuneTarget) -> Result<Config, CliError> {
+    let e = robot_args(
+        target,
+        Scenario::Hold,
+        a.plant.clone(),
+        a.plant_scale.clone(),
+        a.estimator,
+        a.noise_deg,
+        a.pitch_offset_deg,
+        a.seed,
+    );
     let mut cfg = lockstep_config(&e)?;
     if let Some(v) = a.excite_max_v {
         cfg.safety.excite_max_v = v;

@@ -6,7 +6,7 @@
 
 use crate::commands::autotune::{AutotuneArgs, lockstep_robot, options};
 use crate::error::CliError;
-use crate::experiment::{ExperimentArgs, Scenario, lockstep_config};
+use crate::experiment::{Scenario, lockstep_config};
 use poise_autotune::lockstep::LockstepRig;
 use poise_autotune::machine::{Autotune, Verdict};
 use poise_autotune::measure::{StateOf, figures};
@@ -52,20 +52,6 @@ pub struct BenchAutotuneArgs {
     pub jobs: Option<usize>,
 }
 
-/// The physical parameters a draw scales: all but gravity.
-const SCALED: [PlantKey; 10] = [
-    PlantKey::MP,
-    PlantKey::MW,
-    PlantKey::L,
-    PlantKey::R,
-    PlantKey::IP,
-    PlantKey::IW,
-    PlantKey::MotorA,
-    PlantKey::MotorB,
-    PlantKey::MotorC,
-    PlantKey::Battery,
-];
-
 /// One robot of the bench.
 #[derive(Debug, Clone)]
 struct Robot {
@@ -89,8 +75,10 @@ struct Outcome {
 
 fn draw(seed: u64, i: usize, spread: f64) -> Robot {
     let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9).wrapping_add(i as u64));
-    let scale = SCALED
+    // Every physical parameter but gravity.
+    let scale = PlantKey::ALL
         .iter()
+        .filter(|&&key| key != PlantKey::G)
         .map(|&key| PlantSetting {
             key,
             value: rng.random_range(1.0 - spread..=1.0 + spread),
@@ -129,28 +117,16 @@ fn evaluate(
     target: &TuneTarget,
     k: &[f64],
 ) -> Result<f64, CliError> {
-    let e = ExperimentArgs {
-        controller: "lqr".into(),
-        params: if target.integral {
-            vec!["integral=true".into()]
-        } else {
-            Vec::new()
-        },
-        scenario: Scenario::ThesisTracking,
-        duration: 40.0,
-        plant: Vec::new(),
-        plant_scale: r.scale.clone(),
-        estimate: None,
-        estimator: None,
-        noise_deg: Some(a.noise_deg),
-        pitch_offset_deg: Some(r.pitch_offset_deg),
-        input_delay_ms: None,
-        process_noise_deg: None,
-        excite_v: None,
-        seed: Some(r.seed),
-        lockstep: true,
-        out: None,
-    };
+    let e = crate::commands::autotune::robot_args(
+        target,
+        Scenario::ThesisTracking,
+        Vec::new(),
+        r.scale.clone(),
+        None,
+        Some(a.noise_deg),
+        Some(r.pitch_offset_deg),
+        Some(r.seed),
+    );
     let mut cfg = lockstep_config(&e)?;
     cfg.controller.gains = Some(k.to_vec());
     // The oracle's gains may be outside what the nominal model calls stable.
