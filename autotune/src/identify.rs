@@ -4,8 +4,20 @@
 //! friction, a pitch-sensor offset) instead of leaving it to bias Â and B̂. Â then holds
 //! the plant's back-EMF as it is, not as the model says; the law adds its own b·φ̇, so the
 //! model a design sees is Â + B̂·b_law·e₃ᵀ (input: the law's feedback output).
+//!
+//! The states are not the loop's estimate as it is: a Kalman filter on the nominal model
+//! pulls its wheel rate φ̂̇ towards what that model predicts (on a robot 30 % off the
+//! model, least squares on x̂ put Â 48–270 % off), and the wheel rate, whose time constant
+//! (15 ms) is shorter than the period, cannot be rebuilt from the encoder by differences.
+//! So the window's states are re-estimated by a fixed-interval (Rauch–Tung–Striebel)
+//! smoother on the model identified so far, from φ̂, θ̂ and θ̂̇ as measurements, and the
+//! model identified again from them: expectation–maximization, started on the nominal
+//! model (5 rounds; on the robot above B̂ is then within 2–3 % and the LQR design on it
+//! within 1 % of the exact model's cost). Rows where the smoothed |φ̇| is below 1 rad/s are
+//! left out: there the sign of the Coulomb friction is not known, and a wrong sign is a
+//! 0.8 V error in the input.
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, Matrix3, Matrix3x4, Matrix4, Vector3, Vector4};
 use poise_control::{DiscreteStateSpace, sgn};
 use poise_ipc::{StateSample, state_flags as flags};
 
@@ -13,6 +25,17 @@ use poise_ipc::{StateSample, state_flags as flags};
 const P: usize = 7;
 /// Samples at least, per regressor.
 const MIN_SAMPLES_PER_REGRESSOR: usize = 20;
+/// Expectation–maximization rounds (smooth, identify).
+pub const EM_ROUNDS: usize = 5;
+/// Rows with a smoothed |φ̇| below this are left out \[rad/s\] (the friction's sign).
+pub const SIGN_CLEAR_RADPS: f64 = 1.0;
+/// The smoother's measurement noise: φ̂ \[rad\] (half an encoder count and the filter),
+/// θ̂̇ \[rad/s\] (the gyro's 0.2°/s), θ̂ \[rad\].
+const R_STD: [f64; 3] = [0.002, 0.0035, 0.004];
+/// The smoother's process noise per tick on φ, θ \[rad\], φ̇, θ̇ \[rad/s\]: the rates take
+/// what the model does not explain (0.1 rad/s on φ̇: tried 0.05–3 rad/s on robots 20–30 %
+/// off the model, 0.1 converges in 2–3 rounds, 1 and above diverge).
+const Q_STD: [f64; 4] = [1e-4, 1e-4, 0.1, 0.05];
 
 /// Why a window identifies nothing.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -74,13 +97,23 @@ fn pairs(s: &[StateSample]) -> Vec<usize> {
         .collect()
 }
 
-/// Identify from the pairs `use_k` of `s`.
+/// The plant as the regression sees it: x⁺ = A x + B u + d·sgn(φ̇) + c.
+#[derive(Debug, Clone, PartialEq)]
+struct Plant {
+    a: Matrix4<f64>,
+    b: Vector4<f64>,
+    d: Vector4<f64>,
+    c: Vector4<f64>,
+}
+
+/// Identify from the pairs `use_k` of `s`, with `x[k]` the state of sample k.
 fn identify_pairs(
     s: &[StateSample],
+    x: &[[f64; 4]],
     use_k: &[usize],
     dt_s: f64,
     b_law: f64,
-) -> Result<Identified, IdentifyError> {
+) -> Result<(Identified, Plant), IdentifyError> {
     let t = use_k.len();
     let need = P * MIN_SAMPLES_PER_REGRESSOR;
     if t < need {
@@ -88,15 +121,15 @@ fn identify_pairs(
     }
     // Rows are samples: Z (T×P), Y (T×4).
     let z = DMatrix::from_fn(t, P, |i, j| {
-        let x = &s[use_k[i]];
+        let k = use_k[i];
         match j {
-            0..=3 => x.x[j],
-            4 => x.u_v,
-            5 => sgn(x.x[2]),
+            0..=3 => x[k][j],
+            4 => s[k].u_v,
+            5 => sgn(x[k][2]),
             _ => 1.0,
         }
     });
-    let y = DMatrix::from_fn(t, 4, |i, j| s[use_k[i] + 1].x[j]);
+    let y = DMatrix::from_fn(t, 4, |i, j| x[use_k[i] + 1][j]);
     // Columns normalized to unit RMS: the condition then compares directions, not units.
     let scale: Vec<f64> = (0..P)
         .map(|j| {
@@ -111,6 +144,12 @@ fn identify_pairs(
     }
     // Θ (P×4) in the scaled regressors; unscale its rows.
     let theta = DMatrix::from_fn(P, 4, |j, i| theta_s[(j, i)] / scale[j]);
+    let plant = Plant {
+        a: Matrix4::from_fn(|i, j| theta[(j, i)]),
+        b: Vector4::from_fn(|i, _| theta[(4, i)]),
+        d: Vector4::from_fn(|i, _| theta[(5, i)]),
+        c: Vector4::from_fn(|i, _| theta[(6, i)]),
+    };
     let mut a = DMatrix::from_fn(4, 4, |i, j| theta[(j, i)]);
     let b = DMatrix::from_fn(4, 1, |i, _| theta[(4, i)]);
     for i in 0..4 {
@@ -134,26 +173,137 @@ fn identify_pairs(
     } else {
         0.0
     };
-    Ok(Identified {
-        model: DiscreteStateSpace::new(a, b, dt_s)?,
-        condition,
-        fit_residual,
-        prediction_error,
-        samples: t,
-    })
+    Ok((
+        Identified {
+            model: DiscreteStateSpace::new(a, b, dt_s)?,
+            condition,
+            fit_residual,
+            prediction_error,
+            samples: t,
+        },
+        plant,
+    ))
+}
+
+/// The longest run of consecutive usable samples: (first, one past the last).
+fn longest_run(s: &[StateSample]) -> (usize, usize) {
+    let p = pairs(s);
+    let (mut best, mut start) = ((0, 0), None::<usize>);
+    for (i, &k) in p.iter().enumerate() {
+        let first = *start.get_or_insert(k);
+        let ends = p.get(i + 1).is_none_or(|&n| n != k + 1);
+        if ends {
+            if k + 2 - first > best.1 - best.0 {
+                best = (first, k + 2);
+            }
+            start = None;
+        }
+    }
+    best
+}
+
+/// The states of `s[lo..hi]` smoothed (Rauch–Tung–Striebel) on `plant`, from φ̂, θ̂̇ and
+/// θ̂; indices outside the run keep the estimate.
+fn smooth(s: &[StateSample], (lo, hi): (usize, usize), plant: &Plant) -> Vec<[f64; 4]> {
+    let mut out: Vec<[f64; 4]> = s.iter().map(|x| x.x).collect();
+    if hi <= lo + 1 {
+        return out;
+    }
+    let c = Matrix3x4::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0);
+    let r = Matrix3::from_diagonal(&Vector3::from_fn(|i, _| R_STD[i] * R_STD[i]));
+    let q = Matrix4::from_diagonal(&Vector4::from_fn(|i, _| Q_STD[i] * Q_STD[i]));
+    let n = hi - lo;
+    let (mut xf, mut pf) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut xp, mut pp) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let mut x = Vector4::from(s[lo].x);
+    let mut p = Matrix4::identity() * 1e-2;
+    for sample in &s[lo..hi] {
+        xp.push(x);
+        pp.push(p);
+        let y = Vector3::new(sample.x[0], sample.x[3], sample.x[1]);
+        let innovation_cov = c * p * c.transpose() + r;
+        let gain = match innovation_cov.try_inverse() {
+            Some(inv) => p * c.transpose() * inv,
+            None => return out,
+        };
+        x += gain * (y - c * x);
+        p = (Matrix4::identity() - gain * c) * p;
+        xf.push(x);
+        pf.push(p);
+        x = plant.a * x + plant.b * sample.u_v + plant.d * sgn(x[2]) + plant.c;
+        p = plant.a * p * plant.a.transpose() + q;
+    }
+    let mut xs = xf[n - 1];
+    out[hi - 1] = xs.into();
+    for i in (0..n - 1).rev() {
+        let Some(inv) = pp[i + 1].try_inverse() else {
+            break;
+        };
+        let j = pf[i] * plant.a.transpose() * inv;
+        xs = xf[i] + j * (xs - xp[i + 1]);
+        out[lo + i] = xs.into();
+    }
+    out
+}
+
+/// Expectation–maximization over the longest usable run of `s`: the states smoothed on
+/// the last model and the rows clear of the friction's sign, with the model of each round.
+#[allow(clippy::type_complexity)]
+fn em(
+    s: &[StateSample],
+    dt_s: f64,
+    b_law: f64,
+    nominal: &DiscreteStateSpace,
+) -> Result<(Identified, Vec<[f64; 4]>, Vec<usize>), IdentifyError> {
+    let run = longest_run(s);
+    let need = P * MIN_SAMPLES_PER_REGRESSOR;
+    if run.1 - run.0 < need {
+        return Err(IdentifyError::TooShort {
+            got: run.1 - run.0,
+            need,
+        });
+    }
+    // The nominal plant as the regression sees it (input: the applied voltage).
+    let b0 = Vector4::from_fn(|i, _| nominal.b[(i, 0)]);
+    let mut a0 = Matrix4::from_fn(|i, j| nominal.a[(i, j)]);
+    for i in 0..4 {
+        a0[(i, 2)] -= b0[i] * b_law;
+    }
+    let mut plant = Plant {
+        a: a0,
+        b: b0,
+        d: -b0 * poise_control::BalboaParams::default().motor_c_v,
+        c: Vector4::zeros(),
+    };
+    let mut last = None;
+    for _ in 0..EM_ROUNDS {
+        let x = smooth(s, run, &plant);
+        let rows: Vec<usize> = (run.0..run.1 - 1)
+            .filter(|&k| x[k][2].abs() > SIGN_CLEAR_RADPS)
+            .collect();
+        let (id, next) = identify_pairs(s, &x, &rows, dt_s, b_law)?;
+        plant = next;
+        last = Some((id, x, rows));
+    }
+    Ok(last.expect("EM_ROUNDS > 0"))
 }
 
 /// Identify the model of `s` (a window sampled every `dt_s`, run by a law whose viscous
-/// compensation is `b_law` \[V/(rad/s)\]).
+/// compensation is `b_law` \[V/(rad/s)\]), starting from the `nominal` model (the law's view).
 ///
 /// # Errors
 /// [`IdentifyError`]: too short, not excited in every direction.
-pub fn identify(s: &[StateSample], dt_s: f64, b_law: f64) -> Result<Identified, IdentifyError> {
-    identify_pairs(s, &pairs(s), dt_s, b_law)
+pub fn identify(
+    s: &[StateSample],
+    dt_s: f64,
+    b_law: f64,
+    nominal: &DiscreteStateSpace,
+) -> Result<Identified, IdentifyError> {
+    em(s, dt_s, b_law, nominal).map(|(id, _, _)| id)
 }
 
-/// The models of the window with one of `parts` equal blocks left out each: what the
-/// robustness gate checks a design on.
+/// The model of the window, and those with one of `parts` equal blocks of its rows left
+/// out each (on the same smoothed states): what the robustness gate checks a design on.
 ///
 /// # Errors
 /// As [`identify`], for the first block that fails.
@@ -161,15 +311,16 @@ pub fn jackknife(
     s: &[StateSample],
     dt_s: f64,
     b_law: f64,
+    nominal: &DiscreteStateSpace,
     parts: usize,
 ) -> Result<Vec<Identified>, IdentifyError> {
-    let all = pairs(s);
-    let n = all.len();
+    let (_, x, rows) = em(s, dt_s, b_law, nominal)?;
+    let n = rows.len();
     (0..parts)
         .map(|p| {
             let (lo, hi) = (p * n / parts, (p + 1) * n / parts);
-            let keep: Vec<usize> = all[..lo].iter().chain(&all[hi..]).copied().collect();
-            identify_pairs(s, &keep, dt_s, b_law)
+            let keep: Vec<usize> = rows[..lo].iter().chain(&rows[hi..]).copied().collect();
+            identify_pairs(s, &x, &keep, dt_s, b_law).map(|(id, _)| id)
         })
         .collect()
 }

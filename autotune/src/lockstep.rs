@@ -99,7 +99,8 @@ impl LockstepRig {
         trial: Option<TrialSpec>,
         source: GainSource,
     ) -> Result<u64, RigError> {
-        check_gains(k, self.layout, &self.models, &self.cfg.safety, false).map_err(|e| {
+        // As the live rig asks: forced past the `[model]` check (see `LiveRig::trial`).
+        check_gains(k, self.layout, &self.models, &self.cfg.safety, true).map_err(|e| {
             RigError::Refused {
                 what: "gain set",
                 why: e.to_string(),

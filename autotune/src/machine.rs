@@ -556,9 +556,10 @@ impl<'a> Autotune<'a> {
             // Identifiable: well conditioned, and the input mostly the excitation rather
             // than the running law (the balance jitter alone makes a well-conditioned
             // regressor, from data that say little: friction dominates them).
-            let identifies = identify::identify(&ramp_window, dt, st.friction_b).is_ok_and(|m| {
-                m.condition <= self.o.condition_max && m.fit_residual >= RAMP_MIN_FIT_RESIDUAL
-            });
+            let identifies = identify::identify(&ramp_window, dt, st.friction_b, &self.o.nominal)
+                .is_ok_and(|m| {
+                    m.condition <= self.o.condition_max && m.fit_residual >= RAMP_MIN_FIT_RESIDUAL
+                });
             if identifies {
                 chosen = previous.map_or(a, |p| p.max(self.o.amplitude_start_v));
                 break;
@@ -571,32 +572,43 @@ impl<'a> Autotune<'a> {
             a = (a * self.o.amplitude_factor).min(cap);
         }
         let amp = chosen;
-        round.amplitude_v = amp;
         round.phase_s[1] = ramp_s;
 
-        // Excite and record.
-        self.say(format!(
-            "round {n}: excite and record, {amp:.2} V for {} s",
-            self.o.record_s
-        ));
-        self.rig
-            .excite(self.o.signal.with_amplitude(amp), self.o.record_s)?;
-        let record = self.rig.run(ticks(self.o.record_s, dt), &mut |x| {
-            if x.x[1].abs() >= half_fall {
-                Watch::Stop
-            } else {
-                Watch::Continue
+        // Excite and record; a record cut short by |θ| at half the fall limit is taken
+        // again once, at a lower amplitude, after the robot settled.
+        let mut amp = amp;
+        let mut record = Vec::new();
+        for attempt in 0..2 {
+            self.say(format!(
+                "round {n}: excite and record, {amp:.2} V for {} s",
+                self.o.record_s
+            ));
+            self.rig
+                .excite(self.o.signal.with_amplitude(amp), self.o.record_s)?;
+            record = self.rig.run(ticks(self.o.record_s, dt), &mut |x| {
+                if x.x[1].abs() >= half_fall {
+                    Watch::Stop
+                } else {
+                    Watch::Continue
+                }
+            })?;
+            self.rig.stop_excite()?;
+            round.phase_s[2] += record.len() as f64 * dt;
+            let whole = record.len() as u64 >= ticks(self.o.record_s, dt);
+            if whole || attempt == 1 || self.rig.falls() > 0 {
+                break;
             }
-        })?;
-        self.rig.stop_excite()?;
-        round.phase_s[2] = record.len() as f64 * dt;
+            round.phase_s[2] += self.settle()?;
+            amp = (amp / self.o.amplitude_factor).max(self.o.amplitude_start_v);
+        }
+        round.amplitude_v = amp;
         if self.rig.falls() > 0 {
             round.reason = "the robot fell during the excitation".into();
             return Ok(round);
         }
 
         // Identify and design.
-        let id = match identify::identify(&record, dt, st.friction_b) {
+        let id = match identify::identify(&record, dt, st.friction_b, &self.o.nominal) {
             Ok(m) => m,
             Err(e) => {
                 round.reason = format!("identification: {e}");
@@ -749,7 +761,13 @@ impl<'a> Autotune<'a> {
                 self.o.max_step
             ));
         }
-        match identify::jackknife(record, self.dt_s, st.friction_b, self.o.jackknife_parts) {
+        match identify::jackknife(
+            record,
+            self.dt_s,
+            st.friction_b,
+            &self.o.nominal,
+            self.o.jackknife_parts,
+        ) {
             Ok(models) => {
                 for (i, m) in models.iter().enumerate() {
                     match self.o.target.spectral_radius(&m.model, k) {

@@ -178,12 +178,12 @@ fn thousands_of_ticks_with_swaps(kind: EstimatorKind) {
             });
             for c in [
                 Command::Lease {
-                    request: 100,
+                    request: 200,
                     holder_pid: 1,
                     ticks: 20,
                 },
                 Command::Excite {
-                    request: 101,
+                    request: 201,
                     excitation,
                 },
             ] {
@@ -196,10 +196,10 @@ fn thousands_of_ticks_with_swaps(kind: EstimatorKind) {
             ));
             for c in [
                 Command::Excite {
-                    request: 102,
+                    request: 202,
                     excitation,
                 },
-                Command::StopExcite { request: 103 },
+                Command::StopExcite { request: 203 },
             ] {
                 mailbox.commands.push(c).ok().unwrap();
             }
@@ -290,10 +290,14 @@ fn thousands_of_ticks_with_swaps(kind: EstimatorKind) {
     expected.insert(101, (first_tick(5), None, None));
     expected.insert(102, (first_tick(7), None, None));
     expected.insert(103, (first_tick(7), None, None));
+    // The lease and excitation of round 4, the excitation stopped at round 7.
+    for (request, round) in [(200, 4), (201, 4), (202, 7), (203, 7)] {
+        expected.insert(request, (first_tick(round), None, None));
+    }
     assert_eq!(
         acks.keys().copied().collect::<Vec<_>>(),
         expected.keys().copied().collect::<Vec<_>>(),
-        "every one of the 14 commands is acknowledged, and nothing else"
+        "every one of the 18 commands is acknowledged, and nothing else"
     );
     for (request, (tick, gain_id, controller_id)) in &expected {
         let (t, g, c) = acks[request];
