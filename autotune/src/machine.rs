@@ -16,7 +16,8 @@ use poise_ipc::{StateSample, state_flags as flags};
 use serde_json::{Value, json};
 
 /// Settled: |θ − θ̄| within this for a second \[deg\] (ArduPilot's level check, about the
-/// angle the robot balances at: a pitch sensor's zero error is not a tilt).
+/// angle the robot balances at: a pitch sensor's zero error is not a tilt), as a mean over
+/// [`SETTLED_RATE_MEAN_S`] like the rate.
 pub const SETTLED_THETA_DEG: f64 = 2.5;
 /// Settled: |θ̇| within this for a second \[deg/s\], as a mean over
 /// [`SETTLED_RATE_MEAN_S`].
@@ -62,6 +63,9 @@ pub struct Options {
     pub test_amplitude_rad: f64,
     /// Its period \[s\].
     pub test_period_s: f64,
+    /// The preflight's bound on |θ̇| (0.5 s mean) \[deg/s\]: [`SETTLED_RATE_DPS`] unless a
+    /// user accepts a robot that sways (a wrong model's slow oscillation is one).
+    pub settled_rate_dps: f64,
     /// The nominal model (`[model]`) an identified one is compared with.
     pub nominal: DiscreteStateSpace,
     /// Blocks of the robustness gate's resampling.
@@ -89,6 +93,7 @@ impl Options {
             test_amplitude_rad: 1.0,
             test_period_s: 3.0,
             nominal,
+            settled_rate_dps: SETTLED_RATE_DPS,
             jackknife_parts: 5,
         }
     }
@@ -327,15 +332,20 @@ impl<'a> Autotune<'a> {
             if let Some(x) = s.iter().find(|x| !x.has(flags::ARMED)) {
                 return Ok(Err(format!("disarmed at tick {}", x.tick)));
             }
+            // θ as a 0.5 s mean too, about the second's mean: a loop that limit-cycles
+            // about its balance point (what a wrong model does) is settled, a robot
+            // being leaned, pushed or set down is not.
+            let w = ticks(SETTLED_RATE_MEAN_S, self.dt_s) as usize;
             let mean = s.iter().map(|x| x.x[1]).sum::<f64>() / s.len().max(1) as f64;
             let dev = s
-                .iter()
-                .map(|x| (x.x[1] - mean).abs())
+                .windows(w.min(s.len()).max(1))
+                .map(|win| {
+                    (win.iter().map(|x| x.x[1]).sum::<f64>() / win.len() as f64 - mean).abs()
+                })
                 .fold(0.0, f64::max)
                 .to_degrees();
             // The rate as a mean over half a second: a balancing loop jitters (a friction
             // limit cycle of ±30°/s RMS in simulation) and that is not a motion.
-            let w = ticks(SETTLED_RATE_MEAN_S, self.dt_s) as usize;
             let rate = s
                 .windows(w.min(s.len()).max(1))
                 .map(|win| (win.iter().map(|x| x.x[3]).sum::<f64>() / win.len() as f64).abs())
@@ -344,11 +354,12 @@ impl<'a> Autotune<'a> {
             if let Some(last) = s.last() {
                 self.r0 = last.r_rad;
             }
-            if dev <= SETTLED_THETA_DEG && rate <= SETTLED_RATE_DPS {
+            if dev <= SETTLED_THETA_DEG && rate <= self.o.settled_rate_dps {
                 return Ok(Ok((st.k, st.gain_id)));
             }
             last_why = format!(
-                "not settled: |θ − θ̄| up to {dev:.1}° (limit {SETTLED_THETA_DEG}°), |θ̇| (0.5 s mean) up to {rate:.1}°/s (limit {SETTLED_RATE_DPS}°/s) over the last second"
+                "not settled: |θ − θ̄| (0.5 s mean) up to {dev:.1}° (limit {SETTLED_THETA_DEG}°), |θ̇| (0.5 s mean) up to {rate:.1}°/s (limit {}°/s) over the last second",
+                self.o.settled_rate_dps
             );
         }
         Ok(Err(last_why))

@@ -66,6 +66,10 @@ fn bad_input_and_a_disarmed_loop_are_refused_by_name() {
             vec!["--target", "lqr:4", "--max-step", "-1"],
             "--max-step -1: must be a positive number",
         ),
+        (
+            vec!["--target", "lqr:4", "--settle-rate-dps", "0"],
+            "--settle-rate-dps 0: must be a positive number",
+        ),
     ] {
         let mut a = vec!["autotune"];
         a.extend(args.iter().copied());

@@ -30,6 +30,10 @@ pub struct AutotuneArgs {
     /// Largest ‖K − K0‖/‖K0‖ a round may try.
     #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
     pub max_step: f64,
+    /// The preflight's bound on |θ̇| (a 0.5 s mean) [deg/s]: raise it to tune a robot that
+    /// sways (a wrong model's slow oscillation), at your own judgement.
+    #[arg(long, value_name = "DEG_PER_S", default_value_t = poise_autotune::machine::SETTLED_RATE_DPS)]
+    pub settle_rate_dps: f64,
     /// Excite at this amplitude [V] instead of ramping up to it.
     #[arg(long, value_name = "V")]
     pub amplitude: Option<f64>,
@@ -153,6 +157,13 @@ pub fn options(a: &AutotuneArgs, cfg: &Config) -> Result<Options, CliError> {
     o.rounds = a.rounds;
     o.max_step = a.max_step;
     o.amplitude_v = a.amplitude;
+    if !(a.settle_rate_dps.is_finite() && a.settle_rate_dps > 0.0) {
+        return Err(CliError::Message(format!(
+            "--settle-rate-dps {}: must be a positive number",
+            a.settle_rate_dps
+        )));
+    }
+    o.settled_rate_dps = a.settle_rate_dps;
     poise_autotune::machine::check(&o).map_err(|e| CliError::Message(e.to_string()))?;
     Ok(o)
 }

@@ -47,6 +47,9 @@ pub struct BenchAutotuneArgs {
     /// [safety] excite_max_v of the simulated daemon [V].
     #[arg(long, value_name = "V")]
     pub excite_max_v: Option<f64>,
+    /// The preflight's bound on |θ̇| [deg/s] (autotune's --settle-rate-dps).
+    #[arg(long, default_value_t = poise_autotune::machine::SETTLED_RATE_DPS)]
+    pub settle_rate_dps: f64,
     /// Worker threads (default: every core).
     #[arg(long)]
     pub jobs: Option<usize>,
@@ -145,6 +148,7 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
         integral: a.integral,
         rounds: a.rounds,
         max_step: 0.5,
+        settle_rate_dps: a.settle_rate_dps,
         amplitude: None,
         plot: None,
         lockstep: true,
@@ -210,6 +214,10 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
         robot_s_per_round: report.rounds.iter().map(|x| x.robot_s()).collect(),
         kept: report.kept,
     })
+}
+
+fn finite(v: f64) -> Value {
+    if v.is_finite() { json!(v) } else { Value::Null }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -331,6 +339,18 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
         "robot_s_per_round": {"median": median(per_round.clone()), "max": worst(&per_round)},
         "wall_s": wall_s,
         "jobs": jobs,
+        "robots": outs.iter().zip(&robots).map(|(o, r)| json!({
+            "scale": r.scale.iter().map(|s| (s.key.name().to_string(), s.value)).collect::<std::collections::BTreeMap<_, _>>(),
+            "pitch_offset_deg": r.pitch_offset_deg,
+            "seed": r.seed,
+            "nominal_unstable": o.nominal_unstable,
+            "ratio_mb": finite(o.j_mb / o.j_star),
+            "ratio_at": finite(o.j_at / o.j_star),
+            "kept": o.kept,
+            "falls": o.falls,
+            "rounds": o.rounds,
+            "refusals": o.refusals,
+        })).collect::<Vec<_>>(),
     });
     if json_out {
         println!("{v}");
