@@ -30,6 +30,10 @@ pub const TRIAL_GRACE_S: f64 = 0.5;
 pub const MIN_IMPROVEMENT: f64 = 0.02;
 /// The share of the input the running law does not explain that ends the ramp.
 pub const RAMP_MIN_FIT_RESIDUAL: f64 = 0.5;
+/// The ramp and the record stop after this many saturated ticks in a row.
+pub const RAMP_SATURATED_TICKS: u32 = 3;
+/// The ramp stops when |θ| passes this many times the baseline's maximum.
+pub const RAMP_SWING_FACTOR: f64 = 2.0;
 /// The designed loop's largest |z| on the identified model.
 pub const MAX_POLE_RADIUS: f64 = 0.99;
 
@@ -90,7 +94,7 @@ impl Options {
                 amp_v: 0.1,
                 band_hz: 4.0,
             },
-            test_amplitude_rad: 1.0,
+            test_amplitude_rad: 0.5,
             test_period_s: 3.0,
             nominal,
             settled_rate_dps: SETTLED_RATE_DPS,
@@ -524,7 +528,11 @@ impl<'a> Autotune<'a> {
         self.rig.reference(Reference::Hold { value_rad: self.r0 })?;
 
         // Amplitude ramp.
-        let half_fall = 0.5 * st.fall_rad;
+        // The ramp's bound: half the fall limit (the issue's), or sooner, a swing grown to
+        // RAMP_SWING_FACTOR × the baseline's: by the time |θ| is at half the limit a
+        // marginal robot has the speed to fall after the excitation stops.
+        let half_fall =
+            (0.5 * st.fall_rad).min(RAMP_SWING_FACTOR * b.theta_max_rad.max(1f64.to_radians()));
         let cap = st.excite_max_v;
         let mut a = self.o.amplitude_start_v.min(cap);
         let mut previous: Option<f64> = None;
@@ -540,8 +548,17 @@ impl<'a> Autotune<'a> {
             self.rig
                 .excite(self.o.signal.with_amplitude(a), self.o.ramp_step_s)?;
             let theta_hit = std::cell::Cell::new(false);
+            let mut saturated = 0u32;
             let s = self.rig.run(ticks(self.o.ramp_step_s, dt), &mut |x| {
-                if x.x[1].abs() >= half_fall {
+                // Saturated for a few ticks in a row: the loop has no authority left to
+                // catch a larger swing (a robot at its voltage limit falls after the
+                // excitation stops, not during it).
+                saturated = if x.has(flags::SATURATED) {
+                    saturated + 1
+                } else {
+                    0
+                };
+                if x.x[1].abs() >= half_fall || saturated >= RAMP_SATURATED_TICKS {
                     theta_hit.set(true);
                     Watch::Stop
                 } else {
@@ -554,7 +571,7 @@ impl<'a> Autotune<'a> {
                 ramp_s += self.settle()?;
                 chosen = previous.unwrap_or(a);
                 self.say(format!(
-                    "round {n}: |θ| reached half the fall limit at {a:.2} V: backing off"
+                    "round {n}: |θ| reached its bound or u saturated at {a:.2} V: backing off"
                 ));
                 break;
             }
@@ -596,8 +613,14 @@ impl<'a> Autotune<'a> {
             ));
             self.rig
                 .excite(self.o.signal.with_amplitude(amp), self.o.record_s)?;
+            let mut saturated = 0u32;
             record = self.rig.run(ticks(self.o.record_s, dt), &mut |x| {
-                if x.x[1].abs() >= half_fall {
+                saturated = if x.has(flags::SATURATED) {
+                    saturated + 1
+                } else {
+                    0
+                };
+                if x.x[1].abs() >= half_fall || saturated >= RAMP_SATURATED_TICKS {
                     Watch::Stop
                 } else {
                     Watch::Continue
