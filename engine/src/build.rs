@@ -146,14 +146,17 @@ pub fn build(cfg: &Config, opts: BuildOptions) -> Result<Built, BuildError> {
 }
 
 /// The lockstep `[sim] excitation_v`: Gaussian, from tick 0 to the end, paused while
-/// disarmed, through the same generator and cap as a request's.
+/// disarmed, through the same generator as a request's. Its σ is bounded by `[safety]
+/// excite_max_v` (validated), its samples are not clipped there: a simulation input that
+/// stays Gaussian (clipping σ = 0.5 V at 1.5 V moved the DD figures of `ddmeas` by half).
+/// A request's excitation is clipped at the cap on the robot.
 fn config_excitation(cfg: &Config) -> Option<Excitation> {
     (cfg.sim.excitation_v > 0.0).then(|| {
         Excitation::gaussian(
             cfg.sim.excitation_v,
             cfg.sim.seed,
             cfg.period_ns() as f64 * 1e-9,
-            cfg.safety.excite_max_v,
+            f64::INFINITY,
         )
     })
 }

@@ -420,8 +420,8 @@ pub struct SafetyConfig {
     pub min_decay_per_s: f64,
     /// Largest step in u at a controller switch counted as bumpless \[V\].
     pub bumpless_v: f64,
-    /// Largest excitation added to u \[V\]: a request above it is refused, and every value
-    /// of any excitation is clamped to ±this.
+    /// Largest excitation added to u \[V\]: a request above it is refused and its every
+    /// value clamped to ±this; `[sim] excitation_v` (σ) must not exceed it.
     #[serde(default = "default_excite_max_v")]
     pub excite_max_v: f64,
 }
