@@ -70,8 +70,6 @@ pub struct Identified {
     /// ‖u − L x‖ / ‖u‖ for the best linear state feedback L: the share of the input the
     /// running controller does not explain (0: no excitation, nothing to identify).
     pub fit_residual: f64,
-    /// RMS one-step prediction error over the RMS of the state increments.
-    pub prediction_error: f64,
     /// Samples used.
     pub samples: usize,
 }
@@ -150,19 +148,11 @@ fn identify_pairs(
         d: Vector4::from_fn(|i, _| theta[(5, i)]),
         c: Vector4::from_fn(|i, _| theta[(6, i)]),
     };
-    let mut a = DMatrix::from_fn(4, 4, |i, j| theta[(j, i)]);
-    let b = DMatrix::from_fn(4, 1, |i, _| theta[(4, i)]);
-    for i in 0..4 {
-        a[(i, 2)] += b[(i, 0)] * b_law;
-    }
-    let pred = &z * &theta;
-    let dx = DMatrix::from_fn(t, 4, |i, j| y[(i, j)] - z[(i, j)]);
-    let err = (&y - &pred).norm();
-    let prediction_error = if dx.norm() > 0.0 {
-        err / dx.norm()
-    } else {
-        f64::NAN
-    };
+    // The law adds its own b·φ̇: the model its feedback output drives.
+    let a = DMatrix::from_fn(4, 4, |i, j| {
+        plant.a[(i, j)] + if j == 2 { plant.b[i] * b_law } else { 0.0 }
+    });
+    let b = DMatrix::from_fn(4, 1, |i, _| plant.b[i]);
     // How much of u the best linear feedback (with a constant) explains.
     let xs = z.columns(0, 4).into_owned();
     let x1 = DMatrix::from_fn(t, 5, |i, j| if j < 4 { xs[(i, j)] } else { 1.0 });
@@ -178,7 +168,6 @@ fn identify_pairs(
             model: DiscreteStateSpace::new(a, b, dt_s)?,
             condition,
             fit_residual,
-            prediction_error,
             samples: t,
         },
         plant,
@@ -246,15 +235,31 @@ fn smooth(s: &[StateSample], (lo, hi): (usize, usize), plant: &Plant) -> Vec<[f6
     out
 }
 
-/// Expectation–maximization over the longest usable run of `s`: the states smoothed on
-/// the last model and the rows clear of the friction's sign, with the model of each round.
-#[allow(clippy::type_complexity)]
-fn em(
+/// An identification: its model, and the smoothed states and rows it was fitted on (what
+/// [`Fit::jackknife`] refits parts of, without smoothing again).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fit {
+    /// The identified model and its figures.
+    pub identified: Identified,
+    states: Vec<[f64; 4]>,
+    rows: Vec<usize>,
+    dt_s: f64,
+    b_law: f64,
+}
+
+/// Identify the model of `s` (a window sampled every `dt_s`, run by a law whose viscous
+/// compensation is `b_law` \[V/(rad/s)\]), starting from the `nominal` model (the law's
+/// view): expectation–maximization over the longest usable run of `s`, the states
+/// smoothed on the last model, the rows clear of the friction's sign.
+///
+/// # Errors
+/// [`IdentifyError`]: too short, not excited in every direction.
+pub fn identify(
     s: &[StateSample],
     dt_s: f64,
     b_law: f64,
     nominal: &DiscreteStateSpace,
-) -> Result<(Identified, Vec<[f64; 4]>, Vec<usize>), IdentifyError> {
+) -> Result<Fit, IdentifyError> {
     let run = longest_run(s);
     let need = P * MIN_SAMPLES_PER_REGRESSOR;
     if run.1 - run.0 < need {
@@ -277,52 +282,48 @@ fn em(
     };
     let mut last = None;
     for _ in 0..EM_ROUNDS {
-        let x = smooth(s, run, &plant);
+        let states = smooth(s, run, &plant);
         let rows: Vec<usize> = (run.0..run.1 - 1)
-            .filter(|&k| x[k][2].abs() > SIGN_CLEAR_RADPS)
+            .filter(|&k| states[k][2].abs() > SIGN_CLEAR_RADPS)
             .collect();
-        let (id, next) = identify_pairs(s, &x, &rows, dt_s, b_law)?;
+        let (identified, next) = identify_pairs(s, &states, &rows, dt_s, b_law)?;
         plant = next;
-        last = Some((id, x, rows));
+        last = Some(Fit {
+            identified,
+            states,
+            rows,
+            dt_s,
+            b_law,
+        });
     }
     Ok(last.expect("EM_ROUNDS > 0"))
 }
 
-/// Identify the model of `s` (a window sampled every `dt_s`, run by a law whose viscous
-/// compensation is `b_law` \[V/(rad/s)\]), starting from the `nominal` model (the law's view).
-///
-/// # Errors
-/// [`IdentifyError`]: too short, not excited in every direction.
-pub fn identify(
-    s: &[StateSample],
-    dt_s: f64,
-    b_law: f64,
-    nominal: &DiscreteStateSpace,
-) -> Result<Identified, IdentifyError> {
-    em(s, dt_s, b_law, nominal).map(|(id, _, _)| id)
-}
-
-/// The model of the window, and those with one of `parts` equal blocks of its rows left
-/// out each (on the same smoothed states): what the robustness gate checks a design on.
-///
-/// # Errors
-/// As [`identify`], for the first block that fails.
-pub fn jackknife(
-    s: &[StateSample],
-    dt_s: f64,
-    b_law: f64,
-    nominal: &DiscreteStateSpace,
-    parts: usize,
-) -> Result<Vec<Identified>, IdentifyError> {
-    let (_, x, rows) = em(s, dt_s, b_law, nominal)?;
-    let n = rows.len();
-    (0..parts)
-        .map(|p| {
-            let (lo, hi) = (p * n / parts, (p + 1) * n / parts);
-            let keep: Vec<usize> = rows[..lo].iter().chain(&rows[hi..]).copied().collect();
-            identify_pairs(s, &x, &keep, dt_s, b_law).map(|(id, _)| id)
-        })
-        .collect()
+impl Fit {
+    /// The models with one of `parts` equal blocks of the rows left out each, on the same
+    /// smoothed states: what the robustness gate checks a design on. `s` is the window
+    /// this fit was made from.
+    ///
+    /// # Errors
+    /// As [`identify`], for the first block that fails.
+    pub fn jackknife(
+        &self,
+        s: &[StateSample],
+        parts: usize,
+    ) -> Result<Vec<Identified>, IdentifyError> {
+        let n = self.rows.len();
+        (0..parts)
+            .map(|p| {
+                let (lo, hi) = (p * n / parts, (p + 1) * n / parts);
+                let keep: Vec<usize> = self.rows[..lo]
+                    .iter()
+                    .chain(&self.rows[hi..])
+                    .copied()
+                    .collect();
+                identify_pairs(s, &self.states, &keep, self.dt_s, self.b_law).map(|(id, _)| id)
+            })
+            .collect()
+    }
 }
 
 /// ‖[A B] − [A₀ B₀]‖_F / ‖[A₀ B₀]‖_F: how far an identified model is from another.

@@ -102,7 +102,6 @@ impl Rig for LiveRig {
             k: r.status.k().unwrap_or(&[]).to_vec(),
             dt_s: 1.0 / rate,
             fall_rad: num(&l["fall_deg"], 45.0).to_radians(),
-            u_max_v: num(&l["u_max_v"], 7.2),
             excite_max_v: num(&l["excite_max_v"], 1.5),
             friction_b: num(
                 &l["friction_b"],

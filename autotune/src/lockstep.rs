@@ -12,7 +12,8 @@ use poise_engine::model::Models;
 use poise_engine::supervisor::{DisarmCause, Transition};
 use poise_engine::validate::{GainLayout, check_gains};
 use poise_ipc::{GainSource, StateSample, state_flags as flags};
-use poise_plugin::PoiseGains;
+use poise_plugin::state_feedback::FRICTION_B_DEFAULT;
+use poise_plugin::{Params, PoiseGains, StateFeedback};
 use std::sync::Arc;
 
 /// A lockstep robot.
@@ -77,11 +78,6 @@ impl LockstepRig {
             request: 1,
             log: None,
         })
-    }
-
-    /// Robot time so far \[s\].
-    pub fn robot_s(&self) -> f64 {
-        self.engine.tick_count() as f64 * self.period_ns as f64 * 1e-9
     }
 
     fn send(&mut self, make: impl FnOnce(u64) -> Command) {
@@ -151,15 +147,11 @@ impl LockstepRig {
 impl Rig for LockstepRig {
     fn status(&mut self) -> Result<RigStatus, RigError> {
         self.drain();
-        let p = &self.cfg.controller.params;
-        let friction_on = p.get("friction").is_none_or(|v| v.to_string() != "false");
-        let friction_b = match p.get("friction_b") {
-            Some(v) => v
-                .to_string()
-                .parse()
-                .unwrap_or(poise_plugin::state_feedback::FRICTION_B_DEFAULT),
-            None => poise_plugin::state_feedback::FRICTION_B_DEFAULT,
-        };
+        // The law's own reading of its parameters (`friction = false` gives b = 0).
+        let friction_b = Params::parse(&self.cfg.controller.params_text())
+            .ok()
+            .and_then(|p| StateFeedback::from_params(&p).ok())
+            .map_or(FRICTION_B_DEFAULT, |law| law.friction_b);
         Ok(RigStatus {
             armed: self.armed,
             controller: self.controller.clone(),
@@ -167,9 +159,8 @@ impl Rig for LockstepRig {
             k: self.k.clone(),
             dt_s: self.period_ns as f64 * 1e-9,
             fall_rad: self.cfg.safety.fall_deg.to_radians(),
-            u_max_v: self.cfg.safety.u_max_v,
             excite_max_v: self.cfg.safety.excite_max_v,
-            friction_b: if friction_on { friction_b } else { 0.0 },
+            friction_b,
         })
     }
 
@@ -227,15 +218,13 @@ impl Rig for LockstepRig {
         let dt_s = self.period_ns as f64 * 1e-9;
         self.excitations += 1;
         let seed = self.cfg.sim.seed ^ (self.excitations << 32);
-        let excitation = Box::new(Excitation {
-            generator: Generator::new(signal, seed, dt_s, for_s),
+        let excitation = Box::new(Excitation::requested(
+            Generator::new(signal, seed, dt_s, for_s),
+            (for_s / dt_s).round().max(1.0) as u64,
             cap_v,
-            for_ticks: Some((for_s / dt_s).round().max(1.0) as u64),
-            ran_ticks: 0,
-            ends_at_disarm: true,
-            leased: false,
-            holder_pid: 0,
-        });
+            false,
+            0,
+        ));
         self.send(|request| Command::Excite {
             request,
             excitation,

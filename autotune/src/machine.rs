@@ -6,7 +6,7 @@
 //! the tuning lease: if this process dies, the daemon reverts to K0 and stops the
 //! excitation by itself within the lease (1 s).
 
-use crate::identify::{self, Identified};
+use crate::identify::{self, Fit};
 use crate::measure::{Figures, StateOf, figures};
 use crate::rig::{Rig, RigError, Watch};
 use crate::target::Target;
@@ -585,6 +585,7 @@ impl<'a> Autotune<'a> {
             // than the running law (the balance jitter alone makes a well-conditioned
             // regressor, from data that say little: friction dominates them).
             let identifies = identify::identify(&ramp_window, dt, st.friction_b, &self.o.nominal)
+                .map(|f| f.identified)
                 .is_ok_and(|m| {
                     m.condition <= self.o.condition_max && m.fit_residual >= RAMP_MIN_FIT_RESIDUAL
                 });
@@ -642,13 +643,14 @@ impl<'a> Autotune<'a> {
         }
 
         // Identify and design.
-        let id = match identify::identify(&record, dt, st.friction_b, &self.o.nominal) {
-            Ok(m) => m,
+        let fit = match identify::identify(&record, dt, st.friction_b, &self.o.nominal) {
+            Ok(f) => f,
             Err(e) => {
                 round.reason = format!("identification: {e}");
                 return Ok(round);
             }
         };
+        let id = &fit.identified;
         round.samples = id.samples;
         round.fit_residual = id.fit_residual;
         round.condition = id.condition;
@@ -664,11 +666,12 @@ impl<'a> Autotune<'a> {
         if let Ok(p) = closed_loop(&self.o.target, &id.model, &k) {
             round.poles = p;
         }
-        round.j0_predicted = self.predicted_j(&id, running);
-        round.j1_predicted = self.predicted_j(&id, &k);
+        round.j0_predicted = predicted_j(&self.o, &id.model, running, dt);
+        round.j1_predicted = predicted_j(&self.o, &id.model, &k, dt);
 
         // Gates.
-        if let Some(why) = self.gates(&id, &record, st, k0, running, &k) {
+        let predicted = (round.j0_predicted, round.j1_predicted);
+        if let Some(why) = self.gates(&fit, &record, k0, predicted, &k) {
             self.say(format!("round {n}: refused: {why}"));
             round.reason = why;
             return Ok(round);
@@ -757,15 +760,16 @@ impl<'a> Autotune<'a> {
     }
 
     /// The gates before a trial: a reason to refuse, or none.
+    /// `predicted` is J of the running set and of K on the identified model.
     fn gates(
         &self,
-        id: &Identified,
+        fit: &Fit,
         record: &[StateSample],
-        st: &crate::rig::RigStatus,
         k0: &[f64],
-        running: &[f64],
+        (j0p, j1p): (f64, f64),
         k: &[f64],
     ) -> Option<String> {
+        let id = &fit.identified;
         if id.fit_residual < poise_control::dd::RUNNING_FIT_MAX_RESIDUAL {
             return Some(format!(
                 "the data show only the running controller (fit residual {:.3})",
@@ -795,13 +799,7 @@ impl<'a> Autotune<'a> {
                 self.o.max_step
             ));
         }
-        match identify::jackknife(
-            record,
-            self.dt_s,
-            st.friction_b,
-            &self.o.nominal,
-            self.o.jackknife_parts,
-        ) {
+        match fit.jackknife(record, self.o.jackknife_parts) {
             Ok(models) => {
                 for (i, m) in models.iter().enumerate() {
                     match self.o.target.spectral_radius(&m.model, k) {
@@ -819,18 +817,12 @@ impl<'a> Autotune<'a> {
             }
             Err(e) => return Some(format!("robustness: {e}")),
         }
-        let (j0p, j1p) = (self.predicted_j(id, running), self.predicted_j(id, k));
         if j1p.is_finite() && j0p.is_finite() && j1p > j0p * (1.0 - 0.5 * MIN_IMPROVEMENT) {
             return Some(format!(
                 "the identified model predicts no gain (J {j0p:.4} → {j1p:.4})"
             ));
         }
         None
-    }
-
-    /// J of gains `k` on the identified model over one window of the test reference.
-    fn predicted_j(&self, id: &Identified, k: &[f64]) -> f64 {
-        predicted_j(&self.o, &id.model, k, self.dt_s)
     }
 }
 

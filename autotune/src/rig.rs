@@ -20,8 +20,6 @@ pub struct RigStatus {
     pub dt_s: f64,
     /// The supervisor's fall limit on |θ| \[rad\].
     pub fall_rad: f64,
-    /// The voltage limit \[V\].
-    pub u_max_v: f64,
     /// `[safety] excite_max_v` \[V\].
     pub excite_max_v: f64,
     /// The law's viscous compensation b \[V/(rad/s)\] (what the model a design sees adds).

@@ -152,15 +152,6 @@ impl Signal {
             },
         }
     }
-
-    /// The short name of the kind (`gauss`, `prbs`, `chirp`).
-    pub fn kind(&self) -> &'static str {
-        match self {
-            Signal::Gauss { .. } => "gauss",
-            Signal::Prbs { .. } => "prbs",
-            Signal::Chirp { .. } => "chirp",
-        }
-    }
 }
 
 /// The state of one signal: steps once per tick.
@@ -307,6 +298,26 @@ impl Excitation {
             ends_at_disarm: false,
             leased: false,
             holder_pid: 0,
+        }
+    }
+
+    /// A request's excitation: `generator`'s signal for `for_ticks` ticks, clamped to
+    /// `cap_v`, ended by a disarm, and by the lease of `holder_pid` if `leased`.
+    pub fn requested(
+        generator: Generator,
+        for_ticks: u64,
+        cap_v: f64,
+        leased: bool,
+        holder_pid: u32,
+    ) -> Self {
+        Excitation {
+            generator,
+            cap_v,
+            for_ticks: Some(for_ticks),
+            ran_ticks: 0,
+            ends_at_disarm: true,
+            leased,
+            holder_pid,
         }
     }
 

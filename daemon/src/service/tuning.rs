@@ -136,15 +136,13 @@ impl Service {
         let leased = self.live_lease().is_some_and(|l| l.holder_pid == pid);
         let for_ticks = self.ticks_of_s(for_s);
         let dt_s = 1.0 / self.cfg.loop_.rate_hz;
-        let excitation = Box::new(Excitation {
-            generator: Generator::new(signal, poise_engine::rt::now_ns(), dt_s, for_s),
+        let excitation = Box::new(Excitation::requested(
+            Generator::new(signal, poise_engine::rt::now_ns(), dt_s, for_s),
+            for_ticks,
             cap_v,
-            for_ticks: Some(for_ticks),
-            ran_ticks: 0,
-            ends_at_disarm: true,
             leased,
-            holder_pid: pid,
-        });
+            pid,
+        ));
         let a = self.apply(|request| Command::Excite {
             request,
             excitation,
