@@ -19,6 +19,6 @@ pub mod error;
 pub mod latency;
 pub mod sets;
 
-pub use daemon::{DaemonNotFound, poised_path};
+pub use daemon::{BenchDaemon, DaemonNotFound, poised_path};
 pub use error::BenchError;
 pub use sets::two_sets;

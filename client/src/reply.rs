@@ -46,7 +46,7 @@ pub fn status_json(reply: &ControlReply) -> Value {
     });
     for (key, value) in runs_with(reply) {
         let value = match key.as_str() {
-            "rate_hz" => value.parse::<f64>().map_or(json!(value), |x| json!(x)),
+            "rate_hz" | "reference_rad" => value.parse::<f64>().map_or(json!(value), |x| json!(x)),
             "reloads" | "pid" | "loop_cpu" => {
                 value.parse::<u64>().map_or(json!(value), |x| json!(x))
             }

@@ -32,6 +32,9 @@ pub mod request_flags {
     pub const CONFIRM: u32 = 1 << 1;
     /// `SetGains`, `KeepTrial`: the set comes from `poise autotune` (its history names it).
     pub const AUTOTUNE: u32 = 1 << 2;
+    /// `SetReference`: one of a stream of commands (ROS's `cmd_vel`, 10–50 a second), so
+    /// the daemon logs it at DEBUG, not as the user's change of the reference.
+    pub const STREAM: u32 = 1 << 3;
 }
 
 /// What a request asks for.

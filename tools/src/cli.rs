@@ -98,6 +98,15 @@ pub enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<OsString>,
     },
+    /// The daemon as a ROS 2 node on DDS: sensor_msgs, nav_msgs and poise_msgs topics,
+    /// and with --allow-control cmd_vel and parameters (runs poise-ros2; `poise ros2
+    /// --help` shows its options).
+    #[command(disable_help_flag = true)]
+    Ros2 {
+        /// poise-ros2's arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<OsString>,
+    },
     /// Any other `poise-NAME` beside poise or on PATH, as `poise NAME ARGS`.
     #[command(external_subcommand)]
     External(Vec<OsString>),
@@ -288,6 +297,7 @@ pub fn run(cli: Cli, args: &[OsString], mode: Mode) -> Result<(), CliError> {
         Cmd::Bench { cmd } => bench::run(&target, json, cmd, mode),
         Cmd::Foxglove { args: rest } => external::run("foxglove", &[global(), rest].concat(), mode),
         Cmd::Zenoh { args: rest } => external::run("zenoh", &[global(), rest].concat(), mode),
+        Cmd::Ros2 { args: rest } => external::run("ros2", &[global(), rest].concat(), mode),
         // clap hands an external subcommand's name first.
         Cmd::External(words) => match words.split_first() {
             Some((name, rest)) => external::run(

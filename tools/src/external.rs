@@ -1,7 +1,7 @@
 //! External commands, as git and cargo have them: `poise NAME ARGS` runs `poise-NAME ARGS`,
 //! found beside the `poise` binary first and then on `PATH`. The bridges are such
-//! commands (`poise foxglove`, `poise zenoh`, and `--remote` readers through
-//! `poise-zenoh`), so `poise` itself links neither Zenoh nor the Foxglove SDK and starts
+//! commands (`poise foxglove`, `poise zenoh`, `poise ros2`, and `--remote` readers through
+//! `poise-zenoh`), so `poise` itself links neither Zenoh, DDS nor the Foxglove SDK and starts
 //! as fast as a control call needs.
 
 use crate::error::CliError;
@@ -10,7 +10,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// The external commands poise knows of, with the package that builds each.
-pub const KNOWN: [(&str, &str); 2] = [("foxglove", "poise-foxglove"), ("zenoh", "poise-zenoh")];
+pub const KNOWN: [(&str, &str); 3] = [
+    ("foxglove", "poise-foxglove"),
+    ("zenoh", "poise-zenoh"),
+    ("ros2", "poise-ros2"),
+];
 
 /// The package that builds `poise-NAME`, when poise knows it.
 pub fn package_of(name: &str) -> Option<&'static str> {

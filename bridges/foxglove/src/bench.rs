@@ -5,12 +5,12 @@
 //! `/proc/<pid>/stat` over the measured window.
 
 use crate::bridge::topic;
-use poise_bench::{BenchError, poised_path};
+use poise_bench::{BenchDaemon, BenchError};
 use poise_client::Target;
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader};
 use std::net::TcpStream;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -316,61 +316,10 @@ pub fn attach_until_stopped(instance: &str, prefix: &str, root: &Path) -> Result
     Ok(attached.received())
 }
 
-/// A `poised` of its own at `rate_hz`, stopped when dropped.
-struct BenchDaemon {
-    child: Child,
-    instance: String,
-    prefix: String,
-    root: PathBuf,
-}
-
-impl BenchDaemon {
-    fn start(dir: &Path, rate_hz: f64, tag: &str) -> Result<BenchDaemon, BenchError> {
-        let pid = std::process::id();
-        let instance = format!("bench-fox-{pid}-{tag}");
-        let prefix = format!("bf{pid}x{tag}_");
-        let root = dir.join("iox2");
-        let cfg = dir.join(format!("poised-{tag}.toml"));
-        std::fs::write(
-            &cfg,
-            format!(
-                "instance = \"{instance}\"\n[loop]\nrate_hz = {rate_hz}\nstatus_line = false\n[ipc]\nprefix = \"{prefix}\"\nroot = \"{}\"\n",
-                root.display()
-            ),
-        )?;
-        let child = Command::new(poised_path()?)
-            .arg("--config")
-            .arg(&cfg)
-            .arg("--quiet")
-            .env("POISE_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .map_err(|e| format!("cannot start poised: {e}"))?;
-        Ok(BenchDaemon {
-            child,
-            instance,
-            prefix,
-            root,
-        })
-    }
-}
-
-impl Drop for BenchDaemon {
-    fn drop(&mut self) {
-        use nix::sys::signal::{Signal, kill};
-        use nix::unistd::Pid;
-        let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
-        let _ = self.child.wait();
-        let _ = poise_ipc::IpcConfig::isolated(&self.instance, &self.prefix, &self.root)
-            .remove_private_shm();
-    }
-}
-
 /// One measurement: `clients` clients on a bridge of a daemon at `rate_hz`.
 fn one_run(dir: &Path, rate_hz: f64, clients: usize, seconds: f64) -> Result<Value, BenchError> {
     let tag = format!("{}-{clients}", rate_hz.round() as u64);
-    let d = BenchDaemon::start(dir, rate_hz, &tag)?;
+    let d = BenchDaemon::start(dir, "bench-fox", &tag, rate_hz, "")?;
     let bridge = BridgeProcess::start(&d.instance, &d.prefix, &d.root)?;
     let topic = topic(&d.instance, "state");
     let mut cs = Vec::new();

@@ -90,6 +90,12 @@ impl Service {
             let _ = writeln!(text, "serial={}", link.stats_json());
         }
         text.push_str(&self.tuning_status());
+        // The wheel-angle reference of the newest tick (what `cmd_vel` and `reference` move).
+        let _ = writeln!(
+            text,
+            "reference_rad={}",
+            self.mailbox.latest.snapshot().r_rad
+        );
         r.set_text(&text);
         r
     }
@@ -209,7 +215,11 @@ impl Service {
     fn set_reference_from(&mut self, req: &ControlRequest) -> Result<ControlReply, RequestError> {
         let reference = self.reference_of(req)?;
         let a = self.apply(|request| Command::SetReference { request, reference })?;
-        tracing::info!("reference {reference:?} from tick {}", a.tick);
+        if req.flags & poise_ipc::request_flags::STREAM != 0 {
+            tracing::debug!("reference {reference:?} from tick {} (a stream)", a.tick);
+        } else {
+            tracing::info!("reference {reference:?} from tick {}", a.tick);
+        }
         Ok(self.reply_applied(ControlKind::SetReference, &a))
     }
 

@@ -45,16 +45,19 @@ pub fn status(t: &Target, json_out: bool) -> Result<(), CliError> {
     if json_out {
         println!("{}", status_json(&reply));
     } else {
+        let w: std::collections::HashMap<String, String> = runs_with(&reply).into_iter().collect();
         println!(
-            "instance {}: {} at tick {}, controller {}, gain set {}: K = [{}]",
+            "instance {}: {} at tick {}, controller {}, gain set {}: K = [{}], r = {} rad",
             t.instance,
             if s.armed() { "armed" } else { "disarmed" },
             s.tick,
             s.controller().unwrap_or("?"),
             s.gain_id,
-            format_k(s.k().unwrap_or(&[]))
+            format_k(s.k().unwrap_or(&[])),
+            w.get("reference_rad")
+                .and_then(|r| r.parse::<f64>().ok())
+                .map_or("?".to_string(), |r| format!("{r:.3}"))
         );
-        let w: std::collections::HashMap<String, String> = runs_with(&reply).into_iter().collect();
         if let (Some(cfg), Some(driver), Some(rate), Some(dir)) = (
             w.get("config"),
             w.get("driver"),

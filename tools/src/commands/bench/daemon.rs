@@ -56,6 +56,8 @@ pub enum Attach {
     /// `poise-zenoh attach`: the bridge, and three remote subscribers (`poise-zenoh watch
     /// --remote`) on loopback.
     Zenoh,
+    /// `poise-ros2 attach`: the bridge, and two Cyclone DDS readers of `joint_states`.
+    Ros2,
 }
 
 impl Attach {
@@ -65,6 +67,7 @@ impl Attach {
             Attach::Watch => "watch",
             Attach::Foxglove => "foxglove",
             Attach::Zenoh => "zenoh",
+            Attach::Ros2 => "ros2",
         }
     }
 }
@@ -104,9 +107,10 @@ fn parse_variant(text: &str, base: &Variant) -> Result<Variant, CliError> {
                     "watch" => v.attach.push(Attach::Watch),
                     "foxglove" => v.attach.push(Attach::Foxglove),
                     "zenoh" => v.attach.push(Attach::Zenoh),
+                    "ros2" => v.attach.push(Attach::Ros2),
                     other => {
                         return Err(bad(&format!(
-                            "attach={other}: expected record, watch, foxglove, zenoh or none"
+                            "attach={other}: expected record, watch, foxglove, zenoh, ros2 or none"
                         )));
                     }
                 }
@@ -227,6 +231,7 @@ fn start_readers(
             Attach::Record | Attach::Watch => Command::new(&exe),
             Attach::Foxglove => Command::new(external::find("foxglove")?),
             Attach::Zenoh => Command::new(external::find("zenoh")?),
+            Attach::Ros2 => Command::new(external::find("ros2")?),
         };
         cmd.args(["--instance", instance])
             .env("POISE_IPC_PREFIX", prefix)
@@ -245,7 +250,7 @@ fn start_readers(
                 cmd.args(["watch", "--idle-timeout", "60"])
                     .stdout(Stdio::null());
             }
-            Attach::Foxglove | Attach::Zenoh => {
+            Attach::Foxglove | Attach::Zenoh | Attach::Ros2 => {
                 cmd.args(["attach", "--prefix", prefix, "--root", root])
                     .stdout(Stdio::piped());
             }
@@ -277,7 +282,7 @@ fn stop_readers(readers: Readers) -> Vec<(&'static str, u64)> {
     for (a, c) in readers.children {
         let key = match a {
             Attach::Record => Some("samples"),
-            Attach::Foxglove => Some("received"),
+            Attach::Foxglove | Attach::Ros2 => Some("received"),
             Attach::Watch | Attach::Zenoh => None,
         };
         let samples = match (c.wait_with_output(), key) {

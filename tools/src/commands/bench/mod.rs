@@ -5,8 +5,8 @@
 //! latency on the emulated robot ([`serial`]), the estimators' error against the
 //! simulated plant's truth ([`estimator`]), autotune on robots that differ from the model
 //! ([`autotune`]), and whether anything grows over a long run with
-//! clients coming and going ([`soak`]); `bench foxglove` and `bench zenoh` are the
-//! bridges' own (`poise-foxglove bench`, `poise-zenoh bench`), run as external commands.
+//! clients coming and going ([`soak`]); `bench foxglove`, `bench zenoh` and `bench ros2` are
+//! the bridges' own (`poise-foxglove bench`, `poise-zenoh bench`, `poise-ros2 bench`), run as external commands.
 
 pub mod autotune;
 pub mod daemon;
@@ -132,6 +132,14 @@ pub enum BenchCmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<std::ffi::OsString>,
     },
+    /// `poise ros2`: the rate and tick → reader latency at a Cyclone DDS reader, and the
+    /// bridge's CPU (runs `poise-ros2 bench`; its --help shows the options).
+    #[command(disable_help_flag = true)]
+    Ros2 {
+        /// poise-ros2 bench's arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
     /// Resource growth over a long run: a real daemon, a rotating recorder, a watch and a
     /// churn of CLI calls and subscribers (some killed); start, end and slope of RSS, file
     /// descriptors, threads and iceoryx2 files, with a growth verdict per series.
@@ -249,6 +257,7 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd, mode: Mode) -> Result<(), 
         BenchCmd::Autotune(a) => autotune::run(json_out, a)?,
         BenchCmd::Zenoh { args } => bridge_bench("zenoh", args)?,
         BenchCmd::Foxglove { args } => bridge_bench("foxglove", args)?,
+        BenchCmd::Ros2 { args } => bridge_bench("ros2", args)?,
         BenchCmd::Soak {
             seconds,
             sample_every,
