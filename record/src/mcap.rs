@@ -21,6 +21,18 @@ pub const STATS_TOPIC: &str = "/poise/stats";
 /// and the message.
 #[derive(Debug, thiserror::Error)]
 pub enum McapError {
+    /// A ROS 2 message could not be encoded or decoded (CDR).
+    #[error("{what}: {source}")]
+    Cdr {
+        /// The message (file, topic, index), or the type written.
+        what: String,
+        /// What CDR said.
+        #[source]
+        source: poise_ros2_msgs::cdr::CdrError,
+    },
+    /// The variances a ROS 2 bag's IMU and odometry carry.
+    #[error(transparent)]
+    Variances(#[from] poise_ros2_msgs::convert::VarianceError),
     /// The MCAP writer failed.
     #[error("MCAP: {0}")]
     Write(#[source] mcap::McapError),
@@ -307,12 +319,43 @@ impl Compression {
     }
 }
 
+/// What an MCAP file is written as.
+#[derive(Debug, Clone, PartialEq)]
+pub enum McapProfile {
+    /// poise's own: JSON messages with JSON Schemas on `/poise/state|gains|stats`.
+    Poise,
+    /// A ROS 2 bag (profile `ros2`): CDR messages with their complete `.msg` schemas
+    /// (`ros2msg`) and `offered_qos_profiles`, on the topics of `poise ros2` under
+    /// `namespace` (`/poise/<instance>`).
+    Ros2 {
+        /// The topics' namespace.
+        namespace: String,
+    },
+}
+
+enum Channels {
+    Poise {
+        state: u16,
+        gains: u16,
+        stats: u16,
+    },
+    Ros2 {
+        joint_states: u16,
+        imu: u16,
+        odom: u16,
+        state: u16,
+        gains: u16,
+        stats: u16,
+        conv: Box<poise_ros2_msgs::convert::Converter>,
+    },
+}
+
 /// An MCAP file being written.
 pub struct McapOut<W: Write + Seek> {
     writer: mcap::Writer<W>,
-    state: u16,
-    gains: u16,
-    stats: u16,
+    channels: Channels,
+    /// Channel ids by topic, for [`McapOut::copy`].
+    by_topic: Vec<(String, u16)>,
     seq: u32,
 }
 
@@ -334,6 +377,14 @@ impl<W: Write + Seek> McapOut<W> {
     /// # Errors
     /// [`McapError::Write`] when the writer fails.
     pub fn with_compression(w: W, c: Compression) -> Result<Self, McapError> {
+        Self::with_profile(w, c, &McapProfile::Poise)
+    }
+
+    /// Start a file of `profile` whose chunks are compressed with `c`.
+    ///
+    /// # Errors
+    /// [`McapError::Write`] when the writer fails.
+    pub fn with_profile(w: W, c: Compression, profile: &McapProfile) -> Result<Self, McapError> {
         let compression = match c {
             Compression::None => None,
             Compression::Zstd => Some(mcap::Compression::Zstd),
@@ -344,29 +395,82 @@ impl<W: Write + Seek> McapOut<W> {
         let mut writer = mcap::WriteOptions::new()
             .compression(compression)
             .compression_threads(0)
-            .profile("")
+            .profile(match profile {
+                McapProfile::Poise => "",
+                McapProfile::Ros2 { .. } => "ros2",
+            })
             .create(w)
             .map_err(err)?;
-        let meta = BTreeMap::new();
-        let mut channel = |topic: &str, name: &str, schema: Value| -> Result<u16, McapError> {
-            let id = writer
-                .add_schema(name, "jsonschema", schema.to_string().as_bytes())
-                .map_err(err)?;
-            writer.add_channel(id, topic, "json", &meta).map_err(err)
+        let mut by_topic = Vec::new();
+        let channels = match profile {
+            McapProfile::Poise => {
+                let meta = BTreeMap::new();
+                let mut channel =
+                    |topic: &str, name: &str, schema: Value| -> Result<u16, McapError> {
+                        let id = writer
+                            .add_schema(name, "jsonschema", schema.to_string().as_bytes())
+                            .map_err(err)?;
+                        let ch = writer.add_channel(id, topic, "json", &meta).map_err(err)?;
+                        by_topic.push((topic.to_string(), ch));
+                        Ok(ch)
+                    };
+                Channels::Poise {
+                    state: channel(STATE_TOPIC, "poise.StateSample", state_schema())?,
+                    gains: channel(GAINS_TOPIC, "poise.GainSet", gains_schema())?,
+                    stats: channel(STATS_TOPIC, "poise.LoopStats", stats_schema())?,
+                }
+            }
+            McapProfile::Ros2 { namespace } => {
+                use poise_ros2_msgs::msg::{Gains, Imu, JointState, Odometry, State, Stats};
+                use poise_ros2_msgs::{Message, Topic, offered_qos_yaml};
+                fn channel<W: Write + Seek, M: Message>(
+                    writer: &mut mcap::Writer<W>,
+                    by_topic: &mut Vec<(String, u16)>,
+                    namespace: &str,
+                    t: Topic,
+                ) -> Result<u16, McapError> {
+                    let id = writer
+                        .add_schema(&M::ros_name(), "ros2msg", M::ros2msg_schema().as_bytes())
+                        .map_err(err)?;
+                    let topic = poise_ros2_msgs::full_name(namespace, t.name);
+                    let meta = BTreeMap::from([(
+                        "offered_qos_profiles".to_string(),
+                        offered_qos_yaml(t.qos),
+                    )]);
+                    let ch = writer.add_channel(id, &topic, "cdr", &meta).map_err(err)?;
+                    by_topic.push((topic, ch));
+                    Ok(ch)
+                }
+                let (w, b, ns) = (&mut writer, &mut by_topic, namespace.as_str());
+                Channels::Ros2 {
+                    joint_states: channel::<W, JointState>(
+                        w,
+                        b,
+                        ns,
+                        poise_ros2_msgs::JOINT_STATES,
+                    )?,
+                    imu: channel::<W, Imu>(w, b, ns, poise_ros2_msgs::IMU)?,
+                    odom: channel::<W, Odometry>(w, b, ns, poise_ros2_msgs::ODOM)?,
+                    state: channel::<W, State>(w, b, ns, poise_ros2_msgs::STATE)?,
+                    gains: channel::<W, Gains>(w, b, ns, poise_ros2_msgs::GAINS)?,
+                    stats: channel::<W, Stats>(w, b, ns, poise_ros2_msgs::STATS)?,
+                    // The recorder does not know the loop's rate when it opens a file: the
+                    // variances are the filter's at the default 100 Hz.
+                    conv: Box::new(poise_ros2_msgs::convert::Converter::balboa(
+                        poise_control::DT_S,
+                    )?),
+                }
+            }
         };
-        let state = channel(STATE_TOPIC, "poise.StateSample", state_schema())?;
-        let gains = channel(GAINS_TOPIC, "poise.GainSet", gains_schema())?;
-        let stats = channel(STATS_TOPIC, "poise.LoopStats", stats_schema())?;
         Ok(McapOut {
             writer,
-            state,
-            gains,
-            stats,
+            channels,
+            by_topic,
             seq: 0,
         })
     }
 
-    fn put(&mut self, channel_id: u16, time_ns: u64, v: &Value) -> Result<(), McapError> {
+    fn put_bytes(&mut self, channel_id: u16, time_ns: u64, data: &[u8]) -> Result<(), McapError> {
         self.seq = self.seq.wrapping_add(1);
         let header = mcap::records::MessageHeader {
             channel_id,
@@ -375,8 +479,25 @@ impl<W: Write + Seek> McapOut<W> {
             publish_time: time_ns,
         };
         self.writer
-            .write_to_known_channel(&header, v.to_string().as_bytes())
+            .write_to_known_channel(&header, data)
             .map_err(err)
+    }
+
+    fn put_cdr<M: serde::Serialize>(
+        &mut self,
+        channel_id: u16,
+        time_ns: u64,
+        m: &M,
+    ) -> Result<(), McapError> {
+        let bytes = poise_ros2_msgs::cdr::to_vec(m).map_err(|source| McapError::Cdr {
+            what: format!("a message on channel {channel_id}"),
+            source,
+        })?;
+        self.put_bytes(channel_id, time_ns, &bytes)
+    }
+
+    fn put(&mut self, channel_id: u16, time_ns: u64, v: &Value) -> Result<(), McapError> {
+        self.put_bytes(channel_id, time_ns, v.to_string().as_bytes())
     }
 
     /// Write one sample, at its sample time.
@@ -384,7 +505,25 @@ impl<W: Write + Seek> McapOut<W> {
     /// # Errors
     /// [`McapError::Write`] when the writer fails.
     pub fn state(&mut self, s: &StateSample) -> Result<(), McapError> {
-        self.put(self.state, s.time_ns, &state_json(s))
+        use poise_ros2_msgs::convert;
+        match &self.channels {
+            Channels::Poise { state, .. } => self.put(*state, s.time_ns, &state_json(s)),
+            Channels::Ros2 {
+                joint_states,
+                imu,
+                odom,
+                state,
+                conv,
+                ..
+            } => {
+                let (j, i, o, st) = (*joint_states, *imu, *odom, *state);
+                let (js, im, od) = (conv.joint_state(s), conv.imu(s), conv.odometry(s));
+                self.put_cdr(j, s.time_ns, &js)?;
+                self.put_cdr(i, s.time_ns, &im)?;
+                self.put_cdr(o, s.time_ns, &od)?;
+                self.put_cdr(st, s.time_ns, &convert::state(s))
+            }
+        }
     }
 
     /// A gain set, stamped with the sample time of the tick it took effect at.
@@ -392,7 +531,13 @@ impl<W: Write + Seek> McapOut<W> {
     /// # Errors
     /// [`McapError::Write`] when the writer fails.
     pub fn gains(&mut self, g: &GainSet, time_ns: u64) -> Result<(), McapError> {
-        self.put(self.gains, time_ns, &gains_json(g))
+        match &self.channels {
+            Channels::Poise { gains, .. } => self.put(*gains, time_ns, &gains_json(g)),
+            Channels::Ros2 { gains, .. } => {
+                let id = *gains;
+                self.put_cdr(id, time_ns, &poise_ros2_msgs::convert::gains(g, time_ns))
+            }
+        }
     }
 
     /// Write one statistics message, at its publication time.
@@ -400,7 +545,13 @@ impl<W: Write + Seek> McapOut<W> {
     /// # Errors
     /// [`McapError::Write`] when the writer fails.
     pub fn stats(&mut self, s: &LoopStats) -> Result<(), McapError> {
-        self.put(self.stats, s.time_ns, &stats_json(s))
+        match &self.channels {
+            Channels::Poise { stats, .. } => self.put(*stats, s.time_ns, &stats_json(s)),
+            Channels::Ros2 { stats, .. } => {
+                let id = *stats;
+                self.put_cdr(id, s.time_ns, &poise_ros2_msgs::convert::stats(s))
+            }
+        }
     }
 
     /// Write a message read from another poise MCAP file, on our channel of its topic
@@ -409,22 +560,10 @@ impl<W: Write + Seek> McapOut<W> {
     /// # Errors
     /// [`McapError::Write`] when the writer fails.
     pub fn copy(&mut self, topic: &str, log_time: u64, data: &[u8]) -> Result<(), McapError> {
-        let channel_id = match topic {
-            STATE_TOPIC => self.state,
-            GAINS_TOPIC => self.gains,
-            STATS_TOPIC => self.stats,
-            _ => return Ok(()),
-        };
-        self.seq = self.seq.wrapping_add(1);
-        let header = mcap::records::MessageHeader {
-            channel_id,
-            sequence: self.seq,
-            log_time,
-            publish_time: log_time,
-        };
-        self.writer
-            .write_to_known_channel(&header, data)
-            .map_err(err)
+        match self.by_topic.iter().find(|(t, _)| t == topic) {
+            Some(&(_, id)) => self.put_bytes(id, log_time, data),
+            None => Ok(()),
+        }
     }
 
     /// End the current chunk and flush it to the writer.
@@ -744,6 +883,35 @@ pub fn parse(bytes: &[u8], name: &str) -> Result<McapRecording, McapError> {
                 });
             rec.channels
                 .push((ch.topic.clone(), sname, senc, ch.message_encoding.clone()));
+        }
+        if ch.message_encoding == "cdr" {
+            // A ROS 2 bag (`--format ros2`): poise's own messages carry every field.
+            use poise_ros2_msgs::{cdr, msg};
+            let what = format!("{name}: {} message {i}", ch.topic);
+            let cdr_err = |source| McapError::Cdr {
+                what: what.clone(),
+                source,
+            };
+            match ch.schema.as_ref().map_or("", |s| s.name.as_str()) {
+                "poise_msgs/msg/State" => {
+                    let st: msg::State = cdr::from_slice(&m.data).map_err(cdr_err)?;
+                    rec.samples
+                        .push(poise_ros2_msgs::convert::state_sample(&st));
+                }
+                "poise_msgs/msg/Gains" => {
+                    let g: msg::Gains = cdr::from_slice(&m.data).map_err(cdr_err)?;
+                    rec.gains.push(GainInfo {
+                        gain_id: g.gain_id,
+                        applied_tick: g.applied_tick,
+                        source: g.source,
+                        controller: g.controller,
+                        values: g.values,
+                    });
+                }
+                "poise_msgs/msg/Stats" => rec.stats += 1,
+                _ => {}
+            }
+            continue;
         }
         if ch.message_encoding != "json" {
             continue;

@@ -12,7 +12,7 @@
 
 use crate::csv as csvrec;
 use crate::error::RecordError;
-use crate::mcap::{Compression, McapOut, source_name, torn_safe};
+use crate::mcap::{Compression, McapOut, McapProfile, source_name, torn_safe};
 use crate::rotation::{self, Retention, SizedFile};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -37,7 +37,8 @@ pub struct RecordArgs {
     /// series of files named `<instance>-<UTC start>-<first tick>.<format>`.
     #[arg(long)]
     pub out: PathBuf,
-    /// csv or mcap (default: from the file extension, else csv; mcap for a directory).
+    /// csv, mcap or ros2 (a ROS 2 bag); default: from the file extension, else csv; mcap
+    /// for a directory.
     #[arg(long, value_enum)]
     pub format: Option<OutFormat>,
     /// How MCAP chunks are compressed.
@@ -81,6 +82,9 @@ pub enum OutFormat {
     Csv,
     /// MCAP with JSON messages (Foxglove, PlotJuggler).
     Mcap,
+    /// A ROS 2 bag: MCAP with the `ros2` profile, CDR messages and their `.msg` schemas,
+    /// on the topics of `poise ros2` (`ros2 bag play`, rosbag2's readers).
+    Ros2,
 }
 
 /// `--compression`: how MCAP chunks are compressed.
@@ -105,12 +109,26 @@ impl From<CompressionArg> for Compression {
 }
 
 impl OutFormat {
-    /// The file extension, and the name messages use.
+    /// The file extension.
     pub fn ext(self) -> &'static str {
         match self {
             OutFormat::Csv => "csv",
-            OutFormat::Mcap => "mcap",
+            OutFormat::Mcap | OutFormat::Ros2 => "mcap",
         }
+    }
+
+    /// The name the summary and messages use.
+    pub fn name(self) -> &'static str {
+        match self {
+            OutFormat::Csv => "csv",
+            OutFormat::Mcap => "mcap",
+            OutFormat::Ros2 => "ros2",
+        }
+    }
+
+    /// Written as MCAP (poise's or ROS 2's).
+    pub fn is_mcap(self) -> bool {
+        self != OutFormat::Csv
     }
 }
 
@@ -235,6 +253,7 @@ impl Sink {
         path: &Path,
         format: OutFormat,
         compression: Compression,
+        namespace: &str,
         size: &Rc<Cell<u64>>,
     ) -> Result<Sink, RecordError> {
         let file = std::fs::File::create(path).map_err(|source| RecordError::Create {
@@ -248,6 +267,13 @@ impl Sink {
                 Sink::Csv(w)
             }
             OutFormat::Mcap => Sink::Mcap(Box::new(McapOut::with_compression(w, compression)?)),
+            OutFormat::Ros2 => Sink::Mcap(Box::new(McapOut::with_profile(
+                w,
+                compression,
+                &McapProfile::Ros2 {
+                    namespace: namespace.to_string(),
+                },
+            )?)),
         })
     }
 
@@ -336,7 +362,7 @@ fn os_error_code(text: &str) -> Option<i32> {
 /// Whether a closed file reads whole; a CSV loses a torn last line first.
 fn complete(path: &Path, format: OutFormat) -> bool {
     match format {
-        OutFormat::Mcap => std::fs::read(path).is_ok_and(|b| {
+        OutFormat::Mcap | OutFormat::Ros2 => std::fs::read(path).is_ok_and(|b| {
             torn_safe(|| {
                 matches!(mcap::Summary::read(&b), Ok(Some(_)))
                     && mcap::MessageStream::new(&b).is_ok_and(|mut m| m.all(|m| m.is_ok()))
@@ -365,7 +391,12 @@ fn complete(path: &Path, format: OutFormat) -> bool {
 /// Rewrite a torn MCAP file whole from the messages of its complete chunks (the torn one
 /// is lost); the samples it keeps and the last one's tick, or None when nothing could be
 /// kept (it is removed).
-fn salvage(path: &Path, compression: Compression) -> Option<(u64, u64)> {
+fn salvage(
+    path: &Path,
+    format: OutFormat,
+    compression: Compression,
+    namespace: &str,
+) -> Option<(u64, u64)> {
     let bytes = std::fs::read(path).ok()?;
     // Message by message, so a panic on the torn chunk keeps what came before it.
     let mut kept: Vec<(String, u64, Vec<u8>)> = Vec::new();
@@ -378,16 +409,23 @@ fn salvage(path: &Path, compression: Compression) -> Option<(u64, u64)> {
     });
     drop(bytes);
     let _ = std::fs::remove_file(path);
-    let state = |m: &&(String, u64, Vec<u8>)| m.0 == crate::mcap::STATE_TOPIC;
+    let state_topic = match format {
+        OutFormat::Ros2 => poise_ros2_msgs::full_name(namespace, poise_ros2_msgs::STATE.name),
+        _ => crate::mcap::STATE_TOPIC.to_string(),
+    };
+    let state = |m: &&(String, u64, Vec<u8>)| m.0 == state_topic;
     let samples = kept.iter().filter(state).count() as u64;
-    let last_tick = kept
-        .iter()
-        .rfind(state)
-        .and_then(|m| serde_json::from_slice::<serde_json::Value>(&m.2).ok())
-        .and_then(|v| v["tick"].as_u64())?;
+    let last_tick = kept.iter().rfind(state).and_then(|m| match format {
+        OutFormat::Ros2 => poise_ros2_msgs::cdr::from_slice::<poise_ros2_msgs::msg::State>(&m.2)
+            .ok()
+            .map(|s| s.tick),
+        _ => serde_json::from_slice::<serde_json::Value>(&m.2)
+            .ok()
+            .and_then(|v| v["tick"].as_u64()),
+    })?;
     let write = || -> Result<(), RecordError> {
         let size = Rc::new(Cell::new(0));
-        let Sink::Mcap(mut m) = Sink::create(path, OutFormat::Mcap, compression, &size)? else {
+        let Sink::Mcap(mut m) = Sink::create(path, format, compression, namespace, &size)? else {
             return Ok(());
         };
         for (topic, t, data) in &kept {
@@ -395,7 +433,7 @@ fn salvage(path: &Path, compression: Compression) -> Option<(u64, u64)> {
         }
         Sink::Mcap(m).close()
     };
-    if write().is_ok() && complete(path, OutFormat::Mcap) {
+    if write().is_ok() && complete(path, format) {
         Some((samples, last_tick))
     } else {
         let _ = std::fs::remove_file(path);
@@ -488,6 +526,8 @@ struct Open {
 pub struct Out {
     format: OutFormat,
     compression: Compression,
+    /// The topics' namespace of a ROS 2 bag (`/poise/<instance>`).
+    namespace: String,
     series: Option<Series>,
     file: Option<Open>,
     /// The current file's size so far [bytes].
@@ -510,10 +550,16 @@ pub struct Out {
 impl Out {
     /// `--out FILE` is created at once (so a bad path fails before recording); a series
     /// opens its first file with the first sample, whose tick names it.
-    fn new(a: &RecordArgs, format: OutFormat, series: Option<Series>) -> Result<Out, RecordError> {
+    fn new(
+        a: &RecordArgs,
+        format: OutFormat,
+        series: Option<Series>,
+        instance: &str,
+    ) -> Result<Out, RecordError> {
         let mut out = Out {
             format,
             compression: a.compression.into(),
+            namespace: poise_ros2_msgs::default_namespace(instance),
             series,
             file: None,
             size: Rc::new(Cell::new(0)),
@@ -526,7 +572,7 @@ impl Out {
         };
         if out.series.is_none() {
             out.file = Some(Open {
-                sink: Sink::create(&a.out, format, out.compression, &out.size)?,
+                sink: Sink::create(&a.out, format, out.compression, &out.namespace, &out.size)?,
                 path: a.out.clone(),
                 first_tick: 0,
             });
@@ -599,7 +645,13 @@ impl Out {
             poise_engine::rt::return_free_memory();
         }
         self.written.push(path.clone());
-        let mut sink = Sink::create(&path, self.format, self.compression, &self.size)?;
+        let mut sink = Sink::create(
+            &path,
+            self.format,
+            self.compression,
+            &self.namespace,
+            &self.size,
+        )?;
         if let (Sink::Mcap(m), Some(g)) = (&mut sink, gains.get(&s.gain_id)) {
             m.gains(g, s.time_ns)?;
             gains_to_write.retain(|x| x.gain_id != g.gain_id);
@@ -662,7 +714,9 @@ impl Out {
             && !complete(&t_path, self.format)
         {
             let kept = match self.format {
-                OutFormat::Mcap => salvage(&t_path, self.compression),
+                OutFormat::Mcap | OutFormat::Ros2 => {
+                    salvage(&t_path, self.format, self.compression, &self.namespace)
+                }
                 OutFormat::Csv => None,
             };
             // What it lost is in the gap: it starts after the last sample kept.
@@ -891,7 +945,7 @@ fn keep_gains(
         return;
     }
     // CSV carries K in its columns: nothing to write later.
-    if format == OutFormat::Mcap {
+    if format.is_mcap() {
         gains_to_write.push(g);
     }
     tally.name(&g);
@@ -933,7 +987,7 @@ pub fn prepare(a: &RecordArgs, name: &str) -> Result<Out, RecordError> {
     }
     let series = series(a, name)?;
     install_signal_handlers();
-    Out::new(a, format, series)
+    Out::new(a, format, series, name)
 }
 
 /// Record `feed` into `out` until the limit, a signal or an idle stream, then print the
@@ -1110,7 +1164,7 @@ fn write_ready(
         if !out.before(&s, period_ns, gains, gains_to_write)? {
             continue;
         }
-        if out.format == OutFormat::Mcap
+        if out.format.is_mcap()
             && let Some(i) = gains_to_write.iter().position(|g| g.applied_tick <= s.tick)
         {
             let g = gains_to_write.remove(i);
@@ -1156,8 +1210,8 @@ fn summary(
     if json_out {
         let mut v = json!({
                 "file": a.out.display().to_string(),
-                "format": if format == OutFormat::Csv { "csv" } else { "mcap" },
-                "compression": (format == OutFormat::Mcap).then(|| out.compression.name()),
+                "format": format.name(),
+                "compression": format.is_mcap().then(|| out.compression.name()),
                 "samples": t.samples, "first_tick": t.first_tick, "last_tick": t.last_tick,
                 "gaps": gaps, "gaps_dropped": t.gaps.dropped(), "lost_ticks": t.lost_ticks,
                 "initial_gain_id": t.initial_gain_id,
