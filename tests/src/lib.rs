@@ -20,6 +20,7 @@ const PACKAGES: &[&str] = &[
     "poise-tools",
     "poise-foxglove",
     "poise-zenoh",
+    "poise-ros2",
     "poise-plugin-lqr",
     "poise-plugin-bessel",
     "poise-plugin-itae",

@@ -26,7 +26,12 @@ pub struct Ros2Args {
     #[arg(long)]
     pub cmd_vel_unstamped: bool,
     /// `cmd_vel` speeds are clamped to ± this [m/s].
-    #[arg(long, default_value_t = 0.5, value_name = "M_PER_S")]
+    #[arg(
+        long,
+        default_value_t = 0.5,
+        value_name = "M_PER_S",
+        allow_hyphen_values = true
+    )]
     pub max_speed: f64,
     /// Discovery on this host only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, or
     /// ROS_LOCALHOST_ONLY=1 as Humble says it, do the same).

@@ -160,6 +160,12 @@ class Gains(IdlStruct, typename="poise_msgs::msg::dds_::Gains_"):
     values: sequence[float64]
 
 
+@dataclass
+class Garbage(IdlStruct, typename="geometry_msgs::msg::dds_::TwistStamped_"):
+    """A writer that claims the type but sends one byte: what a broken peer does."""
+    junk: uint8
+
+
 TYPES = {"joint_states": JointState, "imu/data": Imu, "odom": Odometry, "poise/gains": Gains}
 
 
@@ -292,7 +298,7 @@ def cmd_discovery(a):
 
 def cmd_cmd_vel(a):
     dp = DomainParticipant(a.domain)
-    t = Twist if a.unstamped else TwistStamped
+    t = Garbage if a.garbage else Twist if a.unstamped else TwistStamped
     writer = DataWriter(dp, Topic(dp, "rt" + a.topic, t), qos=Qos(
         Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(10)))
     # Wait for the bridge's reader to match, as ROS's teleop would before it matters.
@@ -307,7 +313,9 @@ def cmd_cmd_vel(a):
         until = time.monotonic() + a.each_s
         while time.monotonic() < until:
             twist = Twist(Vector3(v, 0.0, 0.0), Vector3(0.0, 0.0, 0.0))
-            if a.unstamped:
+            if a.garbage:
+                writer.write(Garbage(7))
+            elif a.unstamped:
                 writer.write(twist)
             else:
                 ns = time.clock_gettime_ns(time.CLOCK_REALTIME)
@@ -341,6 +349,7 @@ def main():
     c.add_argument("--each-s", type=float, default=1.0)
     c.add_argument("--match-s", type=float, default=10.0)
     c.add_argument("--unstamped", action="store_true")
+    c.add_argument("--garbage", action="store_true", help="one byte claiming to be a TwistStamped")
     a = ap.parse_args()
     {"read": cmd_read, "publications": cmd_publications, "discovery": cmd_discovery,
      "cmd-vel": cmd_cmd_vel}[a.cmd](a)
