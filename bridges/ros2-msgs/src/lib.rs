@@ -367,9 +367,31 @@ mod tests {
         let e = cdr::from_slice::<TwistStamped>(&[0, 1]).unwrap_err();
         assert!(e.to_string().contains("4-byte encapsulation header"), "{e}");
         let e = cdr::from_slice::<TwistStamped>(&[0, 6, 0, 0, 1, 2]).unwrap_err();
-        assert!(e.to_string().contains("0006 is not plain CDR"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("0006 is not plain little-endian CDR"),
+            "{e}"
+        );
         let e = cdr::from_slice::<TwistStamped>(&[0, 1, 0, 0, 1, 2, 3]).unwrap_err();
-        assert!(e.to_string().starts_with("the body does not decode"), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("the body ends at byte 3, but i32"),
+            "{e}"
+        );
+        // A string whose length runs past the body, and one without its NUL.
+        let mut b = cdr::to_vec(&Header::default()).unwrap();
+        b[12] = 200;
+        let e = cdr::from_slice::<Header>(&b).unwrap_err();
+        assert!(e.to_string().contains("a string's length"), "{e}");
+        let mut b = cdr::to_vec(&Header::default()).unwrap();
+        b[16] = b'x';
+        let e = cdr::from_slice::<Header>(&b).unwrap_err();
+        assert!(e.to_string().contains("not NUL-terminated"), "{e}");
+        // Two messages back to back are not one.
+        let mut b = cdr::to_vec(&Time::default()).unwrap();
+        b.extend([0; 8]);
+        let e = cdr::from_slice::<Time>(&b).unwrap_err();
+        assert!(e.to_string().starts_with("8 byte(s) after"), "{e}");
     }
 
     #[test]
