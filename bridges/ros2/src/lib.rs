@@ -23,6 +23,7 @@
 //! ```text
 //! poise ros2 --allow-control                       # poise runs poise-ros2
 //! ROS_DOMAIN_ID=7 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST poise ros2
+//! poise ros2 param set gains "[-0.3, -5.3, -0.09, -0.46]"   # as `ros2 param set` would
 //! poise bench ros2                                 # poise-ros2 bench
 //! ```
 //!
@@ -41,6 +42,7 @@ pub mod args;
 pub mod bench;
 pub mod bridge;
 pub mod control;
+pub mod param;
 
 pub use args::{Ros2Args, Ros2Error};
 pub use bridge::run;

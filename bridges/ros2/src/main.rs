@@ -36,6 +36,12 @@ enum Cmd {
         #[arg(long, default_value_t = 3)]
         rounds: usize,
     },
+    /// A ROS 2 parameter of the node (`--namespace`, on `--domain-id`), as `ros2 param`
+    /// sets it, for a machine without ROS: `param set gains "[-0.3, -5.3, -0.09, -0.46]"`.
+    Param {
+        #[command(subcommand)]
+        cmd: ParamCmd,
+    },
     /// The bridge and two Cyclone DDS readers on the daemon of --instance under this
     /// iceoryx2 prefix and root, until SIGTERM; then `{"received": N}`.
     #[command(hide = true)]
@@ -46,6 +52,18 @@ enum Cmd {
         /// The daemon's iceoryx2 root.
         #[arg(long)]
         root: PathBuf,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum ParamCmd {
+    /// Set NAME to VALUE (true/false, a number, [a, b, …], else a string); prints the
+    /// node's answer, and exits 1 when it refused.
+    Set {
+        /// gains, controller or armed.
+        name: String,
+        /// The value.
+        value: String,
     },
 }
 
@@ -60,6 +78,43 @@ fn main() -> ExitCode {
                 return ExitCode::from(2);
             }
         },
+        Some(Cmd::Param {
+            cmd: ParamCmd::Set { name, value },
+        }) => {
+            let t = Target::new(&cli.global.instance);
+            let answer = cli
+                .bridge
+                .settings(&t.instance, |k| std::env::var(k).ok())
+                .and_then(|s| {
+                    poise_ros2::param::set(&s, &name, poise_ros2::param::parse_value(&value))
+                });
+            match answer {
+                Ok(a) => {
+                    if cli.global.json {
+                        println!(
+                            "{}",
+                            serde_json::json!({"parameter": name, "successful": a.successful, "reason": a.reason})
+                        );
+                    } else if a.successful {
+                        println!("Set parameter successful");
+                    } else {
+                        println!("Setting parameter failed: {}", a.reason);
+                    }
+                    return if a.successful {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::FAILURE
+                    };
+                }
+                Err(e) => {
+                    poise_client::error::report(
+                        &poise_client::error::with_causes(&e),
+                        cli.global.json,
+                    );
+                    return ExitCode::from(2);
+                }
+            }
+        }
         Some(Cmd::Bench { seconds, rounds }) => {
             poise_ros2::bench::run(cli.global.json, seconds, rounds).map_err(Into::into)
         }

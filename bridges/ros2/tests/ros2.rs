@@ -702,3 +702,73 @@ fn a_ros2_recording_decodes_with_mcap_ros2_support_and_equals_the_csv_of_the_run
         "only {compared} messages matched the CSV"
     );
 }
+
+/// `poise ros2 param set NAME VALUE` on the bridge's node: (exit status, its JSON).
+fn param_set(w: &World, b: &Bridge, name: &str, value: &str) -> (Option<i32>, Value) {
+    let out = w
+        .poise()
+        .args(["--json", "ros2", "--domain-id", &b.domain.to_string()])
+        .args(["param", "set", name, value])
+        .output()
+        .unwrap();
+    (out.status.code(), last_json(&out))
+}
+
+#[test]
+fn parameters_set_through_ros_2_s_service_go_through_the_daemon_s_validation() {
+    let w = World::new("r2param");
+    let _d = daemon(&w);
+    let b = Bridge::start(&w, domain(), &["--allow-control"]);
+    let (code, v) = param_set(&w, &b, "gains", "[-0.3, -5.5, -0.1, -0.47]");
+    assert_eq!(
+        (code, &v["successful"]),
+        (Some(0), &Value::Bool(true)),
+        "{v}"
+    );
+    let (_, st) = w.poise_json(&["status"]);
+    assert_eq!(
+        st["k"],
+        serde_json::json!([-0.3, -5.5, -0.1, -0.47]),
+        "{st}"
+    );
+    // K the model calls unstable: the daemon's refusal is the answer.
+    let (code, v) = param_set(&w, &b, "gains", "[0.25, 5.3, 0.091, 0.46]");
+    assert_eq!(code, Some(1), "{v}");
+    let reason = v["reason"].as_str().unwrap();
+    assert!(
+        reason.starts_with("gains: the daemon refused: gains rejected: closed loop"),
+        "{v}"
+    );
+    let (_, st) = w.poise_json(&["status"]);
+    assert_eq!(
+        st["k"],
+        serde_json::json!([-0.3, -5.5, -0.1, -0.47]),
+        "{st}"
+    );
+    let (code, v) = param_set(&w, &b, "armed", "false");
+    assert_eq!(code, Some(0), "{v}");
+    let (_, st) = w.poise_json(&["status"]);
+    assert_eq!(st["armed"], false, "{st}");
+    let (code, v) = param_set(&w, &b, "controller", "nosuchplugin");
+    assert_eq!(code, Some(1), "{v}");
+    assert!(
+        v["reason"].as_str().unwrap().contains("nosuchplugin"),
+        "{v}"
+    );
+    let (code, v) = param_set(&w, &b, "armed", "1.0");
+    assert_eq!(code, Some(1), "{v}");
+    drop(b);
+    // Without --allow-control the parameters are read-only, and say so.
+    let b = Bridge::start(&w, domain(), &[]);
+    let (code, v) = param_set(&w, &b, "armed", "true");
+    assert_eq!(code, Some(1), "{v}");
+    assert!(
+        v["reason"]
+            .as_str()
+            .unwrap()
+            .contains("armed is read-only: poise ros2 runs without --allow-control"),
+        "{v}"
+    );
+    let (_, st) = w.poise_json(&["status"]);
+    assert_eq!(st["armed"], false, "{st}");
+}
