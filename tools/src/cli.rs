@@ -426,7 +426,7 @@ mod tests {
     fn a_bad_choice_is_named_with_its_flag_and_the_choices() {
         assert_eq!(
             refusal(&["record", "--out", "x.csv", "--format", "xml"]),
-            "--format xml: expected csv or mcap"
+            "--format xml: expected csv, mcap or ros2"
         );
         let m = refusal(&["experiment", "--controller", "lqr", "--plant", "1"]);
         assert!(

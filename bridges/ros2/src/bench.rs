@@ -234,6 +234,12 @@ pub fn attach_until_stopped(instance: &str, prefix: &str, root: &Path) -> Result
         let _ = signal_hook::flag::register(sig, Arc::clone(&stop));
     }
     check_python()?;
+    // Off the loop's own CPU (`[realtime] isolate_loop`) before any child starts: the
+    // bridge and the readers inherit it, as readers started on the lab PC would by hand.
+    poise_client::keep_off_loop_cpu(&poise_client::Target {
+        instance: instance.to_string(),
+        ipc: poise_ipc::IpcConfig::isolated(instance, prefix, root),
+    });
     let dir = tempfile::tempdir().map_err(BenchError::io("a temporary directory"))?;
     let peer = write_peer(dir.path())?;
     let domain = bench_domain();

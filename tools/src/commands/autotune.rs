@@ -201,7 +201,16 @@ pub fn run(t: &Target, json_out: bool, a: AutotuneArgs) -> Result<(), CliError> 
         }
         report
     } else {
-        let o = options(&a, &Config::default())?;
+        // The nominal model at the daemon's own rate: a design at 100 Hz would be wrong for
+        // a daemon running at 200 (its [model] section is not in the status; the default's).
+        let mut cfg = Config::default();
+        if let Some(rate) = poise_client::status_field(t, "rate_hz")
+            .and_then(|r| r.parse::<f64>().ok())
+            .filter(|r| r.is_finite() && *r > 0.0)
+        {
+            cfg.loop_.rate_hz = rate;
+        }
+        let o = options(&a, &cfg)?;
         poise_record::recorder::install_signal_handlers();
         let mut rig = LiveRig::new(t, poise_record::recorder::stop_flag())
             .map_err(|e| CliError::Message(e.to_string()))?;

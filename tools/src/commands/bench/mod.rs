@@ -57,7 +57,8 @@ pub enum BenchCmd {
         set: Vec<String>,
         /// Readers attached to every poised run, subscribed before its first tick:
         /// `record` (an MCAP recording), `watch` (a live view), `foxglove` (the bridge and a
-        /// client reading), `zenoh` (the bridge and three remote watchers); comma-separated.
+        /// client reading), `zenoh` (the bridge and three remote watchers), `ros2` (the
+        /// bridge and two Cyclone DDS readers); comma-separated.
         #[arg(long, value_enum, value_delimiter = ',')]
         attach: Vec<daemon::Attach>,
         /// Another poised configuration in every round, `NAME:KEY=VALUE;…` (keys over
