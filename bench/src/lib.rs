@@ -1,6 +1,7 @@
 //! `poise_bench`: what every benchmark of poise shares, whichever binary runs it (`poise
-//! bench`, `poise-foxglove bench`, `poise-zenoh bench`): the latency figures of a run and
-//! cyclictest's beside them ([`latency`]), the `poised` under test ([`poised_path`]), and
+//! bench`, `poise-foxglove bench`, `poise-zenoh bench`, `poise-ros2 bench`): the latency
+//! figures of a run and cyclictest's beside them ([`latency`]), the `poised` under test
+//! ([`poised_path`]) and one started on a private configuration ([`BenchDaemon`]), and
 //! the two gain sets a swap benchmark alternates ([`two_sets`]). Benchmarks print figures;
 //! nothing here asserts a deadline.
 //!
@@ -17,8 +18,10 @@
 pub mod daemon;
 pub mod error;
 pub mod latency;
+pub mod poised;
 pub mod sets;
 
-pub use daemon::{BenchDaemon, DaemonNotFound, poised_path};
+pub use daemon::{DaemonNotFound, poised_path};
 pub use error::BenchError;
+pub use poised::BenchDaemon;
 pub use sets::two_sets;

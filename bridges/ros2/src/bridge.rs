@@ -2,7 +2,7 @@
 //! parameters kept equal to what the daemon runs.
 
 use crate::args::{DiscoveryRange, Ros2Args, Ros2Error, Settings, check_discovery_port};
-use crate::control::{self, Counters, Shared};
+use crate::control::{self, ARMED_PARAM, CONTROLLER_PARAM, Counters, GAINS_PARAM, Shared};
 use poise_client::Target;
 use poise_ipc::{GainsSubscriber, IpcNode, StateSubscriber, StatsSubscriber, state_flags};
 use poise_ros2_msgs::convert::{self, Converter};
@@ -24,13 +24,6 @@ use std::time::{Duration, Instant};
 pub const LOST_AFTER: Duration = Duration::from_secs(1);
 /// How long a reliable write may wait for a slow reader before it gives up.
 pub const RELIABLE_WAIT: Duration = Duration::from_millis(100);
-
-/// The parameter with the gain set in use (K1..K4, then the controller's extras).
-pub const GAINS_PARAM: &str = "gains";
-/// The parameter with the controller plugin's name.
-pub const CONTROLLER_PARAM: &str = "controller";
-/// The parameter that arms (true) or disarms the supervisor.
-pub const ARMED_PARAM: &str = "armed";
 
 /// The QoS of a topic of ours.
 pub fn qos(q: TopicQos) -> QosProfile {

@@ -7,7 +7,6 @@
 //! ramp has ended and the robot holds where it is, also when this bridge dies.
 
 use crate::args::{CMD_VEL_TIMEOUT_S, Ros2Error, Settings};
-use crate::bridge::{ARMED_PARAM, CONTROLLER_PARAM, GAINS_PARAM};
 use poise_client::reply::error_of;
 use poise_client::{ClientError, Control, Target};
 use poise_ipc::{
@@ -25,6 +24,13 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
+
+/// The parameter with the gain set in use (K1..K4, then the controller's extras).
+pub const GAINS_PARAM: &str = "gains";
+/// The parameter with the controller plugin's name.
+pub const CONTROLLER_PARAM: &str = "controller";
+/// The parameter that arms (true) or disarms the supervisor.
+pub const ARMED_PARAM: &str = "armed";
 
 /// Parameter writes waiting for the daemon; past this ROS is told the bridge is busy.
 const QUEUE: usize = 16;

@@ -29,7 +29,8 @@
 //!
 //! The modules, each using only those listed before it: [`args`] (options, environment,
 //! errors), [`control`] (`cmd_vel` and parameter writes), [`bridge`] (the node and the
-//! reader), [`bench`] (`bench ros2`, and the load of `bench daemon --attach ros2`). What a
+//! reader), [`param`] (`param set`, a parameter client), [`bench`] (`bench ros2`, and the
+//! load of `bench daemon --attach ros2`). What a
 //! bridge may depend on: `poise-client` to reach the daemon and `poise-ros2-msgs` for the
 //! messages, never the CLI (`poise-tools`) or another bridge.
 
