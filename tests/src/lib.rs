@@ -298,6 +298,91 @@ impl Drop for Daemon {
     }
 }
 
+/// A process of a test other than the daemon (a bridge), its stderr in a log file;
+/// stopped (SIGTERM, then SIGKILL after 5 s) when dropped.
+pub struct Logged {
+    child: Option<Child>,
+    /// Its stderr.
+    pub log: PathBuf,
+    name: String,
+}
+
+impl Logged {
+    /// Spawn `cmd` (stdout to /dev/null, stderr to `log`), named `name` in messages.
+    pub fn spawn(mut cmd: Command, log: PathBuf, name: &str) -> Logged {
+        let child = cmd
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).expect("log file"))
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        Logged {
+            child: Some(child),
+            log,
+            name: name.to_string(),
+        }
+    }
+
+    /// What it has logged so far.
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// The first line of the log containing `what`, waiting up to `timeout`; panics with
+    /// the log when the process exits first or the time runs out.
+    pub fn wait_log(&mut self, what: &str, timeout: Duration) -> String {
+        let t0 = Instant::now();
+        loop {
+            if let Some(l) = self.log_text().lines().find(|l| l.contains(what)) {
+                return l.to_string();
+            }
+            if let Some(st) = self.child.as_mut().and_then(|c| c.try_wait().unwrap()) {
+                panic!("{} exited ({st}):\n{}", self.name, self.log_text());
+            }
+            assert!(
+                t0.elapsed() < timeout,
+                "no {what:?} in the log of {}:\n{}",
+                self.name,
+                self.log_text()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Whether it has not exited yet.
+    pub fn is_running(&mut self) -> bool {
+        self.child
+            .as_mut()
+            .is_some_and(|c| c.try_wait().ok().flatten().is_none())
+    }
+
+    /// Its pid.
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().expect("running").id()
+    }
+
+    /// SIGTERM and wait: its exit status and its whole log.
+    pub fn terminate(mut self) -> (std::process::ExitStatus, String) {
+        let mut c = self.child.take().expect("running");
+        let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
+        let st = c.wait().expect("wait");
+        (st, self.log_text())
+    }
+}
+
+impl Drop for Logged {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
+            let t0 = Instant::now();
+            while c.try_wait().ok().flatten().is_none() && t0.elapsed() < Duration::from_secs(5) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 /// Read a raw samples file written by `poised --samples-out`.
 pub fn read_samples(path: &Path) -> Vec<StateSample> {
     let bytes = std::fs::read(path).expect("read samples");

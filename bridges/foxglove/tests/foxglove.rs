@@ -6,11 +6,11 @@
 
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
-use poise_tests::{Daemon, World};
+use poise_tests::{Daemon, Logged, World};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
 /// K the model calls unstable (`tests/hotswap.rs`): NaN-free, refused by the daemon.
 const UNSTABLE: [f64; 4] = [0.25, 5.3, 0.091, 0.46];
@@ -43,64 +43,40 @@ fn python_or_skip(test: &str) -> bool {
     ok
 }
 
-/// A running `poise foxglove`, killed when dropped.
+/// A running `poise foxglove`, stopped when dropped.
 struct Bridge {
-    child: Child,
-    log: PathBuf,
+    p: Logged,
     url: String,
 }
 
 impl Bridge {
     fn start(w: &World, args: &[&str]) -> Bridge {
         let log = w.path(&format!("foxglove-{}.log", args.len()));
-        let child = w
-            .poise()
-            .args(["foxglove", "--listen", "127.0.0.1:0"])
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).unwrap())
-            .spawn()
-            .expect("spawn poise foxglove");
-        let mut b = Bridge {
-            child,
-            log,
-            url: String::new(),
-        };
-        let line = b.wait_log("serving instance", Duration::from_secs(20));
+        let mut cmd = w.poise();
+        cmd.args(["foxglove", "--listen", "127.0.0.1:0"]).args(args);
+        let mut p = Logged::spawn(cmd, log, "poise foxglove");
+        let line = p.wait_log("serving instance", Duration::from_secs(20));
         let addr = line
             .split("ws://")
             .nth(1)
             .and_then(|r| r.split_whitespace().next())
             .expect("address in the start line");
-        b.url = format!("ws://{addr}");
-        b
-    }
-
-    fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    /// The first line of the log containing `what`, waiting up to `timeout`.
-    fn wait_log(&mut self, what: &str, timeout: Duration) -> String {
-        let t0 = Instant::now();
-        loop {
-            if let Some(l) = self.log_text().lines().find(|l| l.contains(what)) {
-                return l.to_string();
-            }
-            if let Some(st) = self.child.try_wait().unwrap() {
-                panic!("poise foxglove exited ({st}):\n{}", self.log_text());
-            }
-            assert!(
-                t0.elapsed() < timeout,
-                "no {what:?} in the bridge's log:\n{}",
-                self.log_text()
-            );
-            std::thread::sleep(Duration::from_millis(50));
+        Bridge {
+            p,
+            url: format!("ws://{addr}"),
         }
     }
 
+    fn log_text(&self) -> String {
+        self.p.log_text()
+    }
+
+    fn wait_log(&mut self, what: &str, timeout: Duration) -> String {
+        self.p.wait_log(what, timeout)
+    }
+
     fn is_running(&mut self) -> bool {
-        self.child.try_wait().unwrap().is_none()
+        self.p.is_running()
     }
 
     /// One scenario of the Python client; its JSON.
@@ -120,20 +96,6 @@ impl Bridge {
         serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
             panic!("{e}: {}", String::from_utf8_lossy(&out.stdout));
         })
-    }
-}
-
-impl Drop for Bridge {
-    fn drop(&mut self) {
-        let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
-        let t0 = Instant::now();
-        while self.child.try_wait().ok().flatten().is_none()
-            && t0.elapsed() < Duration::from_secs(5)
-        {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 

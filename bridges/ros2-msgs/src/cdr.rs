@@ -125,6 +125,16 @@ impl Ser {
     }
 }
 
+/// Each primitive as its little-endian bytes, aligned to its size.
+macro_rules! put_primitives {
+    ($($f:ident $t:ty),*) => {$(
+        fn $f(self, v: $t) -> Result<(), CdrError> {
+            self.put(v.to_le_bytes());
+            Ok(())
+        }
+    )*};
+}
+
 impl ser::Serializer for &mut Ser {
     type Ok = ();
     type Error = CdrError;
@@ -140,46 +150,11 @@ impl ser::Serializer for &mut Ser {
         self.put([u8::from(v)]);
         Ok(())
     }
-    fn serialize_i8(self, v: i8) -> Result<(), CdrError> {
-        self.put(v.to_le_bytes());
-        Ok(())
-    }
-    fn serialize_i16(self, v: i16) -> Result<(), CdrError> {
-        self.put(v.to_le_bytes());
-        Ok(())
-    }
-    fn serialize_i32(self, v: i32) -> Result<(), CdrError> {
-        self.put(v.to_le_bytes());
-        Ok(())
-    }
-    fn serialize_i64(self, v: i64) -> Result<(), CdrError> {
-        self.put(v.to_le_bytes());
-        Ok(())
-    }
-    fn serialize_u8(self, v: u8) -> Result<(), CdrError> {
-        self.put([v]);
-        Ok(())
-    }
-    fn serialize_u16(self, v: u16) -> Result<(), CdrError> {
-        self.put(v.to_le_bytes());
-        Ok(())
-    }
-    fn serialize_u32(self, v: u32) -> Result<(), CdrError> {
-        self.put(v.to_le_bytes());
-        Ok(())
-    }
-    fn serialize_u64(self, v: u64) -> Result<(), CdrError> {
-        self.put(v.to_le_bytes());
-        Ok(())
-    }
-    fn serialize_f32(self, v: f32) -> Result<(), CdrError> {
-        self.put(v.to_le_bytes());
-        Ok(())
-    }
-    fn serialize_f64(self, v: f64) -> Result<(), CdrError> {
-        self.put(v.to_le_bytes());
-        Ok(())
-    }
+    put_primitives!(
+        serialize_i8 i8, serialize_i16 i16, serialize_i32 i32, serialize_i64 i64,
+        serialize_u8 u8, serialize_u16 u16, serialize_u32 u32, serialize_u64 u64,
+        serialize_f32 f32, serialize_f64 f64
+    );
     fn serialize_char(self, _: char) -> Result<(), CdrError> {
         Err(CdrError::Unsupported("a char"))
     }

@@ -6,17 +6,15 @@
 //! why, only when python3 or a wheel is missing outside CI; `.ci/run` installs them, and
 //! under CI a missing one fails.
 
-use nix::sys::signal::{Signal, kill};
-use nix::unistd::Pid;
 use poise_ipc::StateSample;
 use poise_ros2_msgs::convert::Converter;
-use poise_tests::{Daemon, Recorder, World};
+use poise_tests::{Daemon, Logged, Recorder, World};
 use serde_json::Value;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicU16, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The loop under SCHED_FIFO (`tests/hotswap.rs`), so that the shared machine's load does
 /// not make the daemon itself skip slots: the rate measured is then the bridge's.
@@ -56,59 +54,30 @@ fn domain() -> u16 {
 
 /// A running `poise ros2`, stopped (SIGTERM) when dropped.
 struct Bridge {
-    child: Child,
-    log: PathBuf,
+    p: Logged,
     domain: u16,
 }
 
 impl Bridge {
     fn start(w: &World, domain: u16, args: &[&str]) -> Bridge {
         let log = w.path(&format!("ros2-{domain}-{}.log", args.len()));
-        let child = w
-            .poise()
-            .args(["ros2", "--domain-id", &domain.to_string()])
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).unwrap())
-            .spawn()
-            .expect("spawn poise ros2");
-        let mut b = Bridge { child, log, domain };
-        b.wait_log("INFO node ", Duration::from_secs(20));
-        b
+        let mut cmd = w.poise();
+        cmd.args(["ros2", "--domain-id", &domain.to_string()])
+            .args(args);
+        let mut p = Logged::spawn(cmd, log, "poise ros2");
+        p.wait_log("INFO node ", Duration::from_secs(20));
+        Bridge { p, domain }
     }
 
     fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    fn wait_log(&mut self, what: &str, timeout: Duration) -> String {
-        let t0 = Instant::now();
-        loop {
-            if let Some(l) = self.log_text().lines().find(|l| l.contains(what)) {
-                return l.to_string();
-            }
-            if let Some(st) = self.child.try_wait().unwrap() {
-                panic!("poise ros2 exited ({st}):\n{}", self.log_text());
-            }
-            assert!(
-                t0.elapsed() < timeout,
-                "no {what:?} in the bridge's log:\n{}",
-                self.log_text()
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        self.p.log_text()
     }
 
     /// SIGTERM, and the log it leaves (its last line counts the cmd_vel messages).
-    fn stop(mut self) -> String {
-        let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
-        let st = self.child.wait().unwrap();
-        assert!(
-            st.success(),
-            "poise ros2 ended with {st}:\n{}",
-            self.log_text()
-        );
-        self.log_text()
+    fn stop(self) -> String {
+        let (st, log) = self.p.terminate();
+        assert!(st.success(), "poise ros2 ended with {st}:\n{log}");
+        log
     }
 
     /// A peer command on this bridge's domain.
@@ -130,20 +99,6 @@ impl Bridge {
             self.log_text()
         );
         last_json(&out)
-    }
-}
-
-impl Drop for Bridge {
-    fn drop(&mut self) {
-        let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
-        let t0 = Instant::now();
-        while self.child.try_wait().ok().flatten().is_none()
-            && t0.elapsed() < Duration::from_secs(5)
-        {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 
@@ -524,7 +479,7 @@ fn a_peer_sending_garbage_on_cmd_vel_is_counted_and_the_bridge_stays_up() {
         "--each-s",
         "0.5",
     ]);
-    b.wait_log("does not decode", Duration::from_secs(5));
+    b.p.wait_log("does not decode", Duration::from_secs(5));
     assert_eq!(reference(&w), r0);
     // Still up, and still serving.
     let s = b.peer_json(&[
