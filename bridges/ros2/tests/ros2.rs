@@ -60,10 +60,17 @@ struct Bridge {
 
 impl Bridge {
     fn start(w: &World, domain: u16, args: &[&str]) -> Bridge {
+        Self::start_env(w, domain, args, &[])
+    }
+
+    fn start_env(w: &World, domain: u16, args: &[&str], env: &[(&str, &str)]) -> Bridge {
         let log = w.path(&format!("ros2-{domain}-{}.log", args.len()));
         let mut cmd = w.poise();
         cmd.args(["ros2", "--domain-id", &domain.to_string()])
             .args(args);
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
         let mut p = Logged::spawn(cmd, log, "poise ros2");
         p.wait_log("INFO node ", Duration::from_secs(20));
         Bridge { p, domain }
@@ -726,4 +733,47 @@ fn parameters_set_through_ros_2_s_service_go_through_the_daemon_s_validation() {
     );
     let (_, st) = w.poise_json(&["status"]);
     assert_eq!(st["armed"], false, "{st}");
+}
+
+/// Cyclone DDS confined to loopback, as a ROS 2 node with ROS_AUTOMATIC_DISCOVERY_RANGE=
+/// LOCALHOST is: unicast discovery to 127.0.0.1 only, no multicast.
+const CYCLONE_LOOPBACK: &str = "<CycloneDDS><Domain><General><Interfaces><NetworkInterface address=\"127.0.0.1\"/></Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery><Peers><Peer address=\"127.0.0.1\"/></Peers><ParticipantIndex>auto</ParticipantIndex></Discovery></Domain></CycloneDDS>";
+
+#[test]
+fn localhost_only_discovery_reaches_a_peer_confined_to_loopback() {
+    if !cyclone_or_skip("ros2_localhost") {
+        return;
+    }
+    let w = World::new("r2lo");
+    let _d = daemon(&w);
+    let b = Bridge::start_env(
+        &w,
+        domain(),
+        &[],
+        &[("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")],
+    );
+    assert!(
+        b.log_text().contains("(localhost-only discovery)"),
+        "{}",
+        b.log_text()
+    );
+    let out = b
+        .peer(&[
+            "read",
+            "--summary",
+            "--topic",
+            &topic(&w, "joint_states"),
+            "--seconds",
+            "2",
+        ])
+        .env("CYCLONEDDS_URI", CYCLONE_LOOPBACK)
+        .output()
+        .unwrap();
+    let s = &last_json(&out)["summary"];
+    assert!(
+        s["received"].as_u64().unwrap() >= 150,
+        "{s}\n{}",
+        b.log_text()
+    );
+    assert_eq!(s["gaps"], 0, "{s}");
 }
