@@ -19,8 +19,6 @@ use std::time::{Duration, Instant};
 
 /// The subprotocol the clients ask for.
 const SUBPROTOCOL: &str = "foxglove.sdk.v1";
-/// `/proc/<pid>/stat` counts CPU time in USER_HZ, 100 per second on Linux.
-const USER_HZ: f64 = 100.0;
 
 /// What one client has seen so far.
 #[derive(Default)]
@@ -221,7 +219,7 @@ impl BridgeProcess {
 
     /// Its CPU time so far [s].
     pub fn cpu_s(&self) -> Result<f64, BenchError> {
-        cpu_s(self.child.id())
+        poise_bench::cpu_seconds(self.child.id())
     }
 }
 
@@ -238,24 +236,6 @@ impl Drop for BridgeProcess {
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
-    }
-}
-
-/// utime + stime of process `pid` [s], from `/proc/<pid>/stat`.
-fn cpu_s(pid: u32) -> Result<f64, BenchError> {
-    let path = format!("/proc/{pid}/stat");
-    let stat = std::fs::read_to_string(&path).map_err(BenchError::io(&path))?;
-    // The command name may hold spaces: the fields start after its closing parenthesis.
-    let rest = stat
-        .rsplit_once(')')
-        .map(|(_, r)| r)
-        .ok_or("bad /proc stat")?;
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    // After the name: state is field 3, utime 14 and stime 15 (1-based in proc(5)).
-    let ticks = |i: usize| f.get(i - 3).and_then(|v| v.parse::<f64>().ok());
-    match (ticks(14), ticks(15)) {
-        (Some(u), Some(s)) => Ok((u + s) / USER_HZ),
-        _ => Err(format!("/proc/{pid}/stat: no utime/stime").into()),
     }
 }
 
@@ -467,11 +447,5 @@ mod tests {
         f[0] = 2;
         assert_eq!(frame_tick(&f), None);
         assert_eq!(frame_tick(&[1, 0]), None);
-    }
-
-    #[test]
-    fn our_own_cpu_time_reads() {
-        let t = cpu_s(std::process::id()).unwrap();
-        assert!((0.0..1e6).contains(&t), "{t}");
     }
 }

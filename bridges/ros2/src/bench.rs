@@ -15,8 +15,6 @@ use std::time::{Duration, Instant};
 
 /// The Cyclone DDS peer (`tests/python/ros2_peer.py`), written out to run.
 pub const PEER: &str = include_str!("../tests/python/ros2_peer.py");
-/// `/proc/<pid>/stat` counts CPU time in USER_HZ, 100 per second on Linux.
-const USER_HZ: f64 = 100.0;
 
 /// A domain for this process's benchmark: 150–199, away from the tests' and from 0.
 fn bench_domain() -> u16 {
@@ -78,13 +76,7 @@ impl BridgeProcess {
 
     /// User + system CPU time so far [s].
     fn cpu_s(&self) -> Result<f64, BenchError> {
-        let path = format!("/proc/{}/stat", self.child.id());
-        let text = std::fs::read_to_string(&path).map_err(BenchError::io(&path))?;
-        // Fields after the command name's closing parenthesis: utime is the 14th field.
-        let rest = text.rsplit_once(')').map_or("", |(_, r)| r);
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-        Ok((ticks(11) + ticks(12)) / USER_HZ)
+        poise_bench::cpu_seconds(self.child.id())
     }
 }
 
