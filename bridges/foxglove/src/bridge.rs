@@ -9,7 +9,7 @@ use foxglove::{
     ChannelBuilder, Context, RawChannel, Schema, WebSocketServer, WebSocketServerHandle,
 };
 use poise_client::Target;
-use poise_ipc::{GainsSubscriber, IpcNode, StateSubscriber, StatsSubscriber, state_flags};
+use poise_ipc::state_flags;
 use poise_record::mcap::{
     gains_json, gains_schema, state_json, state_schema, stats_json, stats_schema,
 };
@@ -221,28 +221,6 @@ pub fn run(t: &Target, a: FoxgloveArgs) -> Result<(), FoxgloveError> {
     Ok(())
 }
 
-struct Subs {
-    _node: IpcNode,
-    state: StateSubscriber,
-    gains: GainsSubscriber,
-    stats: StatsSubscriber,
-}
-
-fn subscribe(t: &Target) -> Result<Subs, poise_ipc::IpcError> {
-    let node = t
-        .ipc
-        .open_node(&format!("poise-foxglove-{}", std::process::id()))?;
-    let state = node.state_subscriber()?;
-    let gains = node.gains_subscriber()?;
-    let stats = node.stats_subscriber()?;
-    Ok(Subs {
-        _node: node,
-        state,
-        gains,
-        stats,
-    })
-}
-
 /// What the reader last told the parameter subscribers.
 #[derive(Default)]
 struct Published {
@@ -258,7 +236,9 @@ fn forward(t: &Target, ch: &Channels, shared: &Shared, server: &WebSocketServerH
     let mut published = Published::default();
     let mut last_tick: Option<u64> = None;
     while !STOP.load(Ordering::Acquire) {
-        let subs = match subscribe(t) {
+        // Tried every 50 ms for 0.2 s, then reported (once) and tried again.
+        let node_name = format!("poise-foxglove-{}", std::process::id());
+        let subs = match poise_client::subscribe(t, &node_name, 0.2, &STOP) {
             Ok(s) => s,
             Err(e) => {
                 if !waiting_reported {
@@ -268,7 +248,6 @@ fn forward(t: &Target, ch: &Channels, shared: &Shared, server: &WebSocketServerH
                     );
                     waiting_reported = true;
                 }
-                std::thread::sleep(Duration::from_millis(200));
                 continue;
             }
         };

@@ -90,7 +90,6 @@ struct Worker {
     allow_control: bool,
     shared: Arc<Shared>,
     server: Weak<WebSocketServerHandle>,
-    control: Option<Control>,
 }
 
 /// Start the worker thread; it ends when the server (and with it the handler) is gone.
@@ -104,13 +103,14 @@ pub(crate) fn spawn(
     let spawned = std::thread::Builder::new()
         .name("poise-foxglove-control".into())
         .spawn(move || {
-            // The control connection is not `Send`: it lives on this thread only.
+            // The control connection is not `Send`: it lives on this thread only, kept
+            // between requests (and opened afresh for a restarted daemon).
+            poise_client::keep_connections();
             let mut w = Worker {
                 target,
                 allow_control,
                 shared,
                 server,
-                control: None,
             };
             while let Ok(job) = jobs.recv() {
                 w.job(job);
@@ -122,15 +122,9 @@ pub(crate) fn spawn(
 }
 
 impl Worker {
-    /// One request to the daemon, reconnecting when the last one found nobody.
+    /// One request to the daemon, on the connection this thread keeps.
     fn request(&mut self, req: &ControlRequest) -> Result<ControlReply, ClientError> {
-        let c = match self.control.take() {
-            Some(c) => c,
-            None => Control::connect(&self.target)?,
-        };
-        let reply = c.request(req)?;
-        self.control = Some(c);
-        Ok(reply)
+        Control::connect(&self.target)?.request(req)
     }
 
     fn snapshot(&mut self) -> Result<Snapshot, ClientError> {

@@ -91,6 +91,16 @@ pub enum Ros2Error {
     Variances(#[from] poise_ros2_msgs::convert::VarianceError),
 }
 
+impl Ros2Error {
+    /// [`Ros2Error::Dds`]: `what` could not be created, as `detail` says.
+    pub fn dds(what: impl Into<String>, detail: impl std::fmt::Display) -> Ros2Error {
+        Ros2Error::Dds {
+            what: what.into(),
+            detail: detail.to_string(),
+        }
+    }
+}
+
 /// How far discovery reaches.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DiscoveryRange {

@@ -4,7 +4,7 @@
 use crate::args::{DiscoveryRange, Ros2Args, Ros2Error, Settings, check_discovery_port};
 use crate::control::{self, ARMED_PARAM, CONTROLLER_PARAM, Counters, GAINS_PARAM, Shared};
 use poise_client::Target;
-use poise_ipc::{GainsSubscriber, IpcNode, StateSubscriber, StatsSubscriber, state_flags};
+use poise_ipc::state_flags;
 use poise_ros2_msgs::convert::{self, Converter};
 use poise_ros2_msgs::msg::{Gains, Imu, JointState, Odometry, State, Stats};
 use poise_ros2_msgs::{Message, TopicQos};
@@ -40,11 +40,6 @@ pub fn qos(q: TopicQos) -> QosProfile {
     }
 }
 
-fn dds(what: impl Into<String>) -> impl FnOnce(String) -> Ros2Error {
-    let what = what.into();
-    move |detail| Ros2Error::Dds { what, detail }
-}
-
 /// The DDS participant of `s`: its domain, and its interfaces for localhost discovery.
 pub fn context(s: &Settings) -> Result<Context, Ros2Error> {
     check_discovery_port(s.domain_id)?;
@@ -54,8 +49,8 @@ pub fn context(s: &Settings) -> Result<Context, Ros2Error> {
     }
     let p = b
         .build()
-        .map_err(|e| dds(format!("the participant of domain {}", s.domain_id))(e.to_string()))?;
-    Context::from_domain_participant(p).map_err(|e| dds("the ROS 2 context")(e.to_string()))
+        .map_err(|e| Ros2Error::dds(format!("the participant of domain {}", s.domain_id), e))?;
+    Context::from_domain_participant(p).map_err(|e| Ros2Error::dds("the ROS 2 context", e))
 }
 
 fn publisher<M: Message + Serialize>(
@@ -64,16 +59,16 @@ fn publisher<M: Message + Serialize>(
     t: poise_ros2_msgs::Topic,
 ) -> Result<Publisher<M>, Ros2Error> {
     let full = poise_ros2_msgs::full_name(namespace, t.name);
-    let name = Name::parse(&full).map_err(|e| dds(format!("topic {full}"))(e.to_string()))?;
+    let name = Name::parse(&full).map_err(|e| Ros2Error::dds(format!("topic {full}"), e))?;
     let topic = node
         .create_topic(
             &name,
             MessageTypeName::new(M::PACKAGE, M::NAME),
             &qos(t.qos),
         )
-        .map_err(|e| dds(format!("topic {full}"))(e.to_string()))?;
+        .map_err(|e| Ros2Error::dds(format!("topic {full}"), e))?;
     node.create_publisher::<M>(&topic, None)
-        .map_err(|e| dds(format!("the writer of {full}"))(e.to_string()))
+        .map_err(|e| Ros2Error::dds(format!("the writer of {full}"), e))
 }
 
 /// The node and its writers.
@@ -156,7 +151,7 @@ impl Dds {
     ) -> Result<(Dds, std::thread::JoinHandle<()>), Ros2Error> {
         let context = context(s)?;
         let node_name = NodeName::new(&s.node_namespace, &s.node_name)
-            .map_err(|e| dds(format!("node {}", s.namespace))(e.to_string()))?;
+            .map_err(|e| Ros2Error::dds(format!("node {}", s.namespace), e))?;
         let options = control::parameters(
             NodeOptions::new()
                 .enable_rosout(false)
@@ -167,7 +162,7 @@ impl Dds {
             jobs,
         );
         let mut node = control::as_daemon_news(|| context.new_node(node_name, options))
-            .map_err(|e| dds(format!("node {}", s.namespace))(format!("{e:?}")))?;
+            .map_err(|e| Ros2Error::dds(format!("node {}", s.namespace), format!("{e:?}")))?;
         let ns = s.namespace.as_str();
         let joint_states = publisher(&mut node, ns, poise_ros2_msgs::JOINT_STATES)?;
         let imu = publisher(&mut node, ns, poise_ros2_msgs::IMU)?;
@@ -177,7 +172,7 @@ impl Dds {
         let stats = publisher(&mut node, ns, poise_ros2_msgs::STATS)?;
         let latched = Arc::new(Latched::default());
         let writer = spawn_latched_writer(Arc::clone(&latched), gains, stats)
-            .map_err(|e| dds("the writer thread")(e.to_string()))?;
+            .map_err(|e| Ros2Error::dds("the writer thread", e))?;
         Ok((
             Dds {
                 context,
@@ -230,10 +225,10 @@ pub fn run(t: &Target, a: &Ros2Args) -> Result<(), Ros2Error> {
     let shared = Arc::new(Shared::default());
     let (jobs, job_rx) = control::jobs();
     let (mut node, writer) = Dds::new(&s, jobs)?;
-    let spinner = node.node.spinner().map_err(|e| Ros2Error::Dds {
-        what: "the node's spinner".into(),
-        detail: e.to_string(),
-    })?;
+    let spinner = node
+        .node
+        .spinner()
+        .map_err(|e| Ros2Error::dds("the node's spinner", e))?;
     std::thread::Builder::new()
         .name("poise-ros2-spin".into())
         .spawn(move || {
@@ -241,7 +236,7 @@ pub fn run(t: &Target, a: &Ros2Args) -> Result<(), Ros2Error> {
                 eprintln!("poise ros2: ERROR the node's spinner stopped: {e}");
             }
         })
-        .map_err(|e| dds("the spinner thread")(e.to_string()))?;
+        .map_err(|e| Ros2Error::dds("the spinner thread", e))?;
     let counters = Arc::new(Counters::default());
     let worker = control::spawn(
         t.clone(),
@@ -283,25 +278,6 @@ pub fn run(t: &Target, a: &Ros2Args) -> Result<(), Ros2Error> {
     Ok(())
 }
 
-struct Subs {
-    _node: IpcNode,
-    state: StateSubscriber,
-    gains: GainsSubscriber,
-    stats: StatsSubscriber,
-}
-
-fn subscribe(t: &Target) -> Result<Subs, poise_ipc::IpcError> {
-    let node = t
-        .ipc
-        .open_node(&format!("poise-ros2-{}", std::process::id()))?;
-    Ok(Subs {
-        state: node.state_subscriber()?,
-        gains: node.gains_subscriber()?,
-        stats: node.stats_subscriber()?,
-        _node: node,
-    })
-}
-
 /// The converter at the daemon's loop period (the filter's variances depend on it).
 fn converter(t: &Target) -> Converter {
     let period_s = poise_client::status_field(t, "rate_hz")
@@ -324,7 +300,9 @@ fn forward(t: &Target, dds: &Dds, shared: &Shared) {
     let mut last_gain_id: Option<u64> = None;
     let mut last_armed: Option<bool> = None;
     while !STOP.load(Ordering::Acquire) {
-        let subs = match subscribe(t) {
+        // Tried every 50 ms for 0.2 s, then reported (once) and tried again.
+        let node_name = format!("poise-ros2-{}", std::process::id());
+        let subs = match poise_client::subscribe(t, &node_name, 0.2, &STOP) {
             Ok(s) => s,
             Err(e) => {
                 if !waiting_reported {
@@ -334,7 +312,6 @@ fn forward(t: &Target, dds: &Dds, shared: &Shared) {
                     );
                     waiting_reported = true;
                 }
-                std::thread::sleep(Duration::from_millis(200));
                 continue;
             }
         };

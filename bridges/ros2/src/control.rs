@@ -214,10 +214,7 @@ impl CmdVel {
 
 fn subscribe_cmd_vel(node: &mut Node, s: &Settings) -> Result<CmdVel, Ros2Error> {
     let full = poise_ros2_msgs::full_name(&s.namespace, "cmd_vel");
-    let err = |detail: String| Ros2Error::Dds {
-        what: format!("the reader of {full}"),
-        detail,
-    };
+    let err = |detail: String| Ros2Error::dds(format!("the reader of {full}"), detail);
     let name = Name::parse(&full).map_err(|e| err(e.to_string()))?;
     // Best effort matches every writer, reliable or not; ROS's teleop writes reliably.
     let qos = QosProfile::subscription_default().history(History::KeepLast { depth: 10 });
@@ -250,7 +247,6 @@ struct Worker {
     wheel_radius_m: f64,
     shared: Arc<Shared>,
     counters: Arc<Counters>,
-    control: Option<Control>,
     told_ignored: bool,
     told_turn: bool,
 }
@@ -274,7 +270,9 @@ pub fn spawn(
     std::thread::Builder::new()
         .name("poise-ros2-control".into())
         .spawn(move || {
-            // The control connection is not `Send`: it lives on this thread only.
+            // The control connection is not `Send`: it lives on this thread only, kept
+            // between requests (and opened afresh for a restarted daemon).
+            poise_client::keep_connections();
             let mut w = Worker {
                 target,
                 allow_control,
@@ -283,7 +281,6 @@ pub fn spawn(
                 wheel_radius_m: geometry.wheel_radius_m,
                 shared,
                 counters,
-                control: None,
                 told_ignored: false,
                 told_turn: false,
             };
@@ -326,10 +323,7 @@ pub fn spawn(
                 }
             }
         })
-        .map_err(|e| Ros2Error::Dds {
-            what: "the control thread".into(),
-            detail: e.to_string(),
-        })
+        .map_err(|e| Ros2Error::dds("the control thread", e))
 }
 
 /// What a `cmd_vel` linear speed asks of the reference, or why it is dropped.
@@ -371,14 +365,9 @@ pub fn command(twist: &Twist, max_speed_mps: f64, top_speed_mps: f64, radius_m: 
 }
 
 impl Worker {
-    fn request(&mut self, req: &ControlRequest) -> Result<ControlReply, ClientError> {
-        let c = match self.control.take() {
-            Some(c) => c,
-            None => Control::connect(&self.target)?,
-        };
-        let reply = c.request(req)?;
-        self.control = Some(c);
-        Ok(reply)
+    /// One request to the daemon, on the connection this thread keeps.
+    fn request(&self, req: &ControlRequest) -> Result<ControlReply, ClientError> {
+        Control::connect(&self.target)?.request(req)
     }
 
     fn cmd_vel(&mut self, t: &Twist) {

@@ -49,13 +49,6 @@ pub struct Answer {
     pub reason: String,
 }
 
-fn dds(what: &str) -> impl FnOnce(String) -> Ros2Error + '_ {
-    move |detail| Ros2Error::Dds {
-        what: what.to_string(),
-        detail,
-    }
-}
-
 /// Set `name` to `value` on the node `s.namespace` names, through its set_parameters
 /// service.
 ///
@@ -67,27 +60,27 @@ pub fn set(s: &Settings, name: &str, value: ParameterValue) -> Result<Answer, Ro
     let mut node = ctx
         .new_node(
             NodeName::new("/", &format!("poise_param_{}", std::process::id()))
-                .map_err(|e| dds("the parameter client's node")(e.to_string()))?,
+                .map_err(|e| Ros2Error::dds("the parameter client's node", e))?,
             NodeOptions::new()
                 .enable_rosout(false)
                 .start_parameter_services(false),
         )
-        .map_err(|e| dds("the parameter client's node")(format!("{e:?}")))?;
+        .map_err(|e| Ros2Error::dds("the parameter client's node", format!("{e:?}")))?;
     let spinner = node
         .spinner()
-        .map_err(|e| dds("the node's spinner")(e.to_string()))?;
+        .map_err(|e| Ros2Error::dds("the node's spinner", e))?;
     std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
     let service = format!("{}/set_parameters", s.namespace);
     let qos = QosProfile::publisher_default().history(History::KeepLast { depth: 1 });
     let client = node
         .create_client::<SetParametersRequest, SetParametersResponse>(
             ServiceMapping::Enhanced,
-            &Name::new(&s.namespace, "set_parameters").map_err(|e| dds(&service)(e.to_string()))?,
+            &Name::new(&s.namespace, "set_parameters").map_err(|e| Ros2Error::dds(&service, e))?,
             &ServiceTypeName::new("rcl_interfaces", "SetParameters"),
             qos.clone(),
             qos,
         )
-        .map_err(|e| dds(&service)(e.to_string()))?;
+        .map_err(|e| Ros2Error::dds(&service, e))?;
     // The service's matching, or the deadline, whichever comes first.
     let (timeout_tx, timeout_rx) = futures::channel::oneshot::channel::<()>();
     std::thread::spawn(move || {
@@ -102,11 +95,14 @@ pub fn set(s: &Settings, name: &str, value: ParameterValue) -> Result<Answer, Ro
         )
     });
     if !matched {
-        return Err(dds(&service)(format!(
-            "no such service within {} s on domain {} (is poise ros2 running there?)",
-            WAIT.as_secs(),
-            s.domain_id
-        )));
+        return Err(Ros2Error::dds(
+            &service,
+            format!(
+                "no such service within {} s on domain {} (is poise ros2 running there?)",
+                WAIT.as_secs(),
+                s.domain_id
+            ),
+        ));
     }
     let id = client
         .send_request(SetParametersRequest {
@@ -118,7 +114,7 @@ pub fn set(s: &Settings, name: &str, value: ParameterValue) -> Result<Answer, Ro
                 .into(),
             ],
         })
-        .map_err(|e| dds(&service)(format!("{e:?}")))?;
+        .map_err(|e| Ros2Error::dds(&service, format!("{e:?}")))?;
     let t0 = Instant::now();
     while t0.elapsed() < WAIT {
         match client.receive_response() {
@@ -126,20 +122,20 @@ pub fn set(s: &Settings, name: &str, value: ParameterValue) -> Result<Answer, Ro
                 let r = resp
                     .results
                     .first()
-                    .ok_or_else(|| dds(&service)("an answer with no result".into()))?;
+                    .ok_or_else(|| Ros2Error::dds(&service, "an answer with no result"))?;
                 return Ok(Answer {
                     successful: r.successful,
                     reason: r.reason.clone(),
                 });
             }
             Ok(_) => std::thread::sleep(Duration::from_millis(10)),
-            Err(e) => return Err(dds(&service)(format!("{e:?}"))),
+            Err(e) => return Err(Ros2Error::dds(&service, format!("{e:?}"))),
         }
     }
-    Err(dds(&service)(format!(
-        "no answer within {} s",
-        WAIT.as_secs()
-    )))
+    Err(Ros2Error::dds(
+        &service,
+        format!("no answer within {} s", WAIT.as_secs()),
+    ))
 }
 
 #[cfg(test)]
