@@ -79,13 +79,14 @@ fn spawn_loop(
     paced: Option<SerialHandle>,
     lockstep: bool,
     max_ticks: Option<u64>,
+    loop_cpu: Option<usize>,
 ) -> Result<JoinHandle<LoopEnd>, RunError> {
     let rt_cfg = cfg.realtime.clone();
     let period_ns = cfg.period_ns();
     std::thread::Builder::new()
         .name("poise-rt".into())
         .spawn(move || {
-            for w in poise_engine::rt::setup_thread(&rt_cfg) {
+            for w in poise_engine::rt::setup_thread(&rt_cfg, loop_cpu) {
                 tracing::warn!("{w}");
             }
             use poise_engine::run::{run_lockstep, run_paced, run_realtime};
@@ -278,6 +279,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
         paced,
         opts.lockstep,
         max_ticks,
+        loop_cpu,
     )?;
     // After the other threads are spawned: they would inherit the class.
     if cfg.realtime.service_priority > 0

@@ -182,8 +182,11 @@ pub fn prefault_stack(kb: u32) {
 }
 
 /// Apply the per-thread part (scheduling class, CPU pinning, timer slack, the stack
-/// touched under `mlockall`) to the calling thread.
-pub fn setup_thread(cfg: &RealtimeConfig) -> Vec<String> {
+/// touched under `mlockall`) to the calling thread. `isolated` is the CPU the loop has to
+/// itself ([`loop_cpu`]), found before [`keep_off_loop_cpu`] took it from the spawning
+/// thread: asked again here, on a thread that inherited the narrowed set, it would find
+/// one CPU and pin nothing, leaving the loop on the CPU everything else was moved to.
+pub fn setup_thread(cfg: &RealtimeConfig, isolated: Option<usize>) -> Vec<String> {
     let mut warnings = Vec::new();
     if cfg.mlockall && cfg.prefault {
         prefault_stack(PREFAULT_STACK_KB);
@@ -206,7 +209,7 @@ pub fn setup_thread(cfg: &RealtimeConfig) -> Vec<String> {
             cfg.priority,
         ));
     }
-    if let Some(lc) = loop_cpu(cfg) {
+    if let Some(lc) = isolated {
         if let Err(e) = pin(&[lc]) {
             warnings.push(format!(
                 "realtime.isolate_loop: cannot pin the loop to CPU {lc}: {e}"
@@ -257,7 +260,7 @@ mod tests {
             prefault: false,
             service_priority: 0,
         };
-        let w = setup_thread(&cfg);
+        let w = setup_thread(&cfg, None);
         assert_eq!(w.len(), 1);
         assert!(w[0].contains("realtime.cpu = 1000"), "{w:?}");
     }

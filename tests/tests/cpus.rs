@@ -9,7 +9,27 @@ use std::time::{Duration, Instant};
 
 /// The CPUs a process may run on, from `/proc/<pid>/status` (`Cpus_allowed_list: 0-1,3`).
 fn allowed(pid: u32) -> Vec<usize> {
-    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("proc status");
+    allowed_at(&format!("/proc/{pid}/status"))
+}
+
+/// Each of the daemon's threads by name (`/proc/<pid>/task/<tid>/comm`), with its CPUs.
+fn threads(pid: u32) -> Vec<(String, Vec<usize>)> {
+    let mut out = Vec::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).expect("proc task") {
+        let dir = t.expect("task entry").path();
+        let Ok(comm) = std::fs::read_to_string(dir.join("comm")) else {
+            continue; // a thread that ended meanwhile
+        };
+        out.push((
+            comm.trim().to_string(),
+            allowed_at(&dir.join("status").display().to_string()),
+        ));
+    }
+    out
+}
+
+fn allowed_at(status: &str) -> Vec<usize> {
+    let text = std::fs::read_to_string(status).expect("proc status");
     let list = text
         .lines()
         .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
@@ -59,6 +79,18 @@ fn tools_beside_the_daemon_keep_off_the_loops_cpu() {
         .as_u64()
         .unwrap_or_else(|| panic!("no loop_cpu in {v}")) as usize;
     assert!(mine.contains(&cpu), "loop CPU {cpu} not among {mine:?}");
+    // The loop thread is on that CPU alone, and none of the daemon's other threads is.
+    let rest: Vec<usize> = mine.iter().copied().filter(|&c| c != cpu).collect();
+    let ts = threads(d.child.as_ref().expect("running").id());
+    assert!(ts.iter().any(|(n, _)| n == "poise-rt"), "{ts:?}");
+    for (name, cpus) in &ts {
+        let want = if name == "poise-rt" {
+            &vec![cpu]
+        } else {
+            &rest
+        };
+        assert_eq!(cpus, want, "daemon thread {name}: {ts:?}");
+    }
 
     let spawn = |args: &[&str]| {
         w.poise()
@@ -73,10 +105,9 @@ fn tools_beside_the_daemon_keep_off_the_loops_cpu() {
     let mut rec = spawn(&["record", "--out", &out]);
     for (c, what) in [(&mut watch, "poise watch"), (&mut rec, "poise record")] {
         let now = moves_off(c, cpu, what);
-        let rest: Vec<usize> = mine.iter().copied().filter(|&c| c != cpu).collect();
         assert_eq!(now, rest, "{what}");
     }
-    // The daemon's own other threads were already off it; without isolation there is none.
+    // Without isolation there is no loop CPU.
     let _ = watch.kill();
     let _ = rec.kill();
     let _ = watch.wait();

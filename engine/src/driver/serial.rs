@@ -370,7 +370,7 @@ impl SerialDriver {
         let reader = std::thread::Builder::new()
             .name("poise-serial".into())
             .spawn(move || {
-                for w in crate::rt::setup_thread(&rt) {
+                for w in crate::rt::setup_thread(&rt, None) {
                     tracing::warn!("serial reader: {w}");
                 }
                 reader_thread(&sh, &spec, est, period_ns)
