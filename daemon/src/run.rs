@@ -70,17 +70,33 @@ struct LoopEnd {
     bench: Option<BenchFigures>,
 }
 
+/// How the loop thread runs.
+struct LoopPlan {
+    /// Paced by this serial link's frames.
+    paced: Option<SerialHandle>,
+    /// On a virtual clock (when not paced).
+    lockstep: bool,
+    /// Stop after this many ticks.
+    max_ticks: Option<u64>,
+    /// The CPU it has to itself (`realtime.isolate_loop`), found before the spawning
+    /// thread moved off it.
+    loop_cpu: Option<usize>,
+}
+
 /// Start the real-time thread: the runner `paced`, lockstep or real time picks.
 fn spawn_loop(
     mut engine: Engine,
     mut sink: QueueSink,
     mailbox: Arc<Mailbox>,
     cfg: &Config,
-    paced: Option<SerialHandle>,
-    lockstep: bool,
-    max_ticks: Option<u64>,
-    loop_cpu: Option<usize>,
+    plan: LoopPlan,
 ) -> Result<JoinHandle<LoopEnd>, RunError> {
+    let LoopPlan {
+        paced,
+        lockstep,
+        max_ticks,
+        loop_cpu,
+    } = plan;
     let rt_cfg = cfg.realtime.clone();
     let period_ns = cfg.period_ns();
     std::thread::Builder::new()
@@ -276,10 +292,12 @@ pub fn run(cfg: Config, opts: RunOptions) -> Result<Summary, RunError> {
         sink,
         mailbox.clone(),
         &cfg,
-        paced,
-        opts.lockstep,
-        max_ticks,
-        loop_cpu,
+        LoopPlan {
+            paced,
+            lockstep: opts.lockstep,
+            max_ticks,
+            loop_cpu,
+        },
     )?;
     // After the other threads are spawned: they would inherit the class.
     if cfg.realtime.service_priority > 0
