@@ -164,6 +164,9 @@ pub enum DdMethod {
     Place,
     /// [Â B̂] = X1 [X0; U0]†, then place on (Â, B̂).
     Sysid,
+    /// The Balboa's six physical numbers by least squares through c2d
+    /// ([`crate::graybox`]), then place on that model.
+    Graybox,
 }
 
 impl std::str::FromStr for DdMethod {
@@ -172,8 +175,9 @@ impl std::str::FromStr for DdMethod {
         match s {
             "place" => Ok(DdMethod::Place),
             "sysid" => Ok(DdMethod::Sysid),
+            "graybox" => Ok(DdMethod::Graybox),
             other => Err(crate::error::ControlError::Data(format!(
-                "method `{other}`: expected place or sysid"
+                "method `{other}`: expected place, sysid or graybox"
             ))),
         }
     }
@@ -247,10 +251,7 @@ pub fn dd_design_as_run(
             as_run.n_inputs()
         )));
     }
-    let r = match method {
-        DdMethod::Place => dd_place(design, poles_d)?,
-        DdMethod::Sysid => dd_sysid(design, poles_d)?,
-    };
+    let r = run_method(design, method, poles_d, model_d)?;
     let seen = if std::ptr::eq(design, as_run) {
         r.excitation.clone()
     } else {
@@ -282,11 +283,21 @@ pub fn dd_design_seen(
             design.n_states()
         )));
     }
-    let r = match method {
-        DdMethod::Place => dd_place(design, poles_d)?,
-        DdMethod::Sysid => dd_sysid(design, poles_d)?,
-    };
+    let r = run_method(design, method, poles_d, model_d)?;
     judge(r, seen, poles_d, model_d)
+}
+
+fn run_method(
+    design: &DataSet,
+    method: DdMethod,
+    poles_d: &[Complex64],
+    model_d: &DiscreteStateSpace,
+) -> Result<DdResult> {
+    match method {
+        DdMethod::Place => dd_place(design, poles_d),
+        DdMethod::Sysid => dd_sysid(design, poles_d),
+        DdMethod::Graybox => crate::graybox::dd_graybox(design, poles_d, model_d.dt_s),
+    }
 }
 
 /// The gain and diagnostic to report from design result `r` and the as-run diagnostic

@@ -40,6 +40,7 @@ pub mod dd;
 pub mod design;
 pub mod error;
 pub mod estimator;
+pub mod graybox;
 pub mod integral;
 pub mod log;
 pub mod lqr;

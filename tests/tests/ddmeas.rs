@@ -39,10 +39,14 @@ fn excited_run(w: &World, out: &Path, seed: u64, extra: &[&str]) {
 }
 
 fn tune_dd(w: &World, data: &Path, extra: &[&str]) -> Output {
+    tune_dd_by(w, data, "sysid", extra)
+}
+
+fn tune_dd_by(w: &World, data: &Path, method: &str, extra: &[&str]) -> Output {
     w.poise()
         .args(["--json", "tune", "dd", "--data"])
         .arg(data)
-        .args(["--method", "sysid", "--poles", "bessel:1.0"])
+        .args(["--method", method, "--poles", "bessel:1.0"])
         .args(extra)
         .output()
         .unwrap()
@@ -210,6 +214,46 @@ fn data_of_the_running_controller_are_flagged_smoothed_or_not() {
         let o = tune_dd(&w, &out, &[&args[..], &["--apply"]].concat());
         assert!(!o.status.success(), "{extra:?}");
     }
+}
+
+/// Issue 21: DD on measured data over any 10 s window. The free least squares (sysid,
+/// place) swings with the window and the seed; the gray-box fit of the Balboa's six
+/// physical numbers holds every window, on the same data.
+#[test]
+fn the_gray_box_fit_holds_every_10_s_window_where_free_least_squares_swings() {
+    let w = World::new("ddgray");
+    let (ok, v) = w.poise_json(&["bench", "dd", "--seeds", "3", "--seconds", "22"]);
+    assert!(ok, "{v}");
+    let windows = v["windows"].as_array().unwrap();
+    assert_eq!(windows.len(), 6, "2–12 s … 12–22 s: {v}");
+    let worst = |m: &str| v["worst_window_median"][m].as_f64().unwrap();
+    for w in windows {
+        for m in ["sysid", "place", "graybox"] {
+            assert_eq!(w["mre"][m].as_array().unwrap().len(), 3, "{w}");
+        }
+        let g = w["mre_median"]["graybox"].as_f64().unwrap();
+        assert!(g <= worst("graybox") && g > 0.0, "{w}");
+    }
+    // The issue's goal, and what free least squares misses on the same windows.
+    assert!(worst("graybox") <= 0.1, "{v}");
+    assert!(worst("sysid") > 0.1, "{v}");
+    assert!(worst("graybox") < 0.5 * worst("sysid"), "{v}");
+    // One design by hand: the issue's window on seed 3, as `tune dd` gives it.
+    let out = w.path("s3.csv");
+    excited_run(&w, &out, 3, &[]);
+    let o = tune_dd_by(&w, &out, "graybox", &["--window", "2:12"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = parse_json(&o);
+    assert_eq!(r["method"], "graybox", "{r}");
+    assert_eq!(r["stable_on_model"], true, "{r}");
+    assert!(r["mre"].as_f64().unwrap() <= 0.1, "{r}");
+    let o = tune_dd_by(&w, &out, "graybox", &["--integral"]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("--method graybox: identifies the Balboa's 4 states"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -3,13 +3,14 @@
 //! ([`daemon`]), the latency of a gain swap ([`swap`]), the wall time of lockstep
 //! experiments and the recorder's cost ([`record`]), and the robot path's frame → command
 //! latency on the emulated robot ([`serial`]), the estimators' error against the
-//! simulated plant's truth ([`estimator`]), autotune on robots that differ from the model
-//! ([`autotune`]), and whether anything grows over a long run with
+//! simulated plant's truth ([`estimator`]), data-driven design window by window ([`dd`]),
+//! autotune on robots that differ from the model ([`autotune`]), and whether anything grows over a long run with
 //! clients coming and going ([`soak`]); `bench foxglove`, `bench zenoh` and `bench ros2` are
 //! the bridges' own (`poise-foxglove bench`, `poise-zenoh bench`, `poise-ros2 bench`), run as external commands.
 
 pub mod autotune;
 pub mod daemon;
+pub mod dd;
 pub mod estimator;
 pub mod latency;
 pub mod record;
@@ -166,6 +167,10 @@ pub enum BenchCmd {
     /// J of the nominal design, of the oracle (the target on each robot's exact model) and
     /// after autotune, on one fixed evaluation run each.
     Autotune(autotune::BenchAutotuneArgs),
+    /// Data-driven design on every 10 s window of excited, measured lockstep runs, seed
+    /// after seed: the MRE against the model's gain of `tune dd`'s methods (sysid, place,
+    /// graybox), median over the seeds per window, and the worst window's.
+    Dd(dd::DdBenchArgs),
     /// CPU use of `poise record` against a real-time poised, and the loss-free rates.
     Record {
         /// Recording length per rate [s].
@@ -256,6 +261,7 @@ pub fn run(t: &Target, json_out: bool, cmd: BenchCmd, mode: Mode) -> Result<(), 
             noise_deg,
         } => estimator::run(json_out, seed, seconds, pitch_offset_deg, noise_deg)?,
         BenchCmd::Autotune(a) => autotune::run(json_out, a)?,
+        BenchCmd::Dd(a) => dd::run(json_out, &a)?,
         BenchCmd::Zenoh { args } => bridge_bench("zenoh", args)?,
         BenchCmd::Foxglove { args } => bridge_bench("foxglove", args)?,
         BenchCmd::Ros2 { args } => bridge_bench("ros2", args)?,

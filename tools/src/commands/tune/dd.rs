@@ -31,7 +31,9 @@ pub struct DdArgs {
     /// several files of one recording (`poise record --out DIR/`), read in tick order.
     #[arg(long, required = true, num_args = 1..)]
     pub data: Vec<PathBuf>,
-    /// `place` (null-space columns per pole) or `sysid` (least-squares model, then place).
+    /// `place` (null-space columns per pole), `sysid` (least-squares model, then place) or
+    /// `graybox` (the Balboa's six physical numbers through c2d, then place: the steadiest
+    /// on 10 s of estimated data).
     #[arg(long, value_enum)]
     pub method: DdMethodArg,
     /// `bessel:T`, `itae:T` (settling time T [s]) or a list `p1,p2,…` of continuous poles
@@ -102,6 +104,9 @@ pub enum DdMethodArg {
     Place,
     /// Least-squares model, then place.
     Sysid,
+    /// The Balboa's six physical numbers (gravity terms, input gains, the back-EMF and
+    /// Coulomb friction the prefilter missed) by least squares through c2d, then place.
+    Graybox,
 }
 
 impl DdMethodArg {
@@ -110,6 +115,7 @@ impl DdMethodArg {
         match self {
             DdMethodArg::Place => DdMethod::Place,
             DdMethodArg::Sysid => DdMethod::Sysid,
+            DdMethodArg::Graybox => DdMethod::Graybox,
         }
     }
 
@@ -118,6 +124,7 @@ impl DdMethodArg {
         match self {
             DdMethodArg::Place => "place",
             DdMethodArg::Sysid => "sysid",
+            DdMethodArg::Graybox => "graybox",
         }
     }
 }
@@ -489,6 +496,12 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
         )));
     }
     let smooth = a.smooth.as_deref().map(parse_smooth).transpose()?;
+    if a.integral && a.method == DdMethodArg::Graybox {
+        return Err(
+            "--method graybox: identifies the Balboa's 4 states; design the integral gain with place or sysid"
+                .into(),
+        );
+    }
     if let Some(f) = a.kalman_model_error {
         if a.reestimate != Some(EstimatorKind::Kalman) {
             return Err("--kalman-model-error: only with --reestimate kalman".into());
