@@ -34,8 +34,23 @@ pub const RAMP_MIN_FIT_RESIDUAL: f64 = 0.5;
 pub const RAMP_SATURATED_TICKS: u32 = 3;
 /// The ramp stops when |θ| passes this many times the baseline's maximum.
 pub const RAMP_SWING_FACTOR: f64 = 2.0;
+/// The ramp and the record look this far ahead on the pitch \[s\]: besides their own bound
+/// on |θ̂|, they stop when |θ̂ + θ̂̇·t| reaches half the fall limit. A robot swinging at
+/// 140°/s is 28° further 0.2 s later; one that reached half the limit at that speed fell
+/// after the excitation had stopped (`bench autotune --target bessel:0.6 --seed 2`, robot
+/// 40: 0 falls on seeds 1–3 of both targets with 0.2 s, one with 0.1 s).
+pub const SWING_LOOKAHEAD_S: f64 = 0.2;
+
+/// The pitch [`SWING_LOOKAHEAD_S`] ahead, as far as the rate says.
+fn swing(x: &StateSample) -> f64 {
+    (x.x[1] + x.x[3] * SWING_LOOKAHEAD_S).abs()
+}
+
 /// The designed loop's largest |z| on the identified model.
 pub const MAX_POLE_RADIUS: f64 = 0.99;
+/// A record shorter than this would not identify: no second one is taken, and a first
+/// one is not cut below it for the budget \[s\].
+pub const MIN_RECORD_S: f64 = 4.0;
 
 /// How autotune runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -74,6 +89,9 @@ pub struct Options {
     pub nominal: DiscreteStateSpace,
     /// Blocks of the robustness gate's resampling.
     pub jackknife_parts: usize,
+    /// Robot time a round may take, its trial included \[s\]: the ramp stops, and a
+    /// second record is shortened or left out, so that the round ends within it.
+    pub round_budget_s: f64,
 }
 
 impl Options {
@@ -99,6 +117,7 @@ impl Options {
             nominal,
             settled_rate_dps: SETTLED_RATE_DPS,
             jackknife_parts: 5,
+            round_budget_s: 30.0,
         }
     }
 }
@@ -539,9 +558,20 @@ impl<'a> Autotune<'a> {
         let mut ramp_s = 0.0;
         let chosen;
         let mut ramp_window: Vec<StateSample> = Vec::new();
+        // What the round needs after the ramp: one record and the trial.
+        let after_ramp = self.o.record_s + self.o.window_s;
         loop {
             if let Some(fixed) = self.o.amplitude_v {
                 chosen = fixed.min(cap);
+                break;
+            }
+            if round.phase_s[0] + ramp_s + self.o.ramp_step_s + after_ramp > self.o.round_budget_s {
+                // Out of time: the last amplitude that did not hit a bound.
+                chosen = previous.unwrap_or(a);
+                self.say(format!(
+                    "round {n}: the round's {} s leave no time for another ramp step: {chosen:.2} V",
+                    self.o.round_budget_s
+                ));
                 break;
             }
             self.say(format!("round {n}: amplitude ramp, {a:.2} V"));
@@ -558,7 +588,10 @@ impl<'a> Autotune<'a> {
                 } else {
                     0
                 };
-                if x.x[1].abs() >= half_fall || saturated >= RAMP_SATURATED_TICKS {
+                if x.x[1].abs() >= half_fall
+                    || swing(x) >= 0.5 * st.fall_rad
+                    || saturated >= RAMP_SATURATED_TICKS
+                {
                     theta_hit.set(true);
                     Watch::Stop
                 } else {
@@ -604,24 +637,31 @@ impl<'a> Autotune<'a> {
         round.phase_s[1] = ramp_s;
 
         // Excite and record; a record cut short by |θ| at half the fall limit is taken
-        // again once, at a lower amplitude, after the robot settled.
+        // again once, at a lower amplitude, after the robot settled, for what the round's
+        // budget leaves after the trial.
         let mut amp = amp;
         let mut record = Vec::new();
+        // A ramp that ended in a settle may have eaten into the first record's time.
+        let spent = round.phase_s[0] + round.phase_s[1];
+        let mut record_s =
+            (self.o.round_budget_s - spent - self.o.window_s).clamp(MIN_RECORD_S, self.o.record_s);
         for attempt in 0..2 {
             self.say(format!(
-                "round {n}: excite and record, {amp:.2} V for {} s",
-                self.o.record_s
+                "round {n}: excite and record, {amp:.2} V for {record_s:.1} s"
             ));
             self.rig
-                .excite(self.o.signal.with_amplitude(amp), self.o.record_s)?;
+                .excite(self.o.signal.with_amplitude(amp), record_s)?;
             let mut saturated = 0u32;
-            record = self.rig.run(ticks(self.o.record_s, dt), &mut |x| {
+            record = self.rig.run(ticks(record_s, dt), &mut |x| {
                 saturated = if x.has(flags::SATURATED) {
                     saturated + 1
                 } else {
                     0
                 };
-                if x.x[1].abs() >= half_fall || saturated >= RAMP_SATURATED_TICKS {
+                if x.x[1].abs() >= half_fall
+                    || swing(x) >= 0.5 * st.fall_rad
+                    || saturated >= RAMP_SATURATED_TICKS
+                {
                     Watch::Stop
                 } else {
                     Watch::Continue
@@ -629,11 +669,21 @@ impl<'a> Autotune<'a> {
             })?;
             self.rig.stop_excite()?;
             round.phase_s[2] += record.len() as f64 * dt;
-            let whole = record.len() as u64 >= ticks(self.o.record_s, dt);
+            let whole = record.len() as u64 >= ticks(record_s, dt);
             if whole || attempt == 1 || self.rig.falls() > 0 {
                 break;
             }
             round.phase_s[2] += self.settle()?;
+            let spent: f64 = round.phase_s[..3].iter().sum();
+            let left = self.o.round_budget_s - spent - self.o.window_s;
+            if left < MIN_RECORD_S {
+                self.say(format!(
+                    "round {n}: the record was cut short and the round's {} s leave {left:.1} s: no second record",
+                    self.o.round_budget_s
+                ));
+                break;
+            }
+            record_s = left.min(self.o.record_s);
             amp = (amp / self.o.amplitude_factor).max(self.o.amplitude_start_v);
         }
         round.amplitude_v = amp;
