@@ -227,7 +227,7 @@ pub fn fit_graybox(data: &DataSet, dt_s: f64, start: &StateSpace) -> Result<Gray
 /// `BalboaParams::default()` model), discretize at `dt_s`, and place `poles_d` on it.
 ///
 /// # Errors
-/// As [`fit_graybox`] and [`place`].
+/// As [`fit_graybox`] and [`place()`].
 pub fn dd_graybox(data: &DataSet, poles_d: &[Complex64], dt_s: f64) -> Result<DdResult> {
     let excitation = excitation(data);
     let g = fit_graybox(data, dt_s, &BalboaParams::default().model())?;
