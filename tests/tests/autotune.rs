@@ -1,7 +1,9 @@
 //! `poise autotune` against `poised` running in real time on the simulated robot, from
 //! other processes: bad input refused by name with the loop untouched, a refusal while
 //! disarmed, a second autotune refused while the first holds the lease, and a SIGKILL
-//! mid-excitation after which the daemon is back on K0 with no excitation, by itself.
+//! mid-excitation and one mid-trial after which the daemon is back on K0 with no
+//! excitation, by itself; and on a robot of spread 0.3 in real time, a run that lowers J
+//! and leaves only the kept set named autotune in the history.
 
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -207,4 +209,183 @@ fn adversarial_lockstep_runs_end_safely_with_a_reason() {
         );
         assert_safe(&v);
     }
+}
+
+/// A robot of spread 0.3, on the linear plant (`poise bench autotune --seed 3`, robot 44:
+/// every parameter but g off by up to 22 %, the IMU 1.25° off the balance axis), whose
+/// nominal LQR autotune lowers J in lockstep in 8 seeds of 8.
+const ROBOT_44: [&str; 22] = [
+    "--plant",
+    "linear",
+    "--plant-scale",
+    "battery_v=0.8263",
+    "--plant-scale",
+    "i_p_kgm2=1.2082",
+    "--plant-scale",
+    "i_w_kgm2=0.7453",
+    "--plant-scale",
+    "l_m=0.9888",
+    "--plant-scale",
+    "m_p_kg=0.7825",
+    "--plant-scale",
+    "m_w_kg=1.0585",
+    "--plant-scale",
+    "motor_a_v_per_nm=0.9883",
+    "--plant-scale",
+    "motor_b_v_per_radps=1.2195",
+    "--plant-scale",
+    "motor_c_v=0.8879",
+    "--plant-scale",
+    "r_m=1.1837",
+];
+
+/// Runs of autotune a test may need on the real-time robot: one run in about 1.7 keeps a
+/// set there (4 of 7 by hand; the rest refused by a gate, safely), so six leave a chance
+/// of about 1 in 200 that none does.
+const LIVE_ATTEMPTS: u32 = 6;
+
+fn spawn_robot_44(w: &World) -> poise_tests::Daemon {
+    let mut d = w.spawn_daemon(
+        "[sim]\npitch_offset_deg = 1.247\nmeasurement_noise_deg = 0.05\n",
+        &ROBOT_44,
+    );
+    w.wait_ready(&mut d);
+    d
+}
+
+fn k_of(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not a gain: {v}"))
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+/// Equal gains, to `tol` (the history prints six decimals).
+fn assert_same_k(a: &[f64], b: &[f64], tol: f64, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: {a:?} vs {b:?}");
+    for (x, y) in a.iter().zip(b) {
+        assert!((x - y).abs() <= tol, "{what}: {a:?} vs {b:?}");
+    }
+}
+
+#[test]
+fn autotune_on_a_spread_0_3_robot_in_real_time_lowers_j_and_history_names_the_kept_set() {
+    let w = World::new("atlive");
+    let _d = spawn_robot_44(&w);
+    let k0 = status(&w)["k"].clone();
+    let mut kept = None;
+    for attempt in 1..=LIVE_ATTEMPTS {
+        let (ok, v) = w.poise_json(&["autotune", "--target", "lqr:4", "--rounds", "1"]);
+        assert!(ok, "{v}");
+        assert_safe(&v);
+        let s = status(&w);
+        assert_eq!(s["armed"], true, "still balancing: {s}");
+        assert!(s["excitation"].is_null() && s["lease"].is_null(), "{s}");
+        if v["kept"] == true {
+            kept = Some(v);
+            break;
+        }
+        assert_eq!(s["k"], k0, "a run that kept nothing leaves K0: {s}");
+        eprintln!(
+            "attempt {attempt}: kept nothing ({})",
+            v["rounds"][0]["reason"]
+        );
+    }
+    let v = kept.unwrap_or_else(|| panic!("no run of {LIVE_ATTEMPTS} kept a set"));
+    let (j0, j1) = (v["j_start"].as_f64().unwrap(), v["j_end"].as_f64().unwrap());
+    eprintln!("kept: J {j0:.3} -> {j1:.3}");
+    assert!(j1 <= 0.98 * j0, "{v}");
+    let s = status(&w);
+    let final_k = k_of(&v["final_k"]);
+    assert_same_k(
+        &k_of(&s["k"]),
+        &final_k,
+        1e-12,
+        "the daemon runs the kept set",
+    );
+    // Only the kept set is named autotune; the one on trial before it is autotune_trial.
+    let (ok, h) = w.poise_json(&["gains", "history"]);
+    assert!(ok, "{h}");
+    let rows = h.as_array().unwrap();
+    let named: Vec<&serde_json::Value> = rows
+        .iter()
+        .filter(|r| {
+            r["source"]
+                .as_str()
+                .unwrap()
+                .eq_ignore_ascii_case("autotune")
+        })
+        .collect();
+    assert_eq!(named.len(), 1, "{h}");
+    assert_eq!(named[0]["gain_id"], s["gain_id"], "{h}");
+    assert_same_k(
+        &k_of(&named[0]["k"]),
+        &final_k,
+        5e-7,
+        "history's autotune set",
+    );
+    assert!(
+        rows.iter().any(|r| r["source"]
+            .as_str()
+            .unwrap()
+            .eq_ignore_ascii_case("autotunetrial")),
+        "{h}"
+    );
+}
+
+#[test]
+fn a_sigkill_mid_trial_leaves_k0_and_no_lease_within_about_a_second() {
+    let w = World::new("attrial");
+    let d = spawn_robot_44(&w);
+    let k0 = status(&w)["k"].clone();
+    for attempt in 1..=LIVE_ATTEMPTS {
+        let mut at = spawn_autotune(&w, &["--rounds", "1"]);
+        let pid = at.id();
+        // Wait for its trial: the lease held and another K running.
+        let in_trial = loop {
+            if at.try_wait().unwrap().is_some() {
+                break false;
+            }
+            let s = status(&w);
+            if s["lease"]["holder_pid"] == pid && s["k"] != k0 {
+                break true;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        if !in_trial {
+            let out = at.wait_with_output().unwrap();
+            eprintln!(
+                "attempt {attempt}: no trial ({})",
+                String::from_utf8_lossy(&out.stdout).trim()
+            );
+            assert_eq!(status(&w)["k"], k0, "a run without a trial leaves K0");
+            continue;
+        }
+        kill(Pid::from_raw(pid as i32), Signal::SIGKILL).unwrap();
+        let _ = at.wait();
+        let t0 = Instant::now();
+        let end = wait_for(&w, 10, "the trial reverts with the lease", |v| {
+            v["k"] == k0 && v["lease"].is_null() && v["excitation"].is_null()
+        });
+        eprintln!(
+            "K0, no lease, no excitation {:.2} s after a SIGKILL mid-trial",
+            t0.elapsed().as_secs_f64()
+        );
+        assert_eq!(end["armed"], true, "still balancing: {end}");
+        let log = d.log_text();
+        assert!(log.contains("reverted"), "{log}");
+        assert!(log.contains("(its tuning lease ended)"), "{log}");
+        let (ok, h) = w.poise_json(&["gains", "history"]);
+        assert!(ok, "{h}");
+        assert!(
+            !h.as_array().unwrap().iter().any(|r| r["source"]
+                .as_str()
+                .unwrap()
+                .eq_ignore_ascii_case("autotune")),
+            "nothing named autotune: {h}"
+        );
+        return;
+    }
+    panic!("no run of {LIVE_ATTEMPTS} reached a trial");
 }
