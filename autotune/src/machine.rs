@@ -643,8 +643,9 @@ impl<'a> Autotune<'a> {
         let mut record = Vec::new();
         // A ramp that ended in a settle may have eaten into the first record's time.
         let spent = round.phase_s[0] + round.phase_s[1];
-        let mut record_s =
-            (self.o.round_budget_s - spent - self.o.window_s).clamp(MIN_RECORD_S, self.o.record_s);
+        let mut record_s = (self.o.round_budget_s - spent - self.o.window_s)
+            .min(self.o.record_s)
+            .max(MIN_RECORD_S.min(self.o.record_s));
         for attempt in 0..2 {
             self.say(format!(
                 "round {n}: excite and record, {amp:.2} V for {record_s:.1} s"
