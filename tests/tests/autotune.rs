@@ -241,7 +241,7 @@ const ROBOT_44: [&str; 22] = [
 
 /// Runs of autotune a test may need on the real-time robot: one run in about 1.7 keeps a
 /// set there (4 of 7 by hand; the rest refused by a gate, safely), so six leave a chance
-/// of about 1 in 200 that none does.
+/// of (3/7)⁶, about 1 in 160, that none does.
 const LIVE_ATTEMPTS: u32 = 6;
 
 fn spawn_robot_44(w: &World) -> poise_tests::Daemon {
