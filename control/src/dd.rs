@@ -338,9 +338,9 @@ pub struct DdResult {
     pub k: DMatrix<f64>,
     /// Whether the data determine a gain at all.
     pub excitation: Excitation,
-    /// The least-squares model (`dd_sysid` only).
+    /// The identified model (`dd_sysid`, and `dd_graybox` on excited data).
     pub a_hat: Option<DMatrix<f64>>,
-    /// The least-squares input matrix (`dd_sysid` only).
+    /// The identified input matrix (`dd_sysid`, and `dd_graybox` on excited data).
     pub b_hat: Option<DMatrix<f64>>,
     /// The prefilter the data went through.
     pub prefilter: Prefilter,

@@ -67,16 +67,15 @@ impl GrayBox {
         }
     }
 
-    /// The continuous model for the data's input, Δb's back-EMF folded into A (Δc, a
-    /// sign, is not linear and stays out of it).
+    /// The continuous model for the data's input. Δb and Δc act on that input, held over
+    /// a tick as the prefilter's b·φ̇ and c·sgn φ̇ are: they are in the discrete model
+    /// the fit uses, not here.
     pub fn model(&self) -> StateSpace {
         let mut a = DMatrix::zeros(4, 4);
         a[(0, 2)] = 1.0;
         a[(1, 3)] = 1.0;
         a[(2, 1)] = self.a32;
         a[(3, 1)] = self.a42;
-        a[(2, 2)] = -self.b3 * self.delta_b_v_per_radps;
-        a[(3, 2)] = -self.b4 * self.delta_b_v_per_radps;
         let b = DMatrix::from_column_slice(4, 1, &[0.0, 0.0, self.b3, self.b4]);
         StateSpace { a, b }
     }
@@ -84,11 +83,7 @@ impl GrayBox {
     /// The discrete model at `dt_s`, as the data see it: the input over a tick held, and
     /// Δb·φ̇ with it (the prefilter took b·φ̇ at the sample, so its error is held too).
     fn discrete(&self, dt_s: f64) -> Result<DiscreteStateSpace> {
-        let no_emf = Self {
-            delta_b_v_per_radps: 0.0,
-            ..*self
-        };
-        let mut d = c2d(&no_emf.model(), dt_s)?;
+        let mut d = c2d(&self.model(), dt_s)?;
         for i in 0..4 {
             let bi = d.b[(i, 0)];
             d.a[(i, 2)] -= bi * self.delta_b_v_per_radps;
@@ -230,15 +225,20 @@ pub fn fit_graybox(data: &DataSet, dt_s: f64, start: &StateSpace) -> Result<Gray
 /// As [`fit_graybox`] and [`place()`].
 pub fn dd_graybox(data: &DataSet, poles_d: &[Complex64], dt_s: f64) -> Result<DdResult> {
     let excitation = excitation(data);
+    if excitation.running_controller_only {
+        // Such data determine nothing but the running gain: no fit to make (or to fail).
+        return Ok(DdResult {
+            k: excitation.running_gain.clone(),
+            excitation,
+            a_hat: None,
+            b_hat: None,
+            prefilter: data.prefilter(),
+        });
+    }
     let g = fit_graybox(data, dt_s, &BalboaParams::default().model())?;
     let d = g.discrete(dt_s)?;
-    let k = if excitation.running_controller_only {
-        excitation.running_gain.clone()
-    } else {
-        place(&d.a, &d.b, poles_d)?
-    };
     Ok(DdResult {
-        k,
+        k: place(&d.a, &d.b, poles_d)?,
         excitation,
         a_hat: Some(d.a),
         b_hat: Some(d.b),
