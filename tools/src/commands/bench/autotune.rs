@@ -4,6 +4,7 @@
 //! robot's exact model: the oracle) and J_AT (after autotune), all three on one fixed
 //! evaluation run of the thesis-tracking scenario on the plant's true state.
 
+use super::median;
 use crate::commands::autotune::{AutotuneArgs, lockstep_robot, options};
 use crate::error::CliError;
 use crate::experiment::{Scenario, lockstep_config};
@@ -218,19 +219,6 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
 
 fn finite(v: f64) -> Value {
     if v.is_finite() { json!(v) } else { Value::Null }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 fn worst(v: &[f64]) -> f64 {

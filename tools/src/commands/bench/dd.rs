@@ -9,7 +9,8 @@
 //! What one 10 s record can be trusted with is the *worst* window's median over the seeds:
 //! a lab cannot choose the window after seeing the answer.
 
-use crate::commands::tune::dd::{DdArgs, DdMethodArg, StateSource, compute};
+use super::median;
+use crate::commands::tune::dd::{DdArgs, DdMethodArg, StateSource, compute_on};
 use crate::commands::tune::model::Model;
 use crate::error::CliError;
 use crate::experiment::{ExperimentArgs, Scenario, run_lockstep, write_recording};
@@ -43,16 +44,6 @@ pub struct DdBenchArgs {
     /// The loop's estimator (default: the daemon's, kalman).
     #[arg(long)]
     pub estimator: Option<EstimatorKind>,
-}
-
-fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    match s.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => s[n / 2],
-        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
-    }
 }
 
 /// Run the bench.
@@ -111,6 +102,8 @@ pub fn run(json_out: bool, a: &DdBenchArgs) -> Result<(), CliError> {
         }
         let path = dir.path().join(format!("seed{seed}.csv"));
         write_recording(&path, &o.samples, &run.controller, &o.k)?;
+        // Read back once: every window and method designs on the file as written.
+        let rec = poise_record::recording::Recording::load_all(std::slice::from_ref(&path))?;
         for (w, &start) in starts.iter().enumerate() {
             for (m, &method) in METHODS.iter().enumerate() {
                 let d = DdArgs {
@@ -130,7 +123,7 @@ pub fn run(json_out: bool, a: &DdBenchArgs) -> Result<(), CliError> {
                     trial: None,
                     force: false,
                 };
-                let out = compute(&d).map_err(|e| {
+                let out = compute_on(&d, &rec).map_err(|e| {
                     CliError::Message(format!(
                         "seed {seed}, window {start} s, {}: {e}",
                         method.name()
@@ -142,13 +135,13 @@ pub fn run(json_out: bool, a: &DdBenchArgs) -> Result<(), CliError> {
     }
     let medians: Vec<Vec<f64>> = mre
         .iter()
-        .map(|w| w.iter().map(|m| median(m)).collect())
+        .map(|w| w.iter().map(|m| median(m.clone())).collect())
         .collect();
     let worst: Vec<f64> = (0..METHODS.len())
         .map(|m| medians.iter().map(|w| w[m]).fold(f64::NAN, f64::max))
         .collect();
     let overall: Vec<f64> = (0..METHODS.len())
-        .map(|m| median(&mre.iter().flat_map(|w| w[m].clone()).collect::<Vec<_>>()))
+        .map(|m| median(mre.iter().flat_map(|w| w[m].clone()).collect()))
         .collect();
     let by_method = |v: &[f64]| -> Value {
         METHODS

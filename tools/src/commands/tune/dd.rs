@@ -488,6 +488,19 @@ fn data_set(
 /// A bad option, an unreadable recording, a window that cannot be used, or a design that
 /// fails.
 pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
+    design(a, None)
+}
+
+/// [`compute`] on `rec`, already loaded (`a.data` then only names it): what a caller that
+/// designs on many windows of one recording uses.
+///
+/// # Errors
+/// As [`compute`], but for the loading.
+pub fn compute_on(a: &DdArgs, rec: &Recording) -> Result<DdOutcome, CliError> {
+    design(a, Some(rec))
+}
+
+fn design(a: &DdArgs, loaded: Option<&Recording>) -> Result<DdOutcome, CliError> {
     let method = a.method.method();
     if !(a.dt.is_finite() && a.dt > 0.0) {
         return Err(CliError::Message(format!(
@@ -519,8 +532,15 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
     }
     let n_states = if a.integral { 5 } else { 4 };
     let (poles_d, _) = desired_poles(&a.poles, a.dt, n_states)?;
-    let rec = Recording::load_all(&a.data)?;
-    let window = window_of(&rec, a.window.as_deref())?;
+    let read;
+    let rec = match loaded {
+        Some(r) => r,
+        None => {
+            read = Recording::load_all(&a.data)?;
+            &read
+        }
+    };
+    let window = window_of(rec, a.window.as_deref())?;
     let range = window.range(&rec.t_s);
     if range.len() < 6 {
         return Err(CliError::Message(format!(
@@ -563,7 +583,7 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
     }
     // The span the signals are built on: the window, plus a filter's context around it.
     let span = match &smooth {
-        Some(sm) => widened(&rec, range.clone(), sm.filter.half_window()),
+        Some(sm) => widened(rec, range.clone(), sm.filter.half_window()),
         None => range.clone(),
     };
     let inner = range.start - span.start..range.end - span.start;
@@ -629,7 +649,7 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
         let (u, prefilter, label) = match choice {
             Some(p) => (rec.u_v[range.clone()].to_vec(), p, prefilter_name(&p)),
             None => (
-                compensated_input(&rec, range.clone())?,
+                compensated_input(rec, range.clone())?,
                 Prefilter::None,
                 COMPENSATED.to_string(),
             ),
@@ -651,7 +671,7 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
                 prefilter_name(&p),
             ),
             None => (
-                compensated_input(&rec, span.clone())?,
+                compensated_input(rec, span.clone())?,
                 COMPENSATED.to_string(),
             ),
         };
@@ -661,7 +681,7 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
                     Some(f) => wrong_model(&sys, f),
                     None => sys.clone(),
                 };
-                reestimate(&rec, span.clone(), kind, &model)?
+                reestimate(rec, span.clone(), kind, &model)?
             }
             None => x_seen.clone(),
         };
@@ -704,7 +724,7 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
         // When the controller reported its own output, exactly: its law's output
         // regressed on [x̂ − x_ref; x₅]. Else rebuilt from x̂ and K, which leaves the
         // reference's K₁·r (and an x₅ the recording lacks) in the residual.
-        let report = match as_run_exact(&rec, range.clone(), a.integral) {
+        let report = match as_run_exact(rec, range.clone(), a.integral) {
             Some((z, u_c)) => {
                 exact = true;
                 let seen = poise_control::excitation_as_run(&z, &u_c).map_err(named)?;
@@ -712,7 +732,7 @@ pub fn compute(a: &DdArgs) -> Result<DdOutcome, CliError> {
             }
             None => {
                 let x_acted: Vec<[f64; 4]> = rec.x[span.clone()].to_vec();
-                let u_acted = match compensated_input(&rec, span.clone()) {
+                let u_acted = match compensated_input(rec, span.clone()) {
                     Ok(u) if rec.samples.is_some() => u,
                     _ => u_model.clone(),
                 };
