@@ -4,7 +4,7 @@
 //! robot's exact model: the oracle) and J_AT (after autotune), all three on one fixed
 //! evaluation run of the thesis-tracking scenario on the plant's true state.
 
-use super::median;
+use super::median::median;
 use crate::commands::autotune::{AutotuneArgs, lockstep_robot, options};
 use crate::error::CliError;
 use crate::experiment::{Scenario, lockstep_config};

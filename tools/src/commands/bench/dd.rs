@@ -9,7 +9,7 @@
 //! What one 10 s record can be trusted with is the *worst* window's median over the seeds:
 //! a lab cannot choose the window after seeing the answer.
 
-use super::median;
+use super::median::median;
 use crate::commands::tune::dd::{DdArgs, DdMethodArg, StateSource, compute_on};
 use crate::commands::tune::model::Model;
 use crate::error::CliError;

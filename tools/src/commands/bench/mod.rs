@@ -13,6 +13,7 @@ pub mod daemon;
 pub mod dd;
 pub mod estimator;
 pub mod latency;
+mod median;
 pub mod record;
 pub mod serial;
 pub mod soak;
@@ -22,21 +23,6 @@ use crate::error::CliError;
 use crate::external::{self, Mode};
 use clap::Subcommand;
 use poise_client::Target;
-
-/// The median of `v` (NaN for none; a NaN in `v` sorts last, as `total_cmp` puts it):
-/// `bench autotune`'s and `bench dd`'s.
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
 
 /// The benchmarks.
 #[derive(Subcommand, Debug)]
