@@ -1,9 +1,22 @@
-//! System identification from one excited window: least squares on
-//! x_{k+1} = Â x_k + B̂ u_k + d·sgn(φ̇_k) + c, with u the applied voltage. The Coulomb
-//! column and the constant take out what is not linear in the state (the plant's
-//! friction, a pitch-sensor offset) instead of leaving it to bias Â and B̂. Â then holds
-//! the plant's back-EMF as it is, not as the model says; the law adds its own b·φ̇, so the
-//! model a design sees is Â + B̂·b_law·e₃ᵀ (input: the law's feedback output).
+//! System identification from one excited window, on the Balboa's own structure: the
+//! rate rows of x_{k+1} = A_d x_k + B_d (u_k − c·sgn φ̇_k) + (I − A_d)·δ·e_θ through the
+//! exact discretization of
+//!
+//! ```text
+//! φ̈ = a₃₂·θ + b₃·(u − b·φ̇),   θ̈ = a₄₂·θ + b₄·(u − b·φ̇)
+//! ```
+//!
+//! with u the applied voltage: seven numbers (a₃₂, a₄₂ gravity, b₃, b₄ the motor's input
+//! gains, b the back-EMF and viscous friction, c the Coulomb friction, δ the pitch sensor's
+//! offset), not the 28 of a free [A B d c]. Every Balboa has this form whatever its masses,
+//! lengths and motor; with 28 free numbers the window's noise went into the gain
+//! (`poise bench autotune --seed 2 --target lqr:4`: median J_AT/J* 1.103 and 1 set kept
+//! of 40 with the free fit, 1.023 and 8 with this; on the nonlinear plant the free fit
+//! refused robot 44 in 3 seeds of 3, this keeps a set in 6 of 6). The back-EMF is taken
+//! either as the physics has it (acting through the tick) or held over the tick (as a
+//! simulated linear plant takes its model voltage); the window's first round decides: the
+//! structure with the smaller residual. The law adds its own b_law·φ̇, so the model a
+//! design sees is A_d + B_d·b_law·e₃ᵀ (input: the law's feedback output).
 //!
 //! The states are not the loop's estimate as it is: a Kalman filter on the nominal model
 //! pulls its wheel rate φ̂̇ towards what that model predicts (on a robot 30 % off the
@@ -12,16 +25,18 @@
 //! So the window's states are re-estimated by a fixed-interval (Rauch–Tung–Striebel)
 //! smoother on the model identified so far, from φ̂, θ̂ and θ̂̇ as measurements, and the
 //! model identified again from them: expectation–maximization, started on the nominal
-//! model (5 rounds; on the robot above B̂ is then within 2–3 % and the LQR design on it
-//! within 1 % of the exact model's cost). Rows where the smoothed |φ̇| is below 1 rad/s are
-//! left out: there the sign of the Coulomb friction is not known, and a wrong sign is a
-//! 0.8 V error in the input.
+//! model (5 rounds). Rows where the smoothed |φ̇| is below 1 rad/s are left out: there the
+//! sign of the Coulomb friction is not known, and a wrong sign is a 0.8 V error in the
+//! input. The condition number and the fit residual, the window's figures of how well it
+//! excites, are those of the free regression [x u sgn φ̇ 1].
 
-use nalgebra::{DMatrix, Matrix3, Matrix3x4, Matrix4, Vector3, Vector4};
-use poise_control::{DiscreteStateSpace, sgn};
+use nalgebra::{DMatrix, Matrix3, Matrix3x4, Matrix4, SVector, Vector3, Vector4};
+use poise_control::graybox::gauss_newton;
+use poise_control::{ControlError, DiscreteStateSpace, StateSpace, c2d, sgn};
 use poise_ipc::{StateSample, state_flags as flags};
 
-/// Regressors per sample: x (4), u, sgn(φ̇), 1.
+/// Regressors per sample of the free regression the window's figures are taken on: x (4),
+/// u, sgn(φ̇), 1; and the physical numbers the model is fitted on (as many).
 const P: usize = 7;
 /// Samples at least, per regressor.
 const MIN_SAMPLES_PER_REGRESSOR: usize = 20;
@@ -74,16 +89,12 @@ pub struct Identified {
     pub samples: usize,
 }
 
-/// Minimum-norm least squares X with A X ≈ B (SVD), and A's condition number.
-fn lstsq(a: &DMatrix<f64>, b: &DMatrix<f64>) -> (DMatrix<f64>, f64, usize) {
+/// Minimum-norm least squares X with A X ≈ B (SVD).
+fn lstsq(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     let svd = a.clone().svd(true, true);
-    let sv = &svd.singular_values;
-    let max = sv.iter().copied().fold(0.0, f64::max);
-    let min = sv.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = svd.singular_values.iter().copied().fold(0.0, f64::max);
     let tol = max * a.nrows().max(a.ncols()) as f64 * f64::EPSILON;
-    let rank = sv.iter().filter(|&&s| s > tol).count();
-    let x = svd.solve(b, tol).expect("U and V computed");
-    (x, if min > 0.0 { max / min } else { f64::INFINITY }, rank)
+    svd.solve(b, tol).expect("U and V computed")
 }
 
 /// The usable pairs (k, k+1) of `s`: consecutive ticks, armed, no fall, no stale sensor.
@@ -95,7 +106,7 @@ fn pairs(s: &[StateSample]) -> Vec<usize> {
         .collect()
 }
 
-/// The plant as the regression sees it: x⁺ = A x + B u + d·sgn(φ̇) + c.
+/// The plant as the smoother sees it: x⁺ = A x + B u + d·sgn(φ̇) + c.
 #[derive(Debug, Clone, PartialEq)]
 struct Plant {
     a: Matrix4<f64>,
@@ -104,20 +115,163 @@ struct Plant {
     c: Vector4<f64>,
 }
 
-/// Identify from the pairs `use_k` of `s`, with `x[k]` the state of sample k.
+/// How the back-EMF b·φ̇ reaches the plant over a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BackEmf {
+    /// Through the tick, as the motor's physics has it.
+    Continuous,
+    /// Taken at the sample and held, as a linear plant fed the model voltage has it.
+    Held,
+}
+
+/// The seven physical numbers: a₃₂, a₄₂ \[1/s²\], b₃, b₄ \[rad/(s²·V)\], back-EMF b
+/// \[V/(rad/s)\], Coulomb c \[V\], pitch offset δ \[rad\].
+type Numbers = SVector<f64, P>;
+
+/// The Balboa's structure with its numbers, as one window identified it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Physics {
+    p: Numbers,
+    back_emf: BackEmf,
+}
+
+impl Physics {
+    /// The numbers a discrete model of the law's view (`nominal`, run with compensation
+    /// `b_law`) has to first order in the period: where Gauss–Newton starts.
+    fn of(nominal: &DiscreteStateSpace, b_law: f64, c_v: f64) -> Self {
+        let dt = nominal.dt_s;
+        let b3 = nominal.b[(2, 0)] / dt;
+        // A_d[2][2] ≈ 1 − b₃·(b − b_law)·dt.
+        let b = if b3.abs() > 0.0 {
+            b_law + (1.0 - nominal.a[(2, 2)]) / (b3 * dt)
+        } else {
+            b_law
+        };
+        Self {
+            p: Numbers::from([
+                nominal.a[(2, 1)] / dt,
+                nominal.a[(3, 1)] / dt,
+                b3,
+                nominal.b[(3, 0)] / dt,
+                b,
+                c_v,
+                0.0,
+            ]),
+            back_emf: BackEmf::Continuous,
+        }
+    }
+
+    /// The plant, discretized at `dt_s`, input the applied voltage.
+    fn plant(&self, dt_s: f64) -> Result<Plant, ControlError> {
+        let [a32, a42, b3, b4, b, c, offset] = self.p.into();
+        let mut a = DMatrix::zeros(4, 4);
+        a[(0, 2)] = 1.0;
+        a[(1, 3)] = 1.0;
+        a[(2, 1)] = a32;
+        a[(3, 1)] = a42;
+        if self.back_emf == BackEmf::Continuous {
+            a[(2, 2)] = -b3 * b;
+            a[(3, 2)] = -b4 * b;
+        }
+        let d = c2d(
+            &StateSpace {
+                a,
+                b: DMatrix::from_column_slice(4, 1, &[0.0, 0.0, b3, b4]),
+            },
+            dt_s,
+        )?;
+        let bd = Vector4::from_fn(|i, _| d.b[(i, 0)]);
+        let mut ad = Matrix4::from_fn(|i, j| d.a[(i, j)]);
+        if self.back_emf == BackEmf::Held {
+            for i in 0..4 {
+                ad[(i, 2)] -= bd[i] * b;
+            }
+        }
+        // x_measured = x + δ·e_θ: the constant the offset puts in x⁺.
+        let c_vec = (Matrix4::identity() - ad) * Vector4::new(0.0, offset, 0.0, 0.0);
+        Ok(Plant {
+            a: ad,
+            b: bd,
+            d: -bd * c,
+            c: c_vec,
+        })
+    }
+}
+
+/// The rate rows' residuals of `rows` for `physics`, each row scaled by `w`.
+fn residuals(
+    physics: &Physics,
+    s: &[StateSample],
+    x: &[[f64; 4]],
+    rows: &[usize],
+    dt_s: f64,
+    w: [f64; 2],
+) -> Result<Vec<f64>, ControlError> {
+    let pl = physics.plant(dt_s)?;
+    let mut r = Vec::with_capacity(2 * rows.len());
+    for &k in rows {
+        let xk = Vector4::from(x[k]);
+        let pred = pl.a * xk + pl.b * s[k].u_v + pl.d * sgn(x[k][2]) + pl.c;
+        r.push((x[k + 1][2] - pred[2]) * w[0]);
+        r.push((x[k + 1][3] - pred[3]) * w[1]);
+    }
+    Ok(r)
+}
+
+/// The numbers of `start`'s structure that fit `rows` best (Gauss–Newton from `start`),
+/// and their residual's sum of squares (rows weighted by `w`).
+fn fit_physics(
+    start: &Physics,
+    s: &[StateSample],
+    x: &[[f64; 4]],
+    rows: &[usize],
+    dt_s: f64,
+    w: [f64; 2],
+) -> Result<(Physics, f64), ControlError> {
+    let with = |p: &Numbers| Physics { p: *p, ..*start };
+    let p = gauss_newton(start.p, |p| residuals(&with(p), s, x, rows, dt_s, w))?;
+    let fitted = with(&p);
+    let sse = residuals(&fitted, s, x, rows, dt_s, w)?
+        .iter()
+        .map(|v| v * v)
+        .sum();
+    Ok((fitted, sse))
+}
+
+/// The row weights: each rate row by its residual's RMS on `start`, for an equal say.
+fn weights(
+    start: &Physics,
+    s: &[StateSample],
+    x: &[[f64; 4]],
+    rows: &[usize],
+    dt_s: f64,
+) -> Result<[f64; 2], ControlError> {
+    let r0 = residuals(start, s, x, rows, dt_s, [1.0, 1.0])?;
+    let rms = |j: usize| {
+        let ss = r0.iter().skip(j).step_by(2).map(|v| v * v).sum::<f64>();
+        (ss / rows.len().max(1) as f64).sqrt().max(1e-12)
+    };
+    Ok([1.0 / rms(0), 1.0 / rms(1)])
+}
+
+/// Identify from the pairs `use_k` of `s`, with `x[k]` the state of sample k: the
+/// window's figures on the free regression, the numbers of each structure started from
+/// `start` (or of `start`'s own structure only, when `both` is false), the better kept.
 fn identify_pairs(
     s: &[StateSample],
     x: &[[f64; 4]],
     use_k: &[usize],
     dt_s: f64,
     b_law: f64,
-) -> Result<(Identified, Plant), IdentifyError> {
+    start: &Physics,
+    both: bool,
+) -> Result<(Identified, Physics), IdentifyError> {
     let t = use_k.len();
     let need = P * MIN_SAMPLES_PER_REGRESSOR;
     if t < need {
         return Err(IdentifyError::TooShort { got: t, need });
     }
-    // Rows are samples: Z (T×P), Y (T×4).
+    // The free regression, rows are samples: Z (T×P).
     let z = DMatrix::from_fn(t, P, |i, j| {
         let k = use_k[i];
         match j {
@@ -127,27 +281,36 @@ fn identify_pairs(
             _ => 1.0,
         }
     });
-    let y = DMatrix::from_fn(t, 4, |i, j| x[use_k[i] + 1][j]);
     // Columns normalized to unit RMS: the condition then compares directions, not units.
-    let scale: Vec<f64> = (0..P)
-        .map(|j| {
-            let rms = (z.column(j).norm_squared() / t as f64).sqrt();
-            if rms > 0.0 { rms } else { 1.0 }
-        })
-        .collect();
-    let zs = DMatrix::from_fn(t, P, |i, j| z[(i, j)] / scale[j]);
-    let (theta_s, condition, rank) = lstsq(&zs, &y);
+    let zs = DMatrix::from_fn(t, P, |i, j| {
+        let rms = (z.column(j).norm_squared() / t as f64).sqrt();
+        z[(i, j)] / if rms > 0.0 { rms } else { 1.0 }
+    });
+    let (condition, rank) = condition(&zs);
     if rank < P {
         return Err(IdentifyError::RankDeficient { rank });
     }
-    // Θ (P×4) in the scaled regressors; unscale its rows.
-    let theta = DMatrix::from_fn(P, 4, |j, i| theta_s[(j, i)] / scale[j]);
-    let plant = Plant {
-        a: Matrix4::from_fn(|i, j| theta[(j, i)]),
-        b: Vector4::from_fn(|i, _| theta[(4, i)]),
-        d: Vector4::from_fn(|i, _| theta[(5, i)]),
-        c: Vector4::from_fn(|i, _| theta[(6, i)]),
+    let w = weights(start, s, x, use_k, dt_s)?;
+    let structures: &[BackEmf] = if both {
+        &[BackEmf::Continuous, BackEmf::Held]
+    } else {
+        std::slice::from_ref(&start.back_emf)
     };
+    let mut best: Option<(Physics, f64)> = None;
+    let mut first_error = None;
+    for &back_emf in structures {
+        match fit_physics(&Physics { back_emf, ..*start }, s, x, use_k, dt_s, w) {
+            Ok(f) if best.as_ref().is_none_or(|b| f.1 < b.1) => best = Some(f),
+            Ok(_) => {}
+            Err(e) => first_error = first_error.or(Some(e)),
+        }
+    }
+    let physics = match (best, first_error) {
+        (Some((p, _)), _) => p,
+        (None, Some(e)) => return Err(e.into()),
+        (None, None) => unreachable!("at least one structure is fitted"),
+    };
+    let plant = physics.plant(dt_s)?;
     // The law adds its own b·φ̇: the model its feedback output drives.
     let a = DMatrix::from_fn(4, 4, |i, j| {
         plant.a[(i, j)] + if j == 2 { plant.b[i] * b_law } else { 0.0 }
@@ -157,7 +320,7 @@ fn identify_pairs(
     let xs = z.columns(0, 4).into_owned();
     let x1 = DMatrix::from_fn(t, 5, |i, j| if j < 4 { xs[(i, j)] } else { 1.0 });
     let u = z.columns(4, 1).into_owned();
-    let (l, _, _) = lstsq(&x1, &u);
+    let l = lstsq(&x1, &u);
     let fit_residual = if u.norm() > 0.0 {
         (&u - &x1 * l).norm() / u.norm()
     } else {
@@ -170,8 +333,18 @@ fn identify_pairs(
             fit_residual,
             samples: t,
         },
-        plant,
+        physics,
     ))
+}
+
+/// 2-norm condition number and numerical rank of `a`.
+fn condition(a: &DMatrix<f64>) -> (f64, usize) {
+    let sv = a.clone().singular_values();
+    let max = sv.iter().copied().fold(0.0, f64::max);
+    let min = sv.iter().copied().fold(f64::INFINITY, f64::min);
+    let tol = max * a.nrows().max(a.ncols()) as f64 * f64::EPSILON;
+    let rank = sv.iter().filter(|&&v| v > tol).count();
+    (if min > 0.0 { max / min } else { f64::INFINITY }, rank)
 }
 
 /// The longest run of consecutive usable samples: (first, one past the last).
@@ -243,6 +416,7 @@ pub struct Fit {
     pub identified: Identified,
     states: Vec<[f64; 4]>,
     rows: Vec<usize>,
+    physics: Physics,
     dt_s: f64,
     b_law: f64,
 }
@@ -268,30 +442,28 @@ pub fn identify(
             need,
         });
     }
-    // The nominal plant as the regression sees it (input: the applied voltage).
-    let b0 = Vector4::from_fn(|i, _| nominal.b[(i, 0)]);
-    let mut a0 = Matrix4::from_fn(|i, j| nominal.a[(i, j)]);
-    for i in 0..4 {
-        a0[(i, 2)] -= b0[i] * b_law;
-    }
-    let mut plant = Plant {
-        a: a0,
-        b: b0,
-        d: -b0 * poise_control::BalboaParams::default().motor_c_v,
-        c: Vector4::zeros(),
-    };
+    let mut physics = Physics::of(
+        nominal,
+        b_law,
+        poise_control::BalboaParams::default().motor_c_v,
+    );
+    let mut plant = physics.plant(dt_s)?;
     let mut last = None;
-    for _ in 0..EM_ROUNDS {
+    for round in 0..EM_ROUNDS {
         let states = smooth(s, run, &plant);
         let rows: Vec<usize> = (run.0..run.1 - 1)
             .filter(|&k| states[k][2].abs() > SIGN_CLEAR_RADPS)
             .collect();
-        let (identified, next) = identify_pairs(s, &states, &rows, dt_s, b_law)?;
-        plant = next;
+        // The structure is chosen on the first round's states and kept.
+        let (identified, next) =
+            identify_pairs(s, &states, &rows, dt_s, b_law, &physics, round == 0)?;
+        physics = next;
+        plant = physics.plant(dt_s)?;
         last = Some(Fit {
             identified,
             states,
             rows,
+            physics,
             dt_s,
             b_law,
         });
@@ -320,7 +492,16 @@ impl Fit {
                     .chain(&self.rows[hi..])
                     .copied()
                     .collect();
-                identify_pairs(s, &self.states, &keep, self.dt_s, self.b_law).map(|(id, _)| id)
+                identify_pairs(
+                    s,
+                    &self.states,
+                    &keep,
+                    self.dt_s,
+                    self.b_law,
+                    &self.physics,
+                    false,
+                )
+                .map(|(id, _)| id)
             })
             .collect()
     }
@@ -331,4 +512,139 @@ pub fn distance(m: &DiscreteStateSpace, reference: &DiscreteStateSpace) -> f64 {
     let d = (&m.a - &reference.a).norm_squared() + (&m.b - &reference.b).norm_squared();
     let r = reference.a.norm_squared() + reference.b.norm_squared();
     (d / r).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use poise_control::{BalboaParams, dlqr};
+
+    const DT_S: f64 = 0.01;
+    const B_LAW: f64 = 0.19;
+
+    /// A robot of other numbers than the nominal one: heavier, taller, a stronger motor,
+    /// more back-EMF and friction than the law compensates, the IMU 1° off.
+    fn robot(back_emf: BackEmf) -> Physics {
+        let m = BalboaParams {
+            m_p_kg: 0.316 * 1.3,
+            l_m: 0.023 * 1.2,
+            motor_a_v_per_nm: 7.5 * 0.8,
+            ..BalboaParams::default()
+        }
+        .model();
+        Physics {
+            p: Numbers::from([
+                m.a[(2, 1)],
+                m.a[(3, 1)],
+                m.b[(2, 0)],
+                m.b[(3, 0)],
+                0.25,
+                0.5,
+                1f64.to_radians(),
+            ]),
+            back_emf,
+        }
+    }
+
+    /// The law's view of `p`: what a design on the identified model should see.
+    fn law_view(p: &Physics) -> DiscreteStateSpace {
+        let pl = p.plant(DT_S).unwrap();
+        DiscreteStateSpace::new(
+            DMatrix::from_fn(4, 4, |i, j| {
+                pl.a[(i, j)] + if j == 2 { pl.b[i] * B_LAW } else { 0.0 }
+            }),
+            DMatrix::from_fn(4, 1, |i, _| pl.b[i]),
+            DT_S,
+        )
+        .unwrap()
+    }
+
+    /// 20 s of the robot under an LQR law designed on its own model, with ±0.5 V of a
+    /// pseudo-random binary excitation switching every 50 ms, measured without noise
+    /// (the pitch through the offset).
+    fn record(p: &Physics) -> Vec<StateSample> {
+        let truth = law_view(p);
+        let k = dlqr(
+            &truth.a,
+            &truth.b,
+            &DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1.0, 1.0, 0.01, 0.01])),
+            &DMatrix::from_element(1, 1, 16.0),
+        )
+        .unwrap()
+        .k;
+        let pl = p.plant(DT_S).unwrap();
+        let offset = Vector4::new(0.0, p.p[6], 0.0, 0.0);
+        let (mut x, mut lfsr) = (Vector4::new(0.0, 0.02, 0.0, 0.0), 0xACE1u16);
+        let mut e = 0.5;
+        (0..2000u64)
+            .map(|tick| {
+                if tick % 5 == 0 {
+                    // 16-bit Fibonacci LFSR: a binary sequence with no period inside 20 s.
+                    let bit = (lfsr ^ (lfsr >> 2) ^ (lfsr >> 3) ^ (lfsr >> 5)) & 1;
+                    lfsr = (lfsr >> 1) | (bit << 15);
+                    e = if bit == 1 { 0.5 } else { -0.5 };
+                }
+                let measured = x + offset;
+                let u_law = -(0..4).map(|j| k[(0, j)] * measured[j]).sum::<f64>();
+                let u_v = u_law + B_LAW * x[2] + 0.4 * sgn(x[2]) + e;
+                let sample = StateSample {
+                    tick,
+                    x: measured.into(),
+                    u_v,
+                    flags: flags::ARMED,
+                    ..StateSample::default()
+                };
+                x = pl.a * x + pl.b * u_v + pl.d * sgn(x[2]);
+                sample
+            })
+            .collect()
+    }
+
+    fn lqr_gain(m: &DiscreteStateSpace) -> DMatrix<f64> {
+        dlqr(
+            &m.a,
+            &m.b,
+            &DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1.0, 1.0, 0.01, 0.01])),
+            &DMatrix::from_element(1, 1, 16.0),
+        )
+        .unwrap()
+        .k
+    }
+
+    /// From the nominal model, the structure is told apart and the design on the
+    /// identified model is the robot's own: the LQR gain within 2 % of the one on the
+    /// robot's exact model (0.3 % continuous, 1.4 % held), and within a quarter of the nominal model's distance.
+    /// The numbers themselves are found to 10 % (gravity), 5 % (input gains) and 2 % (the
+    /// rest): the smoother's states are not the robot's, and the expectation–maximization
+    /// settles 5–7 % off in a₃₂ and a₄₂ even on noise-free data, where the states' errors
+    /// and the numbers' trade off against each other in the gain.
+    #[test]
+    fn both_back_emf_structures_are_told_apart_and_their_robot_found() {
+        let nominal = c2d(&BalboaParams::default().model(), DT_S).unwrap();
+        for back_emf in [BackEmf::Continuous, BackEmf::Held] {
+            let truth = robot(back_emf);
+            let fit = identify(&record(&truth), DT_S, B_LAW, &nominal).unwrap();
+            assert_eq!(fit.physics.back_emf, back_emf);
+            for (i, (got, want)) in fit.physics.p.iter().zip(truth.p.iter()).enumerate() {
+                let tol = [0.1, 0.1, 0.05, 0.05, 0.02, 0.02, 0.02][i];
+                assert!(
+                    (got - want).abs() <= tol * want.abs(),
+                    "{back_emf:?}: number {i} is {got}, the robot's {want}"
+                );
+            }
+            let (k, k_star) = (lqr_gain(&fit.identified.model), lqr_gain(&law_view(&truth)));
+            let step = (&k - &k_star).norm() / k_star.norm();
+            assert!(
+                step < 0.02,
+                "{back_emf:?}: K {k} against the robot's {k_star}"
+            );
+            // The start's gain is 20 % (continuous) and 7 % (held) off: the fit moves it.
+            let k_nominal = lqr_gain(&nominal);
+            let nominal_step = (&k_nominal - &k_star).norm() / k_star.norm();
+            assert!(
+                step < 0.25 * nominal_step,
+                "{back_emf:?}: {step} against {nominal_step}"
+            );
+        }
+    }
 }

@@ -160,7 +160,7 @@ pub fn fit_graybox(data: &DataSet, dt_s: f64, start: &StateSpace) -> Result<Gray
             used.len()
         )));
     }
-    let mut g = GrayBox {
+    let g = GrayBox {
         pairs: used.len(),
         ..GrayBox::of(start)
     };
@@ -171,18 +171,33 @@ pub fn fit_graybox(data: &DataSet, dt_s: f64, start: &StateSpace) -> Result<Gray
         (s / used.len() as f64).sqrt()
     };
     let w = [1.0 / rms(0).max(1e-12), 1.0 / rms(1).max(1e-12)];
+    let p = gauss_newton(g.vector(), |p| residuals(&g.with(p), data, &used, dt_s, w))?;
+    Ok(g.with(&p))
+}
+
+/// Gauss–Newton on `N` parameters from `p0`: the `p` that minimizes ‖r(p)‖², the
+/// Jacobian by forward differences (the models here are smooth in their parameters).
+/// Stops when no parameter moves by more than 1e-10 of itself (or of 1), or after 20
+/// iterations.
+///
+/// # Errors
+/// The residuals' own; [`ControlError::Data`] when the normal equations are singular (the
+/// data do not determine the parameters), [`ControlError::NonFinite`] for a non-finite
+/// result.
+pub fn gauss_newton<const N: usize>(
+    p0: SVector<f64, N>,
+    residuals: impl Fn(&SVector<f64, N>) -> Result<Vec<f64>>,
+) -> Result<SVector<f64, N>> {
+    let mut p = p0;
     for _ in 0..MAX_ITERATIONS {
-        let p = g.vector();
-        let r = residuals(&g, data, &used, dt_s, w)?;
-        // Normal equations JᵀJ δ = −Jᵀr, J by forward differences (c2d is smooth in p).
-        let mut jtj = SMatrix::<f64, 6, 6>::zeros();
-        let mut jtr = SVector::<f64, 6>::zeros();
-        let mut cols = Vec::with_capacity(6);
-        for i in 0..6 {
+        let r = residuals(&p)?;
+        // Normal equations JᵀJ δ = −Jᵀr.
+        let mut cols = Vec::with_capacity(N);
+        for i in 0..N {
             let h = 1e-6 * p[i].abs().max(1.0);
             let mut q = p;
             q[i] += h;
-            let ri = residuals(&g.with(&q), data, &used, dt_s, w)?;
+            let ri = residuals(&q)?;
             cols.push(
                 ri.iter()
                     .zip(&r)
@@ -190,7 +205,9 @@ pub fn fit_graybox(data: &DataSet, dt_s: f64, start: &StateSpace) -> Result<Gray
                     .collect::<Vec<f64>>(),
             );
         }
-        for i in 0..6 {
+        let mut jtj = SMatrix::<f64, N, N>::zeros();
+        let mut jtr = SVector::<f64, N>::zeros();
+        for i in 0..N {
             jtr[i] = cols[i].iter().zip(&r).map(|(a, b)| a * b).sum();
             for j in 0..=i {
                 let v: f64 = cols[i].iter().zip(&cols[j]).map(|(a, b)| a * b).sum();
@@ -199,23 +216,22 @@ pub fn fit_graybox(data: &DataSet, dt_s: f64, start: &StateSpace) -> Result<Gray
             }
         }
         let step = jtj.cholesky().map(|c| c.solve(&-jtr)).ok_or_else(|| {
-            ControlError::Data(
-                "gray-box: the data do not determine the six parameters (singular normal equations)"
-                    .into(),
-            )
+            ControlError::Data(format!(
+                "gray-box: the data do not determine the {N} parameters (singular normal equations)"
+            ))
         })?;
-        g = g.with(&(p + step));
-        let relative = (0..6)
+        let relative = (0..N)
             .map(|i| step[i].abs() / p[i].abs().max(1.0))
             .fold(0.0, f64::max);
+        p += step;
         if relative < 1e-10 {
             break;
         }
     }
-    if !g.vector().iter().all(|v| v.is_finite()) {
+    if !p.iter().all(|v| v.is_finite()) {
         return Err(ControlError::NonFinite("gray-box parameters"));
     }
-    Ok(g)
+    Ok(p)
 }
 
 /// Gray-box design: identify the six numbers from `data` (started on the nominal
