@@ -211,12 +211,10 @@ fn adversarial_lockstep_runs_end_safely_with_a_reason() {
     }
 }
 
-/// A robot of spread 0.3, on the linear plant (`poise bench autotune --seed 3`, robot 44:
-/// every parameter but g off by up to 22 %, the IMU 1.25° off the balance axis), whose
-/// nominal LQR autotune lowers J in lockstep in 8 seeds of 8.
-const ROBOT_44: [&str; 22] = [
-    "--plant",
-    "linear",
+/// A robot of spread 0.3 (`poise bench autotune --seed 3`, robot 44: every parameter but g
+/// off by up to 22 %, the IMU 1.25° off the balance axis), on the daemon's own nonlinear
+/// plant, whose nominal LQR autotune lowers J in lockstep in 6 seeds of 6 (−40 to −48 %).
+const ROBOT_44: [&str; 20] = [
     "--plant-scale",
     "battery_v=0.8263",
     "--plant-scale",
@@ -239,10 +237,10 @@ const ROBOT_44: [&str; 22] = [
     "r_m=1.1837",
 ];
 
-/// Runs of autotune a test may need on the real-time robot: one run in about 1.7 keeps a
-/// set there (4 of 7 by hand; the rest refused by a gate, safely), so six leave a chance
-/// of (3/7)⁶, about 1 in 160, that none does.
-const LIVE_ATTEMPTS: u32 = 6;
+/// Runs of autotune a test may need on the real-time robot: 6 runs of 6 by hand kept a set
+/// on the first (J 7.47 → 4.22–4.37); a second and third leave room for a gate's refusal
+/// on a loaded machine, where the real-time windows differ from run to run.
+const LIVE_ATTEMPTS: u32 = 3;
 
 fn spawn_robot_44(w: &World) -> poise_tests::Daemon {
     let mut d = w.spawn_daemon(
