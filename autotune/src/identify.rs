@@ -69,6 +69,10 @@ pub enum IdentifyError {
         /// Numerical rank.
         rank: usize,
     },
+    /// The data do not determine the robot's seven numbers (Gauss–Newton's normal
+    /// equations are singular, or its numbers not finite).
+    #[error("the data do not determine the robot's seven numbers")]
+    Undetermined,
     /// The identified model could not be formed.
     #[error("identified model: {0}")]
     Model(#[from] poise_control::ControlError),
@@ -227,9 +231,14 @@ fn fit_physics(
     rows: &[usize],
     dt_s: f64,
     w: [f64; 2],
-) -> Result<(Physics, f64), ControlError> {
+) -> Result<(Physics, f64), IdentifyError> {
     let with = |p: &Numbers| Physics { p: *p, ..*start };
-    let p = gauss_newton(start.p, |p| residuals(&with(p), s, x, rows, dt_s, w))?;
+    let p = gauss_newton(start.p, |p| residuals(&with(p), s, x, rows, dt_s, w)).map_err(
+        |e| match e {
+            ControlError::Data(_) | ControlError::NonFinite(_) => IdentifyError::Undetermined,
+            other => other.into(),
+        },
+    )?;
     let fitted = with(&p);
     let sse = residuals(&fitted, s, x, rows, dt_s, w)?
         .iter()
@@ -307,7 +316,7 @@ fn identify_pairs(
     }
     let physics = match (best, first_error) {
         (Some((p, _)), _) => p,
-        (None, Some(e)) => return Err(e.into()),
+        (None, Some(e)) => return Err(e),
         (None, None) => unreachable!("at least one structure is fitted"),
     };
     let plant = physics.plant(dt_s)?;

@@ -389,12 +389,23 @@ impl<'a> Autotune<'a> {
     }
 
     /// Run until the robot is back near its balance (|θ − θ̄| within the settled bound
-    /// over half a second), at most 3 s; the robot time it took \[s\].
-    fn settle(&mut self) -> Result<f64, RigError> {
+    /// over half a second), at most `max_s` (and 3 s); the robot time it took \[s\].
+    fn settle(&mut self, max_s: f64) -> Result<f64, RigError> {
+        if max_s < self.dt_s {
+            return Ok(0.0);
+        }
         let half = ticks(0.5, self.dt_s);
+        let most = ticks(max_s.min(3.0), self.dt_s);
         let mut t = 0.0;
-        for _ in 0..6 {
-            let s = self.rig.run(half, &mut |_| Watch::Continue)?;
+        let mut ran = 0;
+        while ran < most {
+            let s = self
+                .rig
+                .run(half.min(most - ran), &mut |_| Watch::Continue)?;
+            ran += s.len() as u64;
+            if s.is_empty() {
+                break;
+            }
             t += s.len() as f64 * self.dt_s;
             let mean = s.iter().map(|x| x.x[1]).sum::<f64>() / s.len().max(1) as f64;
             let dev = s.iter().map(|x| (x.x[1] - mean).abs()).fold(0.0, f64::max);
@@ -601,7 +612,7 @@ impl<'a> Autotune<'a> {
             ramp_s += s.len() as f64 * dt;
             if theta_hit.get() {
                 self.rig.stop_excite()?;
-                ramp_s += self.settle()?;
+                ramp_s += self.settle(3.0)?;
                 chosen = previous.unwrap_or(a);
                 self.say(format!(
                     "round {n}: |θ| reached its bound or u saturated at {a:.2} V: backing off"
@@ -674,7 +685,9 @@ impl<'a> Autotune<'a> {
             if whole || attempt == 1 || self.rig.falls() > 0 {
                 break;
             }
-            round.phase_s[2] += self.settle()?;
+            // The settle too keeps within the budget: what it leaves is the second record's.
+            let spent: f64 = round.phase_s[..3].iter().sum();
+            round.phase_s[2] += self.settle(self.o.round_budget_s - spent - self.o.window_s)?;
             let spent: f64 = round.phase_s[..3].iter().sum();
             let left = self.o.round_budget_s - spent - self.o.window_s;
             if left < MIN_RECORD_S {

@@ -42,6 +42,11 @@ pub struct BenchAutotuneArgs {
     /// Most rounds per robot.
     #[arg(long, default_value_t = 3)]
     pub rounds: u32,
+    /// The design every robot starts on, designed on the nominal model (default: the
+    /// target's): `--start lqr:4 --target bessel:0.2` asks for a target too fast for the
+    /// robots. J_MB is then the start's J.
+    #[arg(long, value_name = "TARGET")]
+    pub start: Option<String>,
     /// σ of measurement noise [deg, deg/s] (thesis-tracking's sweeps: 0.05).
     #[arg(long, default_value_t = 0.05)]
     pub noise_deg: f64,
@@ -160,7 +165,7 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
         estimator: None,
         seed: Some(r.seed),
         excite_max_v: a.excite_max_v,
-        start: None,
+        start: a.start.clone(),
         out: None,
     };
     let cfg = lockstep_robot(&at, target)?;
@@ -315,6 +320,7 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
         "plants": a.plants,
         "spread": a.spread,
         "target": target.text(),
+        "start": a.start.as_deref().unwrap_or(&a.target),
         "seed": a.seed,
         "nominal_unstable": outs.len() - tuned.len(),
         "kept": tuned.iter().filter(|o| o.kept).count(),
@@ -337,6 +343,7 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
             "kept": o.kept,
             "falls": o.falls,
             "rounds": o.rounds,
+            "robot_s_per_round": o.robot_s_per_round,
             "refusals": o.refusals,
         })).collect::<Vec<_>>(),
     });
@@ -346,10 +353,11 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
     }
     let f = |x: &Value| x.as_f64().map_or("-".to_string(), |v| format!("{v:.3}"));
     println!(
-        "bench autotune: {} robots at spread {}, target {}, seed {} ({} nominal-unstable, left out), {:.0} s on {jobs} threads",
+        "bench autotune: {} robots at spread {}, target {} from {}, seed {} ({} nominal-unstable, left out), {:.0} s on {jobs} threads",
         a.plants,
         a.spread,
         target.text(),
+        a.start.as_deref().unwrap_or(&a.target),
         a.seed,
         v["nominal_unstable"],
         wall_s
