@@ -387,3 +387,86 @@ fn a_sigkill_mid_trial_leaves_k0_and_no_lease_within_about_a_second() {
     }
     panic!("no run of {LIVE_ATTEMPTS} reached a trial");
 }
+
+/// `poise bench autotune` on four robots of seed 2 (spread 0.3): the issue's JSON keys, the
+/// robots counted once each, no fall, every round within 30 s of robot time, and a kept
+/// set on two of them (robots 0 and 3) that lowers J on the evaluation run too; and from
+/// `--start lqr:4` towards a target too fast for the robots (`bessel:0.2`), nothing kept
+/// and nothing fallen, every robot refused with a reason.
+#[test]
+fn bench_autotune_reports_the_issue_figures_and_keeps_within_its_bounds() {
+    let w = World::new("atbench");
+    let (ok, v) = w.poise_json(&["bench", "autotune", "--plants", "4", "--seed", "2"]);
+    assert!(ok, "{v}");
+    assert_eq!(v["plants"], 4, "{v}");
+    for key in ["ratio_mb", "ratio_at"] {
+        for part in ["median", "worst"] {
+            assert!(
+                v[key][part].as_f64().is_some_and(f64::is_finite),
+                "{key}.{part}: {v}"
+            );
+        }
+    }
+    for key in ["falls", "refusals", "nominal_unstable", "kept"] {
+        assert!(v[key].as_u64().is_some(), "{key}: {v}");
+    }
+    assert!(v["rounds"]["median"].as_f64().unwrap() <= 3.0, "{v}");
+    assert!(v["robot_s_per_round"]["median"].as_f64().is_some(), "{v}");
+    assert_eq!(v["falls"], 0, "{v}");
+    let robots = v["robots"].as_array().expect("robots");
+    assert_eq!(robots.len(), 4);
+    let unstable = robots
+        .iter()
+        .filter(|r| r["nominal_unstable"] == true)
+        .count();
+    assert_eq!(v["nominal_unstable"], unstable as u64, "{v}");
+    let mut kept = 0;
+    for r in robots {
+        let s: Vec<f64> = r["robot_s_per_round"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert!(s.len() <= 3 && s.iter().all(|&x| x <= 30.0 + 1e-9), "{r}");
+        if r["kept"] == true {
+            kept += 1;
+            let (mb, at) = (
+                r["ratio_mb"].as_f64().unwrap(),
+                r["ratio_at"].as_f64().unwrap(),
+            );
+            assert!(at < mb, "a kept set lowers J on the evaluation run: {r}");
+        }
+    }
+    assert!(kept >= 2, "{v}");
+    assert_eq!(v["kept"], kept, "{v}");
+
+    let (ok, v) = w.poise_json(&[
+        "bench",
+        "autotune",
+        "--plants",
+        "4",
+        "--seed",
+        "2",
+        "--start",
+        "lqr:4",
+        "--target",
+        "bessel:0.2",
+    ]);
+    assert!(ok, "{v}");
+    assert_eq!(v["start"], "lqr:4", "{v}");
+    assert_eq!(
+        (v["kept"].as_u64(), v["falls"].as_u64()),
+        (Some(0), Some(0)),
+        "{v}"
+    );
+    for r in v["robots"].as_array().unwrap() {
+        if r["nominal_unstable"] == false {
+            let reasons = r["refusals"].as_array().unwrap();
+            assert!(
+                !reasons.is_empty() && reasons.iter().all(|x| !x.as_str().unwrap().is_empty()),
+                "{r}"
+            );
+        }
+    }
+}
