@@ -156,6 +156,30 @@ impl clap::builder::TypedValueParser for PlantArgParser {
 }
 
 impl ExperimentArgs {
+    /// A lockstep run of `controller` with `params` (KEY=VALUE) for `duration_s` of the
+    /// thesis-tracking scenario, everything else the config's: the base the benches and
+    /// autotune's simulated robot change what they need of.
+    pub fn lockstep(controller: &str, params: &[&str], duration_s: f64) -> Self {
+        Self {
+            controller: controller.into(),
+            params: params.iter().map(|p| p.to_string()).collect(),
+            scenario: Scenario::ThesisTracking,
+            duration: duration_s,
+            plant: Vec::new(),
+            plant_scale: Vec::new(),
+            estimate: None,
+            estimator: None,
+            noise_deg: None,
+            pitch_offset_deg: None,
+            input_delay_ms: None,
+            process_noise_deg: None,
+            excite_v: None,
+            seed: None,
+            lockstep: true,
+            out: None,
+        }
+    }
+
     /// The plant kind: the `--plant` kind, or linear.
     pub fn plant_kind(&self) -> PlantKind {
         self.plant

@@ -89,26 +89,22 @@ pub fn robot_args(
     seed: Option<u64>,
 ) -> ExperimentArgs {
     ExperimentArgs {
-        controller: "lqr".into(),
-        params: if target.integral {
-            vec!["integral=true".into()]
-        } else {
-            Vec::new()
-        },
         scenario,
-        duration: 40.0,
         plant,
         plant_scale,
-        estimate: None,
         estimator,
         noise_deg,
         pitch_offset_deg,
-        input_delay_ms: None,
-        process_noise_deg: None,
-        excite_v: None,
         seed,
-        lockstep: true,
-        out: None,
+        ..ExperimentArgs::lockstep(
+            "lqr",
+            if target.integral {
+                &["integral=true"]
+            } else {
+                &[]
+            },
+            40.0,
+        )
     }
 }
 

@@ -13,7 +13,7 @@ use super::median::median;
 use crate::commands::tune::dd::{DdArgs, DdMethodArg, StateSource, compute_on};
 use crate::commands::tune::model::Model;
 use crate::error::CliError;
-use crate::experiment::{ExperimentArgs, Scenario, run_lockstep, write_recording};
+use crate::experiment::{ExperimentArgs, run_lockstep, write_recording};
 use poise_control::EstimatorKind;
 use serde_json::{Value, json};
 
@@ -77,22 +77,11 @@ pub fn run(json_out: bool, a: &DdBenchArgs) -> Result<(), CliError> {
     let mut mre = vec![vec![Vec::new(); METHODS.len()]; starts.len()];
     for seed in 1..=a.seeds {
         let run = ExperimentArgs {
-            controller: "bessel".into(),
-            params: vec!["ts=0.6".into()],
-            scenario: Scenario::ThesisTracking,
-            duration: a.seconds,
-            plant: Vec::new(),
-            plant_scale: Vec::new(),
-            estimate: None,
             estimator: a.estimator,
             noise_deg: Some(a.noise_deg),
-            process_noise_deg: None,
-            pitch_offset_deg: None,
-            input_delay_ms: None,
             excite_v: Some(a.excite_v),
             seed: Some(seed),
-            lockstep: true,
-            out: None,
+            ..ExperimentArgs::lockstep("bessel", &["ts=0.6"], a.seconds)
         };
         let o = run_lockstep(&run)?;
         if o.fell {

@@ -14,7 +14,7 @@
 //! same estimator (`LoopEstimator`), which reproduces the loop's estimate exactly.
 
 use crate::error::CliError;
-use crate::experiment::{ExperimentArgs, Scenario, lockstep_config, run_lockstep};
+use crate::experiment::{ExperimentArgs, lockstep_config, run_lockstep};
 use poise_control::EstimatorKind;
 use poise_control::estimator::{Estimator, RawMeasurement};
 use poise_engine::config::PlantKind;
@@ -94,22 +94,9 @@ pub fn run(
     noise_deg: f64,
 ) -> Result<(), CliError> {
     let base = ExperimentArgs {
-        controller: "bessel".into(),
-        params: vec!["ts=0.6".into()],
-        scenario: Scenario::ThesisTracking,
-        duration: seconds,
         plant: vec![PlantArg::Kind(PlantKind::Linear)],
-        plant_scale: Vec::new(),
-        estimate: None,
-        estimator: None,
-        noise_deg: None,
-        process_noise_deg: None,
-        pitch_offset_deg: None,
-        input_delay_ms: None,
-        excite_v: None,
         seed: Some(seed),
-        lockstep: true,
-        out: None,
+        ..ExperimentArgs::lockstep("bessel", &["ts=0.6"], seconds)
     };
     let mut accuracy = Vec::new();
     for (plant, p) in [

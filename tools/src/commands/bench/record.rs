@@ -5,7 +5,7 @@
 //! `wait4`'s resource usage of that child.
 
 use crate::error::CliError;
-use crate::experiment::{ExperimentArgs, Scenario, run_lockstep};
+use crate::experiment::{ExperimentArgs, run_lockstep};
 use nix::sys::resource::{UsageWho, getrusage};
 use nix::sys::signal::{Signal, kill};
 use nix::sys::time::TimeVal;
@@ -28,22 +28,10 @@ pub fn experiment(json_out: bool, runs: u32, seconds: f64) -> Result<(), CliErro
         return Err("--runs and --seconds must be positive".into());
     }
     let a = ExperimentArgs {
-        controller: "bessel".into(),
-        params: vec!["ts=0.6".into()],
-        scenario: Scenario::ThesisTracking,
-        duration: seconds,
         plant: vec![PlantArg::Kind(PlantKind::Linear)],
-        plant_scale: Vec::new(),
-        estimate: None,
         noise_deg: Some(0.5),
-        process_noise_deg: None,
-        pitch_offset_deg: None,
-        input_delay_ms: None,
-        estimator: None,
-        excite_v: None,
         seed: Some(1),
-        lockstep: true,
-        out: None,
+        ..ExperimentArgs::lockstep("bessel", &["ts=0.6"], seconds)
     };
     let mut wall_s = Vec::new();
     for i in 0..runs {
