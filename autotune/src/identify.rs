@@ -38,8 +38,10 @@ use poise_ipc::{StateSample, state_flags as flags};
 /// Regressors per sample of the free regression the window's figures are taken on: x (4),
 /// u, sgn(φ̇), 1; and the physical numbers the model is fitted on (as many).
 const P: usize = 7;
-/// Samples at least, per regressor.
-const MIN_SAMPLES_PER_REGRESSOR: usize = 20;
+/// Samples at least, per regressor (and per physical number: each sample gives two
+/// residuals). 20 refused 1–5 more robots per bench run for a record too short, and kept
+/// no better.
+const MIN_SAMPLES_PER_REGRESSOR: usize = 10;
 /// Expectation–maximization rounds (smooth, identify).
 pub const EM_ROUNDS: usize = 5;
 /// Rows with a smoothed |φ̇| below this are left out \[rad/s\] (the friction's sign).
