@@ -293,10 +293,13 @@ fn identify_pairs(
         }
     });
     // Columns normalized to unit RMS: the condition then compares directions, not units.
-    let zs = DMatrix::from_fn(t, P, |i, j| {
-        let rms = (z.column(j).norm_squared() / t as f64).sqrt();
-        z[(i, j)] / if rms > 0.0 { rms } else { 1.0 }
-    });
+    let scale: Vec<f64> = (0..P)
+        .map(|j| {
+            let rms = (z.column(j).norm_squared() / t as f64).sqrt();
+            if rms > 0.0 { rms } else { 1.0 }
+        })
+        .collect();
+    let zs = DMatrix::from_fn(t, P, |i, j| z[(i, j)] / scale[j]);
     let (condition, rank) = condition(&zs);
     if rank < P {
         return Err(IdentifyError::RankDeficient { rank });
