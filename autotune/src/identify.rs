@@ -12,11 +12,12 @@
 //! lengths and motor; with 28 free numbers the window's noise went into the gain
 //! (`poise bench autotune --seed 2 --target lqr:4`: median J_AT/J* 1.103 and 1 set kept
 //! of 40 with the free fit, 1.023 and 8 with this; on the nonlinear plant the free fit
-//! refused robot 44 in 3 seeds of 3, this keeps a set in 6 of 6). The back-EMF is taken
-//! either as the physics has it (acting through the tick) or held over the tick (as a
-//! simulated linear plant takes its model voltage); the window's first round decides: the
-//! structure with the smaller residual. The law adds its own b_law·φ̇, so the model a
-//! design sees is A_d + B_d·b_law·e₃ᵀ (input: the law's feedback output).
+//! refused robot 44 in 3 seeds of 3, this keeps a set in 6 of 6). The back-EMF acts
+//! through the tick, as the motor's physics has it; a simulated linear plant, which takes
+//! it at the sample and holds it, is fitted as well by this structure as by its own (the
+//! bench's figures are the same with either, and the test below designs within 1.2 % of
+//! such a robot's gain). The law adds its own b_law·φ̇, so the model a design sees is
+//! A_d + B_d·b_law·e₃ᵀ (input: the law's feedback output).
 //!
 //! The states are not the loop's estimate as it is: a Kalman filter on the nominal model
 //! pulls its wheel rate φ̂̇ towards what that model predicts (on a robot 30 % off the
@@ -121,15 +122,6 @@ struct Plant {
     c: Vector4<f64>,
 }
 
-/// How the back-EMF b·φ̇ reaches the plant over a tick.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum BackEmf {
-    /// Through the tick, as the motor's physics has it.
-    Continuous,
-    /// Taken at the sample and held, as a linear plant fed the model voltage has it.
-    Held,
-}
-
 /// The seven physical numbers: a₃₂, a₄₂ \[1/s²\], b₃, b₄ \[rad/(s²·V)\], back-EMF b
 /// \[V/(rad/s)\], Coulomb c \[V\], pitch offset δ \[rad\].
 type Numbers = SVector<f64, P>;
@@ -138,7 +130,6 @@ type Numbers = SVector<f64, P>;
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Physics {
     p: Numbers,
-    back_emf: BackEmf,
 }
 
 impl Physics {
@@ -163,7 +154,6 @@ impl Physics {
                 c_v,
                 0.0,
             ]),
-            back_emf: BackEmf::Continuous,
         }
     }
 
@@ -175,10 +165,8 @@ impl Physics {
         a[(1, 3)] = 1.0;
         a[(2, 1)] = a32;
         a[(3, 1)] = a42;
-        if self.back_emf == BackEmf::Continuous {
-            a[(2, 2)] = -b3 * b;
-            a[(3, 2)] = -b4 * b;
-        }
+        a[(2, 2)] = -b3 * b;
+        a[(3, 2)] = -b4 * b;
         let d = c2d(
             &StateSpace {
                 a,
@@ -187,12 +175,7 @@ impl Physics {
             dt_s,
         )?;
         let bd = Vector4::from_fn(|i, _| d.b[(i, 0)]);
-        let mut ad = Matrix4::from_fn(|i, j| d.a[(i, j)]);
-        if self.back_emf == BackEmf::Held {
-            for i in 0..4 {
-                ad[(i, 2)] -= bd[i] * b;
-            }
-        }
+        let ad = Matrix4::from_fn(|i, j| d.a[(i, j)]);
         // x_measured = x + δ·e_θ: the constant the offset puts in x⁺.
         let c_vec = (Matrix4::identity() - ad) * Vector4::new(0.0, offset, 0.0, 0.0);
         Ok(Plant {
@@ -224,8 +207,7 @@ fn residuals(
     Ok(r)
 }
 
-/// The numbers of `start`'s structure that fit `rows` best (Gauss–Newton from `start`),
-/// and their residual's sum of squares (rows weighted by `w`).
+/// The numbers that fit `rows` best (rows weighted by `w`), Gauss–Newton from `start`.
 fn fit_physics(
     start: &Physics,
     s: &[StateSample],
@@ -233,20 +215,15 @@ fn fit_physics(
     rows: &[usize],
     dt_s: f64,
     w: [f64; 2],
-) -> Result<(Physics, f64), IdentifyError> {
-    let with = |p: &Numbers| Physics { p: *p, ..*start };
-    let p = gauss_newton(start.p, |p| residuals(&with(p), s, x, rows, dt_s, w)).map_err(
-        |e| match e {
-            ControlError::Data(_) | ControlError::NonFinite(_) => IdentifyError::Undetermined,
-            other => other.into(),
-        },
-    )?;
-    let fitted = with(&p);
-    let sse = residuals(&fitted, s, x, rows, dt_s, w)?
-        .iter()
-        .map(|v| v * v)
-        .sum();
-    Ok((fitted, sse))
+) -> Result<Physics, IdentifyError> {
+    gauss_newton(start.p, |p| {
+        residuals(&Physics { p: *p }, s, x, rows, dt_s, w)
+    })
+    .map(|p| Physics { p })
+    .map_err(|e| match e {
+        ControlError::Data(_) | ControlError::NonFinite(_) => IdentifyError::Undetermined,
+        other => other.into(),
+    })
 }
 
 /// The row weights: each rate row by its residual's RMS on `start`, for an equal say.
@@ -266,8 +243,7 @@ fn weights(
 }
 
 /// Identify from the pairs `use_k` of `s`, with `x[k]` the state of sample k: the
-/// window's figures on the free regression, the numbers of each structure started from
-/// `start` (or of `start`'s own structure only, when `both` is false), the better kept.
+/// window's figures on the free regression, and the numbers, Gauss–Newton from `start`.
 fn identify_pairs(
     s: &[StateSample],
     x: &[[f64; 4]],
@@ -275,7 +251,6 @@ fn identify_pairs(
     dt_s: f64,
     b_law: f64,
     start: &Physics,
-    both: bool,
 ) -> Result<(Identified, Physics), IdentifyError> {
     let t = use_k.len();
     let need = P * MIN_SAMPLES_PER_REGRESSOR;
@@ -305,25 +280,7 @@ fn identify_pairs(
         return Err(IdentifyError::RankDeficient { rank });
     }
     let w = weights(start, s, x, use_k, dt_s)?;
-    let structures: &[BackEmf] = if both {
-        &[BackEmf::Continuous, BackEmf::Held]
-    } else {
-        std::slice::from_ref(&start.back_emf)
-    };
-    let mut best: Option<(Physics, f64)> = None;
-    let mut first_error = None;
-    for &back_emf in structures {
-        match fit_physics(&Physics { back_emf, ..*start }, s, x, use_k, dt_s, w) {
-            Ok(f) if best.as_ref().is_none_or(|b| f.1 < b.1) => best = Some(f),
-            Ok(_) => {}
-            Err(e) => first_error = first_error.or(Some(e)),
-        }
-    }
-    let physics = match (best, first_error) {
-        (Some((p, _)), _) => p,
-        (None, Some(e)) => return Err(e),
-        (None, None) => unreachable!("at least one structure is fitted"),
-    };
+    let physics = fit_physics(start, s, x, use_k, dt_s, w)?;
     let plant = physics.plant(dt_s)?;
     // The law adds its own b·φ̇: the model its feedback output drives.
     let a = DMatrix::from_fn(4, 4, |i, j| {
@@ -463,14 +420,12 @@ pub fn identify(
     );
     let mut plant = physics.plant(dt_s)?;
     let mut last = None;
-    for round in 0..EM_ROUNDS {
+    for _ in 0..EM_ROUNDS {
         let states = smooth(s, run, &plant);
         let rows: Vec<usize> = (run.0..run.1 - 1)
             .filter(|&k| states[k][2].abs() > SIGN_CLEAR_RADPS)
             .collect();
-        // The structure is chosen on the first round's states and kept.
-        let (identified, next) =
-            identify_pairs(s, &states, &rows, dt_s, b_law, &physics, round == 0)?;
+        let (identified, next) = identify_pairs(s, &states, &rows, dt_s, b_law, &physics)?;
         physics = next;
         plant = physics.plant(dt_s)?;
         last = Some(Fit {
@@ -506,16 +461,8 @@ impl Fit {
                     .chain(&self.rows[hi..])
                     .copied()
                     .collect();
-                identify_pairs(
-                    s,
-                    &self.states,
-                    &keep,
-                    self.dt_s,
-                    self.b_law,
-                    &self.physics,
-                    false,
-                )
-                .map(|(id, _)| id)
+                identify_pairs(s, &self.states, &keep, self.dt_s, self.b_law, &self.physics)
+                    .map(|(id, _)| id)
             })
             .collect()
     }
@@ -538,7 +485,7 @@ mod tests {
 
     /// A robot of other numbers than the nominal one: heavier, taller, a stronger motor,
     /// more back-EMF and friction than the law compensates, the IMU 1° off.
-    fn robot(back_emf: BackEmf) -> Physics {
+    fn robot() -> Physics {
         let m = BalboaParams {
             m_p_kg: 0.316 * 1.3,
             l_m: 0.023 * 1.2,
@@ -556,13 +503,26 @@ mod tests {
                 0.5,
                 1f64.to_radians(),
             ]),
-            back_emf,
         }
     }
 
-    /// The law's view of `p`: what a design on the identified model should see.
-    fn law_view(p: &Physics) -> DiscreteStateSpace {
-        let pl = p.plant(DT_S).unwrap();
+    /// `p` as a simulated linear plant sees it: the back-EMF taken at the sample and held
+    /// over the tick, not acting through it.
+    fn held(p: &Physics) -> Plant {
+        let no_emf = Physics {
+            p: Numbers::from_fn(|i, _| if i == 4 { 0.0 } else { p.p[i] }),
+        };
+        let mut pl = no_emf.plant(DT_S).unwrap();
+        let b = pl.b;
+        for i in 0..4 {
+            pl.a[(i, 2)] -= b[i] * p.p[4];
+        }
+        pl.d = -b * p.p[5];
+        pl
+    }
+
+    /// The law's view of `pl`: what a design on the identified model should see.
+    fn law_view(pl: &Plant) -> DiscreteStateSpace {
         DiscreteStateSpace::new(
             DMatrix::from_fn(4, 4, |i, j| {
                 pl.a[(i, j)] + if j == 2 { pl.b[i] * B_LAW } else { 0.0 }
@@ -573,21 +533,23 @@ mod tests {
         .unwrap()
     }
 
-    /// 20 s of the robot under an LQR law designed on its own model, with ±0.5 V of a
-    /// pseudo-random binary excitation switching every 50 ms, measured without noise
-    /// (the pitch through the offset).
-    fn record(p: &Physics) -> Vec<StateSample> {
-        let truth = law_view(p);
-        let k = dlqr(
-            &truth.a,
-            &truth.b,
+    fn lqr_gain(m: &DiscreteStateSpace) -> DMatrix<f64> {
+        dlqr(
+            &m.a,
+            &m.b,
             &DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1.0, 1.0, 0.01, 0.01])),
             &DMatrix::from_element(1, 1, 16.0),
         )
         .unwrap()
-        .k;
-        let pl = p.plant(DT_S).unwrap();
-        let offset = Vector4::new(0.0, p.p[6], 0.0, 0.0);
+        .k
+    }
+
+    /// 20 s of `pl` (pitch offset `offset_rad`) under an LQR law designed on its own
+    /// model, with ±0.5 V of a pseudo-random binary excitation switching every 50 ms,
+    /// measured without noise.
+    fn record(pl: &Plant, offset_rad: f64) -> Vec<StateSample> {
+        let k = lqr_gain(&law_view(pl));
+        let offset = Vector4::new(0.0, offset_rad, 0.0, 0.0);
         let (mut x, mut lfsr) = (Vector4::new(0.0, 0.02, 0.0, 0.0), 0xACE1u16);
         let mut e = 0.5;
         (0..2000u64)
@@ -614,50 +576,43 @@ mod tests {
             .collect()
     }
 
-    fn lqr_gain(m: &DiscreteStateSpace) -> DMatrix<f64> {
-        dlqr(
-            &m.a,
-            &m.b,
-            &DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1.0, 1.0, 0.01, 0.01])),
-            &DMatrix::from_element(1, 1, 16.0),
-        )
-        .unwrap()
-        .k
-    }
-
-    /// From the nominal model, the structure is told apart and the design on the
-    /// identified model is the robot's own: the LQR gain within 2 % of the one on the
-    /// robot's exact model (0.3 % continuous, 1.4 % held), and within a quarter of the nominal model's distance.
-    /// The numbers themselves are found to 10 % (gravity), 5 % (input gains) and 2 % (the
-    /// rest): the smoother's states are not the robot's, and the expectation–maximization
-    /// settles 5–7 % off in a₃₂ and a₄₂ even on noise-free data, where the states' errors
-    /// and the numbers' trade off against each other in the gain.
+    /// From the nominal model, a robot 20–30 % off it is found well enough that the LQR
+    /// gain on the identified model is within 2 % of the one on its exact model (0.3 %),
+    /// and within a quarter of the nominal model's distance (20 %); its numbers to 10 %
+    /// (gravity), 5 % (input gains) and 2 % (the rest). The numbers settle 5–7 % off in
+    /// a₃₂ and a₄₂ even on noise-free data: the expectation–maximization over smoothed
+    /// states has a biased fixed point (20 rounds instead of 5 do not move it), where the
+    /// states' errors and the numbers' trade off in the gain. The same robot as a linear
+    /// plant (back-EMF held over the tick) gives a gain within 1.2 % of its own (the
+    /// nominal's: 7 %).
     #[test]
-    fn both_back_emf_structures_are_told_apart_and_their_robot_found() {
+    fn a_robot_off_the_model_is_found_and_designed_for_on_either_plant() {
         let nominal = c2d(&BalboaParams::default().model(), DT_S).unwrap();
-        for back_emf in [BackEmf::Continuous, BackEmf::Held] {
-            let truth = robot(back_emf);
-            let fit = identify(&record(&truth), DT_S, B_LAW, &nominal).unwrap();
-            assert_eq!(fit.physics.back_emf, back_emf);
-            for (i, (got, want)) in fit.physics.p.iter().zip(truth.p.iter()).enumerate() {
-                let tol = [0.1, 0.1, 0.05, 0.05, 0.02, 0.02, 0.02][i];
-                assert!(
-                    (got - want).abs() <= tol * want.abs(),
-                    "{back_emf:?}: number {i} is {got}, the robot's {want}"
-                );
+        let truth = robot();
+        for (plant, physics) in [("physical", true), ("linear", false)] {
+            let pl = if physics {
+                truth.plant(DT_S).unwrap()
+            } else {
+                held(&truth)
+            };
+            let fit = identify(&record(&pl, truth.p[6]), DT_S, B_LAW, &nominal).unwrap();
+            if physics {
+                for (i, (got, want)) in fit.physics.p.iter().zip(truth.p.iter()).enumerate() {
+                    let tol = [0.1, 0.1, 0.05, 0.05, 0.02, 0.02, 0.02][i];
+                    assert!(
+                        (got - want).abs() <= tol * want.abs(),
+                        "number {i} is {got}, the robot's {want}"
+                    );
+                }
             }
-            let (k, k_star) = (lqr_gain(&fit.identified.model), lqr_gain(&law_view(&truth)));
+            let k_star = lqr_gain(&law_view(&pl));
+            let k = lqr_gain(&fit.identified.model);
             let step = (&k - &k_star).norm() / k_star.norm();
-            assert!(
-                step < 0.02,
-                "{back_emf:?}: K {k} against the robot's {k_star}"
-            );
-            // The start's gain is 20 % (continuous) and 7 % (held) off: the fit moves it.
-            let k_nominal = lqr_gain(&nominal);
-            let nominal_step = (&k_nominal - &k_star).norm() / k_star.norm();
+            let nominal_step = (&lqr_gain(&nominal) - &k_star).norm() / k_star.norm();
+            assert!(step < 0.02, "{plant}: K {k} against the robot's {k_star}");
             assert!(
                 step < 0.25 * nominal_step,
-                "{back_emf:?}: {step} against {nominal_step}"
+                "{plant}: {step} against {nominal_step}"
             );
         }
     }
