@@ -74,6 +74,9 @@ struct Outcome {
     j_mb: f64,
     j_star: f64,
     j_at: f64,
+    /// ‖K* − K0‖/‖K0‖: the step the oracle's gain is from the start (what `--max-step`
+    /// allows a round is measured the same way).
+    step_star: f64,
     nominal_unstable: bool,
     falls: u32,
     rounds: usize,
@@ -178,6 +181,9 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
         .map_err(|e| CliError::Message(format!("oracle design: {e}")))?;
     let j_mb = evaluate(r, a, target, &k_mb)?;
     let j_star = evaluate(r, a, target, &k_star)?;
+    let norm = |v: &mut dyn Iterator<Item = f64>| v.map(|x| x * x).sum::<f64>().sqrt();
+    let step_star =
+        norm(&mut k_star.iter().zip(&k_mb).map(|(a, b)| a - b)) / norm(&mut k_mb.iter().copied());
     let unstable = !j_mb.is_finite()
         || target
             .spectral_radius(&exact, &k_mb)
@@ -187,6 +193,7 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
             j_mb,
             j_star,
             j_at: f64::NAN,
+            step_star,
             nominal_unstable: true,
             falls: 0,
             rounds: 0,
@@ -213,6 +220,7 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
         j_mb,
         j_star,
         j_at,
+        step_star,
         nominal_unstable: false,
         falls: report.falls,
         rounds: report.rounds.len(),
@@ -340,6 +348,7 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
             "nominal_unstable": o.nominal_unstable,
             "ratio_mb": finite(o.j_mb / o.j_star),
             "ratio_at": finite(o.j_at / o.j_star),
+            "step_star": finite(o.step_star),
             "kept": o.kept,
             "falls": o.falls,
             "rounds": o.rounds,
