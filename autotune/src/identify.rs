@@ -11,8 +11,9 @@
 //! offset), not the 28 of a free [A B d c]. Every Balboa has this form whatever its masses,
 //! lengths and motor; with 28 free numbers the window's noise went into the gain
 //! (`poise bench autotune --seed 2 --target lqr:4`: median J_AT/J* 1.103 and 1 set kept
-//! of 40 with the free fit, 1.023 and 9 with this; on the nonlinear plant the free fit
-//! refused robot 44 in 3 seeds of 3, this keeps a set in 6 of 6). The back-EMF acts
+//! of 40 with the free fit, 1.023 and 9 with this, before a cut record fell back on the
+//! baseline; on the nonlinear plant the free fit refused robot 44 in 3 seeds of 3, this
+//! keeps a set in 6 of 6). The back-EMF acts
 //! through the tick, as the motor's physics has it; a simulated linear plant, which takes
 //! it at the sample and holds it, is fitted as well by this structure as by its own (the
 //! bench's figures are the same with either, and the test below designs within 1.2 % of

@@ -6,7 +6,7 @@
 //! the tuning lease: if this process dies, the daemon reverts to K0 and stops the
 //! excitation by itself within the lease (1 s).
 
-use crate::identify::{self, Fit};
+use crate::identify::{self, Fit, IdentifyError};
 use crate::measure::{Figures, StateOf, figures};
 use crate::rig::{Rig, RigError, Watch};
 use crate::target::Target;
@@ -144,6 +144,25 @@ impl Verdict {
     }
 }
 
+/// The window a round identified on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IdentifiedOn {
+    /// The excited record (or none: the round ended before).
+    Record,
+    /// The baseline, the record too short to identify.
+    Baseline,
+}
+
+impl IdentifiedOn {
+    /// As the JSON says it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            IdentifiedOn::Record => "record",
+            IdentifiedOn::Baseline => "baseline",
+        }
+    }
+}
+
 /// One round, as the report tables it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Round {
@@ -167,6 +186,8 @@ pub struct Round {
     pub phase_s: [f64; 4],
     /// Samples identified from.
     pub samples: usize,
+    /// The window they are from.
+    pub identified_on: IdentifiedOn,
     /// The identification's fit residual, condition and distance from `[model]`.
     pub fit_residual: f64,
     /// Condition number of the regressor.
@@ -190,6 +211,7 @@ impl Round {
             k: Vec::new(),
             phase_s: [0.0; 4],
             samples: 0,
+            identified_on: IdentifiedOn::Record,
             fit_residual: f64::NAN,
             condition: f64::NAN,
             model_distance: f64::NAN,
@@ -248,6 +270,7 @@ impl Report {
                 "phase_s": {"baseline": r.phase_s[0], "ramp": r.phase_s[1], "record": r.phase_s[2], "trial": r.phase_s[3]},
                 "robot_s": r.robot_s(),
                 "samples": r.samples,
+                "identified_on": r.identified_on.as_str(),
                 "fit_residual": num(r.fit_residual),
                 "condition": num(r.condition),
                 "model_distance": num(r.model_distance),
@@ -707,7 +730,27 @@ impl<'a> Autotune<'a> {
         }
 
         // Identify and design.
+        // A record too short to identify (cut at the swing bound: a robot the running gain
+        // leaves swinging) falls back on the baseline: its test reference's steps excite
+        // the plant through r, which the law does not compute from x (`bench autotune`
+        // seeds 1–3: 3 robots of 126 more kept on lqr:4, none on bessel:0.6 changed).
         let fit = match identify::identify(&record, dt, st.friction_b, &self.o.nominal) {
+            Err(e @ IdentifyError::TooShort { .. }) => {
+                match identify::identify(&base, dt, st.friction_b, &self.o.nominal) {
+                    Ok(f) => {
+                        self.say(format!(
+                            "round {n}: the record does not identify ({e}): identifying on the baseline"
+                        ));
+                        record = base;
+                        round.identified_on = IdentifiedOn::Baseline;
+                        Ok(f)
+                    }
+                    Err(_) => Err(e),
+                }
+            }
+            other => other,
+        };
+        let fit = match fit {
             Ok(f) => f,
             Err(e) => {
                 round.reason = format!("identification: {e}");

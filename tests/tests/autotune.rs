@@ -3,7 +3,8 @@
 //! disarmed, a second autotune refused while the first holds the lease, and a SIGKILL
 //! mid-excitation and one mid-trial after which the daemon is back on K0 with no
 //! excitation, by itself; and on a robot of spread 0.3 in real time, a run that lowers J
-//! and leaves only the kept set named autotune in the history.
+//! and leaves only the kept set named autotune in the history. In lockstep: the issue's
+//! adversarial runs, a record too short to identify, and the bench.
 
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -209,6 +210,55 @@ fn adversarial_lockstep_runs_end_safely_with_a_reason() {
         );
         assert_safe(&v);
     }
+}
+
+/// A robot whose record is cut short at the swing bound (`poise bench autotune --seed 3
+/// --target lqr:4`, robot 44 of the bench's linear plant, its draws as the bench's JSON
+/// prints them): the record's 68 usable samples do not identify, the round identifies on
+/// the baseline (whose reference steps excite the plant through r), and that set, tried,
+/// lowers J by more than 2 %.
+#[test]
+fn a_record_too_short_to_identify_falls_back_on_the_baseline() {
+    let w = World::new("atbase");
+    let v = lockstep(
+        &w,
+        &[
+            "--target",
+            "lqr:4",
+            "--noise-deg",
+            "0.05",
+            "--pitch-offset-deg=4.320552401584429",
+            "--seed",
+            "47",
+            "--plant-scale",
+            "battery_v=1.2744077206952038",
+            "--plant-scale",
+            "i_p_kgm2=1.0281201876373924",
+            "--plant-scale",
+            "i_w_kgm2=0.9239724515214294",
+            "--plant-scale",
+            "l_m=0.7456303156242043",
+            "--plant-scale",
+            "m_p_kg=1.1048064495646521",
+            "--plant-scale",
+            "m_w_kg=1.0794770529806712",
+            "--plant-scale",
+            "motor_a_v_per_nm=1.0884553083737074",
+            "--plant-scale",
+            "motor_b_v_per_radps=1.2109443727217104",
+            "--plant-scale",
+            "motor_c_v=0.9211419908812533",
+            "--plant-scale",
+            "r_m=1.1851911470692473",
+        ],
+    );
+    assert_safe(&v);
+    let first = &v["rounds"][0];
+    assert_eq!(first["identified_on"], "baseline", "{v}");
+    assert_eq!(first["verdict"], "kept", "{v}");
+    let (j0, j1) = (first["j0"].as_f64().unwrap(), first["j1"].as_f64().unwrap());
+    assert!(j1 <= 0.98 * j0, "{v}");
+    assert_eq!(v["kept"], true, "{v}");
 }
 
 /// A robot of spread 0.3 (`poise bench autotune --seed 3`, robot 44: every parameter but g
