@@ -213,10 +213,12 @@ fn adversarial_lockstep_runs_end_safely_with_a_reason() {
 }
 
 /// A robot whose record is cut short at the swing bound (`poise bench autotune --seed 3
-/// --target lqr:4`, robot 44 of the bench's linear plant, its draws as the bench's JSON
-/// prints them): the record's 68 usable samples do not identify, the round identifies on
-/// the baseline (whose reference steps excite the plant through r), and that set, tried,
-/// lowers J by more than 2 %.
+/// --target lqr:4`, index 44 of the JSON's `robots`, drawn with seed 47: not [`ROBOT_44`],
+/// which is the one drawn with seed 44; its draws at the precision the JSON prints them,
+/// as 4 decimals identify on the record and are refused by the robustness gate), on the
+/// bench's linear plant: the record's 68 usable samples do not identify, the round
+/// identifies on the baseline (whose reference steps excite the plant through r), and that
+/// set, tried, lowers J by more than 2 %.
 #[test]
 fn a_record_too_short_to_identify_falls_back_on_the_baseline() {
     let w = World::new("atbase");
@@ -261,7 +263,8 @@ fn a_record_too_short_to_identify_falls_back_on_the_baseline() {
     assert_eq!(v["kept"], true, "{v}");
 }
 
-/// A robot of spread 0.3 (`poise bench autotune --seed 3`, robot 44: every parameter but g
+/// A robot of spread 0.3 (`poise bench autotune --seed 3`, the robot drawn with seed 44,
+/// index 41 of the JSON's `robots`: every parameter but g
 /// off by up to 22 %, the IMU 1.25° off the balance axis), on the daemon's own nonlinear
 /// plant, whose nominal LQR autotune lowers J in lockstep in 6 seeds of 6 (−40 to −48 %).
 const ROBOT_44: [&str; 20] = [
