@@ -63,7 +63,30 @@ fn assert_balanced(s: &[StateSample], max_deg: f64) {
     }
     let th = max_abs_theta_deg(s, 0);
     eprintln!("max |theta| {th:.2} deg over {} ticks", s.len());
-    assert!(th < max_deg, "|theta| reached {th:.2} deg");
+    if th >= max_deg {
+        // What a rare failure needs to be read: where, on which set, estimate or plant.
+        let at = s
+            .iter()
+            .max_by(|a, b| a.x[1].abs().total_cmp(&b.x[1].abs()))
+            .expect("samples");
+        let late: Vec<u64> = s
+            .iter()
+            .filter(|x| x.has(flags::OVERRUN))
+            .map(|x| x.tick)
+            .collect();
+        panic!(
+            "|theta| reached {th:.2} deg at tick {} (of {}..={}): true theta {:.2} deg, \
+             controller {} gain set {}, u {:.2} V, flags {:#x}; overruns at {late:?}",
+            at.tick,
+            s[0].tick,
+            s[s.len() - 1].tick,
+            at.x_true[1].to_degrees(),
+            at.controller_id,
+            at.gain_id,
+            at.u_v,
+            at.flags
+        );
+    }
 }
 
 /// Overruns are reported, not asserted: a deadline is the machine's to keep, and CI's
