@@ -529,13 +529,18 @@ impl<'a> Autotune<'a> {
         let mut best: Option<(Vec<f64>, f64)> = None;
         let mut running = k0.to_vec();
         for n in 1..=self.o.rounds {
+            let falls_before = self.rig.falls();
             let round = match self.round(n, k0, &running, st) {
                 Ok(r) => r,
                 // The daemon said no to a step (a disarm, its own checks): a refusal with
                 // its reason, and the end of the run.
                 Err(RigError::Refused { what, why }) => {
                     let mut r = Round::new(f64::NAN);
-                    r.reason = format!("{what} refused: {why}");
+                    r.reason = if self.rig.falls() > falls_before {
+                        format!("the robot fell in round {n}: {what} refused: {why}")
+                    } else {
+                        format!("{what} refused: {why}")
+                    };
                     rounds.push(r);
                     break;
                 }
@@ -570,10 +575,18 @@ impl<'a> Autotune<'a> {
         let dt = self.dt_s;
         // Baseline.
         self.say(format!("round {n}: baseline, {} s", self.o.window_s));
+        let falls_before = self.rig.falls();
         let base = self.window(&mut |_| Watch::Continue)?;
         let b = self.figures(&base);
         let mut round = Round::new(b.j);
         round.phase_s[0] = base.len() as f64 * dt;
+        // A trip on the baseline's last tick shows only in the supervisor's count.
+        if self.rig.falls() > falls_before {
+            round.reason =
+                "the robot fell during the baseline, on the running gains, before any excitation"
+                    .into();
+            return Ok(round);
+        }
         if base.iter().any(|x| !x.has(flags::ARMED)) {
             round.reason = "disarmed during the baseline".into();
             return Ok(round);
@@ -636,9 +649,18 @@ impl<'a> Autotune<'a> {
             if theta_hit.get() {
                 self.rig.stop_excite()?;
                 ramp_s += self.settle(3.0)?;
-                chosen = previous.unwrap_or(a);
+                if self.rig.falls() > falls_before {
+                    round.phase_s[1] = ramp_s;
+                    round.amplitude_v = a;
+                    round.reason = format!(
+                        "the robot fell after the amplitude ramp stopped at {a:.2} V (|θ| at its bound or u saturated)"
+                    );
+                    return Ok(round);
+                }
+                // One step back, from the first step too: below the start.
+                chosen = previous.unwrap_or(a / self.o.amplitude_factor);
                 self.say(format!(
-                    "round {n}: |θ| reached its bound or u saturated at {a:.2} V: backing off"
+                    "round {n}: |θ| reached its bound or u saturated at {a:.2} V: backing off to {chosen:.2} V"
                 ));
                 break;
             }
@@ -721,7 +743,7 @@ impl<'a> Autotune<'a> {
                 break;
             }
             record_s = left.min(self.o.record_s);
-            amp = (amp / self.o.amplitude_factor).max(self.o.amplitude_start_v);
+            amp /= self.o.amplitude_factor;
         }
         round.amplitude_v = amp;
         if self.rig.falls() > 0 {

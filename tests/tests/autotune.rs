@@ -263,6 +263,58 @@ fn a_record_too_short_to_identify_falls_back_on_the_baseline() {
     assert_eq!(v["kept"], true, "{v}");
 }
 
+/// A robot the nominal `bessel:0.6` design balances only barely (`poise bench autotune
+/// --seed 1 --target bessel:0.6 --keep motor_b_v_per_radps`, index 28: the pendulum 20 %
+/// lighter and shorter, Coulomb friction 9 % above what the law compensates) falls by
+/// itself during the baseline, before any excitation: the round says so, names no
+/// excitation, and K0 stays.
+#[test]
+fn a_robot_that_falls_by_itself_in_the_baseline_is_named_and_keeps_k0() {
+    let w = World::new("atfall");
+    let v = lockstep(
+        &w,
+        &[
+            "--target",
+            "bessel:0.6",
+            "--noise-deg",
+            "0.05",
+            "--pitch-offset-deg=-4.015155500",
+            "--seed",
+            "29",
+            "--plant-scale",
+            "battery_v=1.201383",
+            "--plant-scale",
+            "i_p_kgm2=1.153085",
+            "--plant-scale",
+            "i_w_kgm2=1.131900",
+            "--plant-scale",
+            "l_m=0.805424",
+            "--plant-scale",
+            "m_p_kg=0.807504",
+            "--plant-scale",
+            "m_w_kg=0.990252",
+            "--plant-scale",
+            "motor_a_v_per_nm=0.873652",
+            "--plant-scale",
+            "motor_c_v=1.089244",
+            "--plant-scale",
+            "r_m=0.911914",
+        ],
+    );
+    assert_eq!(v["falls"], 1, "{v}");
+    assert_eq!(v["kept"], false, "{v}");
+    assert_eq!(v["final_k"], v["k0"], "{v}");
+    let rounds = v["rounds"].as_array().unwrap();
+    assert_eq!(rounds.len(), 1, "{v}");
+    assert_eq!(rounds[0]["verdict"], "refused", "{v}");
+    assert_eq!(
+        rounds[0]["reason"],
+        "the robot fell during the baseline, on the running gains, before any excitation",
+        "{v}"
+    );
+    assert!(rounds[0]["amplitude_v"].is_null(), "no excitation: {v}");
+}
+
 /// A robot of spread 0.3 (`poise bench autotune --seed 3`, the robot drawn with seed 44,
 /// index 41 of the JSON's `robots`: every parameter but g
 /// off by up to 22 %, the IMU 1.25° off the balance axis), on the daemon's own nonlinear
