@@ -56,6 +56,11 @@ pub struct BenchAutotuneArgs {
     /// The preflight's bound on |θ̇| [deg/s] (autotune's --settle-rate-dps).
     #[arg(long, default_value_t = poise_autotune::machine::SETTLED_RATE_DPS)]
     pub settle_rate_dps: f64,
+    /// A physical parameter every robot keeps at the model's value (repeatable), e.g.
+    /// `--keep motor_c_v --keep motor_b_v_per_radps`: which parameter's spread autotune
+    /// cannot make up for. The draws of the others do not change.
+    #[arg(long, value_name = "KEY")]
+    pub keep: Vec<String>,
     /// Worker threads (default: every core).
     #[arg(long)]
     pub jobs: Option<usize>,
@@ -85,15 +90,19 @@ struct Outcome {
     kept: bool,
 }
 
-fn draw(seed: u64, i: usize, spread: f64) -> Robot {
+fn draw(seed: u64, i: usize, spread: f64, keep: &[PlantKey]) -> Robot {
     let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9).wrapping_add(i as u64));
-    // Every physical parameter but gravity.
+    // Every physical parameter but gravity; a kept one is drawn too, so that the others'
+    // draws are the same robot's with and without `--keep`.
     let scale = PlantKey::ALL
         .iter()
         .filter(|&&key| key != PlantKey::G)
-        .map(|&key| PlantSetting {
-            key,
-            value: rng.random_range(1.0 - spread..=1.0 + spread),
+        .map(|&key| {
+            let f: f64 = rng.random_range(1.0 - spread..=1.0 + spread);
+            PlantSetting {
+                key,
+                value: if keep.contains(&key) { 1.0 } else { f },
+            }
         })
         .collect();
     Robot {
@@ -101,6 +110,30 @@ fn draw(seed: u64, i: usize, spread: f64) -> Robot {
         pitch_offset_deg: rng.random_range(-5.0..=5.0),
         seed: seed + i as u64,
     }
+}
+
+/// The parameters `--keep` names, refusing one that is not drawn.
+fn kept_keys(names: &[String]) -> Result<Vec<PlantKey>, CliError> {
+    let drawn = || {
+        PlantKey::ALL
+            .iter()
+            .copied()
+            .filter(|&key| key != PlantKey::G)
+    };
+    names
+        .iter()
+        .map(|k| {
+            PlantKey::from_name(k)
+                .filter(|&key| key != PlantKey::G)
+                .ok_or_else(|| {
+                    let all: Vec<&str> = drawn().map(PlantKey::name).collect();
+                    CliError::Message(format!(
+                        "--keep {k}: not a drawn parameter (one of {})",
+                        all.join(", ")
+                    ))
+                })
+        })
+        .collect()
 }
 
 /// The robot's exact model as the law sees it (its compensation's b·φ̇ against the
@@ -255,7 +288,10 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
-    let robots: Vec<Robot> = (0..a.plants).map(|i| draw(a.seed, i, a.spread)).collect();
+    let keep = kept_keys(&a.keep)?;
+    let robots: Vec<Robot> = (0..a.plants)
+        .map(|i| draw(a.seed, i, a.spread, &keep))
+        .collect();
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<Result<Outcome, String>>>> = Mutex::new(vec![None; a.plants]);
     let t0 = std::time::Instant::now();
@@ -330,6 +366,7 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
         "target": target.text(),
         "start": a.start.as_deref().unwrap_or(&a.target),
         "seed": a.seed,
+        "keep": a.keep,
         "nominal_unstable": outs.len() - tuned.len(),
         "kept": tuned.iter().filter(|o| o.kept).count(),
         "ratio_mb": {"median": median(ratio_mb.clone()), "worst": worst(&ratio_mb)},
@@ -395,4 +432,35 @@ pub fn run(json_out: bool, a: BenchAutotuneArgs) -> Result<(), CliError> {
         println!("  {n:>3}  {k}");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_kept_parameter_is_the_models_and_the_others_are_the_same_draw() {
+        let keep = kept_keys(&["motor_c_v".into(), "motor_b_v_per_radps".into()]).unwrap();
+        for i in 0..5 {
+            let (all, kept) = (draw(3, i, 0.3, &[]), draw(3, i, 0.3, &keep));
+            assert_eq!(all.pitch_offset_deg, kept.pitch_offset_deg);
+            assert_eq!(all.scale.len(), kept.scale.len());
+            for (a, k) in all.scale.iter().zip(&kept.scale) {
+                assert_eq!(a.key, k.key);
+                if keep.contains(&k.key) {
+                    assert_eq!(k.value, 1.0, "{:?}", k.key);
+                    assert_ne!(a.value, 1.0, "{:?}", a.key);
+                } else {
+                    assert_eq!(a.value, k.value, "{:?}", a.key);
+                }
+            }
+        }
+        let e = kept_keys(&["g_mps2".into()]).unwrap_err().to_string();
+        assert!(
+            e.contains("--keep g_mps2") && e.contains("motor_c_v"),
+            "{e}"
+        );
+        let e = kept_keys(&["mass".into()]).unwrap_err().to_string();
+        assert!(e.contains("--keep mass: not a drawn parameter"), "{e}");
+    }
 }
