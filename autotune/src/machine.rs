@@ -312,6 +312,12 @@ pub fn check(o: &Options) -> Result<(), AutotuneError> {
     Ok(())
 }
 
+/// ‖K − K0‖ / ‖K0‖, the step `--max-step` bounds.
+pub fn relative_step(k: &[f64], k0: &[f64]) -> f64 {
+    let norm = |v: &mut dyn Iterator<Item = f64>| v.map(|x| x * x).sum::<f64>().sqrt();
+    norm(&mut k.iter().zip(k0).map(|(a, b)| a - b)) / norm(&mut k0.iter().copied())
+}
+
 fn ticks(s: f64, dt_s: f64) -> u64 {
     (s / dt_s).round().max(1.0) as u64
 }
@@ -920,8 +926,7 @@ impl<'a> Autotune<'a> {
             }
             Err(e) => return Some(format!("closed loop: {e}")),
         }
-        let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
-        let step = norm(&k.iter().zip(k0).map(|(a, b)| a - b).collect::<Vec<_>>()) / norm(k0);
+        let step = relative_step(k, k0);
         if step > self.o.max_step {
             return Some(format!(
                 "‖K − K0‖/‖K0‖ = {step:.2} is above --max-step {}",

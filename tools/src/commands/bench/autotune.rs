@@ -9,7 +9,7 @@ use crate::commands::autotune::{AutotuneArgs, lockstep_robot, options};
 use crate::error::CliError;
 use crate::experiment::{Scenario, lockstep_config};
 use poise_autotune::lockstep::LockstepRig;
-use poise_autotune::machine::{Autotune, Verdict};
+use poise_autotune::machine::{Autotune, Verdict, relative_step};
 use poise_autotune::measure::{StateOf, figures};
 use poise_autotune::rig::{Rig, Watch};
 use poise_autotune::target::Target as TuneTarget;
@@ -90,14 +90,20 @@ struct Outcome {
     kept: bool,
 }
 
+/// The parameters a robot draws: every physical one but gravity.
+fn drawn_keys() -> impl Iterator<Item = PlantKey> {
+    PlantKey::ALL
+        .iter()
+        .copied()
+        .filter(|&key| key != PlantKey::G)
+}
+
 fn draw(seed: u64, i: usize, spread: f64, keep: &[PlantKey]) -> Robot {
     let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9).wrapping_add(i as u64));
-    // Every physical parameter but gravity; a kept one is drawn too, so that the others'
-    // draws are the same robot's with and without `--keep`.
-    let scale = PlantKey::ALL
-        .iter()
-        .filter(|&&key| key != PlantKey::G)
-        .map(|&key| {
+    // A kept parameter is drawn too, so that the others' draws are the same robot's with
+    // and without `--keep`.
+    let scale = drawn_keys()
+        .map(|key| {
             let f: f64 = rng.random_range(1.0 - spread..=1.0 + spread);
             PlantSetting {
                 key,
@@ -114,19 +120,13 @@ fn draw(seed: u64, i: usize, spread: f64, keep: &[PlantKey]) -> Robot {
 
 /// The parameters `--keep` names, refusing one that is not drawn.
 fn kept_keys(names: &[String]) -> Result<Vec<PlantKey>, CliError> {
-    let drawn = || {
-        PlantKey::ALL
-            .iter()
-            .copied()
-            .filter(|&key| key != PlantKey::G)
-    };
     names
         .iter()
         .map(|k| {
             PlantKey::from_name(k)
-                .filter(|&key| key != PlantKey::G)
+                .filter(|&key| drawn_keys().any(|d| d == key))
                 .ok_or_else(|| {
-                    let all: Vec<&str> = drawn().map(PlantKey::name).collect();
+                    let all: Vec<&str> = drawn_keys().map(PlantKey::name).collect();
                     CliError::Message(format!(
                         "--keep {k}: not a drawn parameter (one of {})",
                         all.join(", ")
@@ -214,9 +214,7 @@ fn one(r: &Robot, a: &BenchAutotuneArgs, target: &TuneTarget) -> Result<Outcome,
         .map_err(|e| CliError::Message(format!("oracle design: {e}")))?;
     let j_mb = evaluate(r, a, target, &k_mb)?;
     let j_star = evaluate(r, a, target, &k_star)?;
-    let norm = |v: &mut dyn Iterator<Item = f64>| v.map(|x| x * x).sum::<f64>().sqrt();
-    let step_star =
-        norm(&mut k_star.iter().zip(&k_mb).map(|(a, b)| a - b)) / norm(&mut k_mb.iter().copied());
+    let step_star = relative_step(&k_star, &k_mb);
     let unstable = !j_mb.is_finite()
         || target
             .spectral_radius(&exact, &k_mb)
